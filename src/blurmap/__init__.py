@@ -1,0 +1,1 @@
+"""blurmap: which blur affects each part of a photograph."""
