@@ -1,0 +1,487 @@
+"""PSF banks: the finite set of candidate blurs, their physical meaning, and their rendering.
+
+Every model PSF is rendered by area sampling (each pixel receives the integral of the
+continuous blur over its square), so a PSF is a continuous function of its parameter: a motion
+of length 2.5 px is neither length 2 nor length 3, and neighbouring depths never get identical
+PSFs.
+"""
+
+import re
+from pathlib import Path
+
+import numpy as np
+from scipy import special
+
+BANK_SUFFIXES = (".npz", ".tif", ".tiff", ".mat")
+_DISK_SAMPLES = 64  # midpoint samples per pixel column for the disk's area integral
+
+
+def _as_psf(psf, index=None):
+    """Validate one PSF and return it normalised to sum 1 (float64, C-contiguous)."""
+    where = "" if index is None else f" {index}"
+    psf = np.asarray(psf)
+    if psf.dtype == object or not np.issubdtype(psf.dtype, np.number):
+        raise TypeError(f"PSF{where} must be a numeric array, got dtype {psf.dtype}")
+    if np.iscomplexobj(psf):
+        raise TypeError(f"PSF{where} must be real, got dtype {psf.dtype}")
+    if psf.ndim == 1:
+        psf = psf[None, :]
+    if psf.ndim != 2:
+        raise ValueError(f"PSF{where} must be 2-D, got shape {psf.shape}")
+    if psf.size == 0:
+        raise ValueError(f"PSF{where} is empty (shape {psf.shape})")
+    psf = psf.astype(np.float64)
+    if not np.all(np.isfinite(psf)):
+        raise ValueError(f"PSF{where} has NaN or infinite entries")
+    total = psf.sum()
+    if not np.any(psf):
+        raise ValueError(f"PSF{where} is all zero")
+    if total <= 0:
+        raise ValueError(f"PSF{where} has a non-positive sum ({total:g})")
+    return np.ascontiguousarray(psf / total)
+
+
+def _positive_values(values, what):
+    values = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(f"{what} must be a non-empty 1-D sequence of numbers")
+    if not np.all(np.isfinite(values)) or np.any(values <= 0):
+        raise ValueError(f"{what} must be finite and positive, got {values.tolist()}")
+    return values
+
+
+def _crop_to_support(psf):
+    rows = np.flatnonzero(psf.any(axis=1))
+    cols = np.flatnonzero(psf.any(axis=0))
+    return psf[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+
+
+def motion_psf(length, angle=0.0):
+    """Linear motion (box) blur: a segment of ``length`` px at ``angle`` degrees, area-sampled.
+
+    The segment starts at the left edge of the first pixel and runs ``length`` px along the
+    direction ``angle`` (counter-clockwise, 0 = horizontal to the right, 90 = upwards); each
+    pixel receives the length of the segment inside its square. A horizontal motion of integer
+    length ``L`` is exactly ``ones((1, L)) / L``.
+
+    Examples
+    --------
+    >>> motion_psf(3)
+    array([[0.33333333, 0.33333333, 0.33333333]])
+    >>> motion_psf(2.5)
+    array([[0.4, 0.4, 0.2]])
+    """
+    theta = np.deg2rad(angle)
+    direction = np.array([np.cos(theta), np.sin(theta)])  # (x, y), y upwards
+    direction[np.abs(direction) < 1e-12] = 0.0
+    start, delta = -0.5 * direction, length * direction
+    end = start + delta
+    lo = np.floor(np.minimum(start, end) + 0.5).astype(int) - 1
+    hi = np.ceil(np.maximum(start, end) - 0.5).astype(int) + 1
+    xs = np.arange(lo[0], hi[0] + 1)
+    ys = np.arange(lo[1], hi[1] + 1)
+    t_lo = np.zeros((len(ys), len(xs)))
+    t_hi = np.ones((len(ys), len(xs)))
+    for axis, centres in ((0, xs[None, :]), (1, ys[:, None])):
+        if delta[axis] == 0.0:
+            inside = (centres - 0.5 <= start[axis]) & (start[axis] < centres + 0.5)
+            t_hi = np.where(inside, t_hi, 0.0)
+            continue
+        a = (centres - 0.5 - start[axis]) / delta[axis]
+        b = (centres + 0.5 - start[axis]) / delta[axis]
+        t_lo = np.maximum(t_lo, np.minimum(a, b))
+        t_hi = np.minimum(t_hi, np.maximum(a, b))
+    weights = np.round(np.clip(t_hi - t_lo, 0.0, None) * length, 12)  # exact on the axes
+    return _crop_to_support(weights[::-1]) / weights.sum()  # rows run downwards
+
+
+def gaussian_psf(sigma, *, truncate=4.0):
+    """Isotropic Gaussian blur, each pixel the integral of the Gaussian over its square.
+
+    The support is ``2 * ceil(truncate * sigma) + 1`` px wide.
+
+    Examples
+    --------
+    >>> psf = gaussian_psf(1.0)
+    >>> psf.shape, round(float(psf.sum()), 12)
+    ((9, 9), 1.0)
+    """
+    half = max(1, int(np.ceil(truncate * sigma)))
+    edges = (np.arange(-half, half + 2) - 0.5) / sigma
+    profile = np.diff(special.ndtr(edges))
+    psf = np.outer(profile, profile)
+    return psf / psf.sum()
+
+
+def disk_psf(radius):
+    """Uniform disk (pillbox) of ``radius`` px, each pixel the area of the disk inside it.
+
+    Examples
+    --------
+    >>> psf = disk_psf(1.0)
+    >>> psf.shape, bool(np.allclose(psf, psf.T))
+    ((3, 3), True)
+    """
+    half = int(np.floor(radius + 0.5))
+    centres = np.arange(-half, half + 1)
+    offsets = (np.arange(_DISK_SAMPLES) + 0.5) / _DISK_SAMPLES - 0.5
+    x = centres[:, None] + offsets[None, :]  # (column, sample)
+    chord = np.sqrt(np.clip(radius**2 - x**2, 0.0, None))
+    top = np.minimum(centres[:, None, None] + 0.5, chord[None])
+    bottom = np.maximum(centres[:, None, None] - 0.5, -chord[None])
+    area = np.clip(top - bottom, 0.0, None).mean(axis=2)  # (row, column)
+    return _crop_to_support(area) / area.sum()
+
+
+def _overlap_matrix(out_size, centre, cell_edges):
+    """Length of overlap between each output pixel and each input cell along one axis."""
+    px_lo = np.arange(out_size)[:, None] - centre - 0.5
+    lo = np.maximum(px_lo, cell_edges[None, :-1])
+    hi = np.minimum(px_lo + 1.0, cell_edges[None, 1:])
+    return np.clip(hi - lo, 0.0, None)
+
+
+def rescale_aperture(mask, diameter, *, size=None):
+    """Render an aperture ``mask`` (or calibrated PSF) scaled to a blur of ``diameter`` px.
+
+    The mask is taken as piecewise constant over a square of side ``diameter`` px (its larger
+    side; the other in proportion), centred on the output, and each output pixel receives
+    its integral over the pixel's square. Negative calibration values are set to 0.
+
+    Examples
+    --------
+    >>> rescale_aperture(np.ones((2, 2)), 2.0, size=3)
+    array([[0.0625, 0.125 , 0.0625],
+           [0.125 , 0.25  , 0.125 ],
+           [0.0625, 0.125 , 0.0625]])
+    """
+    mask = np.clip(np.asarray(mask, dtype=np.float64), 0.0, None)
+    scale = diameter / max(mask.shape)
+    extent = np.array(mask.shape) * scale
+    if size is None:
+        width = int(np.ceil(diameter - 1e-9))
+        size = width + 1 - width % 2
+    size = int(size)
+    if diameter > size + 1e-9:
+        raise ValueError(f"blur diameter {diameter:g} px does not fit a {size} x {size} PSF")
+    centre = (size - 1) / 2
+    rows = _overlap_matrix(size, centre, np.linspace(-extent[0] / 2, extent[0] / 2,
+                                                     mask.shape[0] + 1))
+    cols = _overlap_matrix(size, centre, np.linspace(-extent[1] / 2, extent[1] / 2,
+                                                     mask.shape[1] + 1))
+    psf = rows @ mask @ cols.T
+    if not np.any(psf > 0):
+        raise ValueError("the aperture mask is all zero once negative values are removed")
+    return psf / psf.sum()
+
+
+def thin_lens_blur_diameter(depth, *, focal_length, f_number, focus_distance, pixel_pitch):
+    """Blur-circle diameter in pixels of a point at ``depth`` for a thin lens.
+
+    ``c = (f / N) * f / (d_f - f) * |d - d_f| / d / pitch``, all lengths in metres.
+
+    Parameters
+    ----------
+    depth : float or array_like
+        Distance of the point, in m.
+    focal_length, f_number, focus_distance, pixel_pitch : float
+        Lens focal length (m), f-number, distance of the plane in focus (m) and pixel pitch (m).
+
+    Returns
+    -------
+    float or ndarray
+        Blur diameter in pixels.
+
+    Examples
+    --------
+    >>> round(float(thin_lens_blur_diameter(3.8, focal_length=0.035, f_number=3.0,
+    ...                                     focus_distance=1.9, pixel_pitch=5e-6)), 3)
+    21.984
+    """
+    for name, value in (("focal_length", focal_length), ("f_number", f_number),
+                        ("focus_distance", focus_distance), ("pixel_pitch", pixel_pitch)):
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be finite and positive, got {value!r}")
+    if focus_distance <= focal_length:
+        raise ValueError("focus_distance must exceed focal_length")
+    depth = np.asarray(depth, dtype=np.float64)
+    if np.any(~np.isfinite(depth)) or np.any(depth <= 0):
+        raise ValueError("depth must be finite and positive")
+    aperture = focal_length / f_number
+    magnification = focal_length / (focus_distance - focal_length)
+    diameter = aperture * magnification * np.abs(depth - focus_distance) / depth / pixel_pitch
+    return diameter if diameter.ndim else float(diameter)
+
+
+class PSFBank:
+    """A finite bank of K candidate PSFs with a physical value each.
+
+    Parameters
+    ----------
+    psfs : sequence of 2-D array_like
+        The PSFs; sizes may differ. Each is normalised to sum 1.
+    values : array_like of float, shape (K,), optional
+        The physical meaning of each PSF (length in px, sigma in px, depth in m, ...).
+        Defaults to ``0 .. K - 1``.
+    unit : str, optional
+        Unit of ``values``.
+    name : str, optional
+        A short name for the bank.
+    descriptions : sequence of str, optional
+        A label per PSF for plots (e.g. ``"box 3 px @ 90"``).
+
+    Examples
+    --------
+    >>> bank = PSFBank.motion([1, 2, 3]) + PSFBank.motion([2, 3], angle=90)
+    >>> len(bank), bank.values.tolist(), bank.unit
+    (5, [1.0, 2.0, 3.0, 2.0, 3.0], 'px')
+    >>> bank[4].shape
+    (3, 1)
+    """
+
+    def __init__(self, psfs, values=None, *, unit="", name="", descriptions=None):
+        if isinstance(psfs, np.ndarray) and psfs.dtype != object and psfs.ndim == 2:
+            psfs = [psfs]
+        psfs = list(psfs)
+        if not psfs:
+            raise ValueError("a PSF bank needs at least one PSF")
+        self._psfs = tuple(_as_psf(p, i) for i, p in enumerate(psfs))
+        for p in self._psfs:
+            p.flags.writeable = False
+        if values is None:
+            values = np.arange(len(psfs), dtype=np.float64)
+        values = np.asarray(values, dtype=np.float64).ravel()
+        if values.shape != (len(psfs),):
+            raise ValueError(f"values has {values.size} entries for {len(psfs)} PSFs")
+        if not np.all(np.isfinite(values)):
+            raise ValueError("values must be finite")
+        self.values = values
+        self.values.flags.writeable = False
+        self.unit = str(unit)
+        self.name = str(name)
+        if descriptions is None:
+            descriptions = [f"{v:g} {self.unit}".strip() for v in values]
+        if len(descriptions) != len(psfs):
+            raise ValueError("descriptions must have one entry per PSF")
+        self.descriptions = tuple(str(d) for d in descriptions)
+
+    @property
+    def psfs(self):
+        """Tuple of the K normalised PSFs (read-only arrays)."""
+        return self._psfs
+
+    def __len__(self):
+        return len(self._psfs)
+
+    def __getitem__(self, index):
+        return self._psfs[index]
+
+    def __iter__(self):
+        return iter(self._psfs)
+
+    def __repr__(self):
+        shapes = sorted({p.shape for p in self._psfs})
+        return (f"PSFBank(name={self.name!r}, K={len(self)}, unit={self.unit!r}, "
+                f"values={self.values.min():g}..{self.values.max():g}, shapes={shapes})")
+
+    def __add__(self, other):
+        if not isinstance(other, PSFBank):
+            return NotImplemented
+        if self.unit != other.unit:
+            raise ValueError(f"cannot join banks in {self.unit!r} and {other.unit!r}")
+        name = " + ".join(n for n in (self.name, other.name) if n)
+        return PSFBank(self.psfs + other.psfs, np.concatenate([self.values, other.values]),
+                       unit=self.unit, name=name,
+                       descriptions=self.descriptions + other.descriptions)
+
+    def __eq__(self, other):
+        if not isinstance(other, PSFBank):
+            return NotImplemented
+        return (len(self) == len(other) and self.unit == other.unit
+                and np.array_equal(self.values, other.values)
+                and all(a.shape == b.shape and np.array_equal(a, b)
+                        for a, b in zip(self.psfs, other.psfs, strict=True)))
+
+    __hash__ = None
+
+    # -- constructors -----------------------------------------------------------------------
+
+    @classmethod
+    def from_arrays(cls, psfs, values=None, unit="", name=""):
+        """Bank from arrays: a (K, h, w) array or a sequence of 2-D arrays of any sizes.
+
+        Examples
+        --------
+        >>> PSFBank.from_arrays(np.ones((3, 5, 5)), values=[2.4, 2.5, 2.6], unit="m").unit
+        'm'
+        """
+        psfs = np.asarray(psfs) if not isinstance(psfs, (list, tuple)) else psfs
+        if isinstance(psfs, np.ndarray) and psfs.dtype != object:
+            if psfs.ndim == 2:
+                psfs = psfs[None]
+            if psfs.ndim != 3:
+                raise ValueError(f"psfs must be (K, h, w) or a list of 2-D arrays, got "
+                                 f"shape {psfs.shape}")
+        return cls(list(psfs), values, unit=unit, name=name)
+
+    @classmethod
+    def motion(cls, lengths, angle=0.0):
+        """Linear motion blurs of the given ``lengths`` (px) at ``angle`` degrees.
+
+        Examples
+        --------
+        >>> PSFBank.motion([1, 2.5, 4])[2]
+        array([[0.25, 0.25, 0.25, 0.25]])
+        """
+        lengths = _positive_values(lengths, "motion lengths")
+        if not np.isfinite(angle):
+            raise ValueError(f"angle must be finite, got {angle!r}")
+        return cls([motion_psf(length, angle) for length in lengths], lengths, unit="px",
+                   name=f"motion @ {angle:g} deg",
+                   descriptions=[f"box {v:g} px @ {angle:g}" for v in lengths])
+
+    @classmethod
+    def gaussian(cls, sigmas, *, truncate=4.0):
+        """Gaussian blurs of standard deviations ``sigmas`` (px).
+
+        Examples
+        --------
+        >>> [p.shape for p in PSFBank.gaussian([0.5, 1.0])]
+        [(5, 5), (9, 9)]
+        """
+        sigmas = _positive_values(sigmas, "Gaussian sigmas")
+        return cls([gaussian_psf(s, truncate=truncate) for s in sigmas], sigmas, unit="px",
+                   name="gaussian", descriptions=[f"gaussian {s:g} px" for s in sigmas])
+
+    @classmethod
+    def disk(cls, radii):
+        """Uniform disk (pillbox) blurs of the given ``radii`` (px).
+
+        Examples
+        --------
+        >>> [p.shape for p in PSFBank.disk([1, 2])]
+        [(3, 3), (5, 5)]
+        """
+        radii = _positive_values(radii, "disk radii")
+        return cls([disk_psf(r) for r in radii], radii, unit="px", name="disk",
+                   descriptions=[f"disk {r:g} px" for r in radii])
+
+    @classmethod
+    def coded_aperture(cls, mask, diameters, size=None, values=None, unit=""):
+        """An aperture mask or calibrated PSF rescaled to each blur diameter (px).
+
+        Parameters
+        ----------
+        mask : 2-D array_like
+            The aperture pattern or a calibrated PSF image.
+        diameters : array_like of float
+            Blur diameters in px (e.g. from :func:`thin_lens_blur_diameter`).
+        size : int, optional
+            Common side of the rendered PSFs; by default the smallest odd size that holds
+            each diameter.
+        values, unit : optional
+            Physical values (e.g. depths) and their unit; default: the diameters in px.
+
+        Examples
+        --------
+        >>> depths = np.arange(2.4, 3.85, 0.1)
+        >>> diam = thin_lens_blur_diameter(depths, focal_length=0.035, f_number=3.2,
+        ...                                focus_distance=1.9, pixel_pitch=5e-6)
+        >>> bank = PSFBank.coded_aperture(np.eye(5), diam, size=21, values=depths, unit="m")
+        >>> len(bank), bank[0].shape
+        (15, (21, 21))
+        """
+        mask = np.asarray(mask, dtype=np.float64)
+        if mask.ndim != 2 or mask.size == 0 or not np.all(np.isfinite(mask)):
+            raise ValueError("mask must be a non-empty finite 2-D array")
+        diameters = _positive_values(diameters, "blur diameters")
+        if values is None:
+            values, unit = diameters, unit or "px"
+        psfs = [rescale_aperture(mask, d, size=size) for d in diameters]
+        return cls(psfs, values, unit=unit, name="coded aperture")
+
+    @classmethod
+    def from_spec(cls, spec):
+        """Bank from a file path or a compact spec such as ``"box:1-10+box:2-10@90"``.
+
+        Grammar: ``TERM ('+' TERM)*`` with ``TERM = FAMILY ':' RANGE ['@' ANGLE]``,
+        ``FAMILY`` one of ``box`` (alias ``motion``), ``gaussian``, ``disk``, and ``RANGE``
+        one number ``a``, a comma list ``a,b,c`` or ``a-b[:step]`` (inclusive, step 1 by
+        default). ``@ANGLE`` (degrees, box only) sets the motion direction. A spec that names
+        a ``.npz``, ``.tif``/``.tiff`` or ``.mat`` file loads that bank.
+
+        Examples
+        --------
+        >>> PSFBank.from_spec("box:2-8:0.5").values[:3].tolist()
+        [2.0, 2.5, 3.0]
+        >>> len(PSFBank.from_spec("box:1-10+box:2-10@90"))
+        19
+        """
+        if not isinstance(spec, (str, Path)):
+            raise TypeError(f"a bank spec must be a string or path, got {type(spec).__name__}")
+        text = str(spec).strip()
+        if text.lower().endswith(BANK_SUFFIXES):
+            return cls.load(text)
+        terms = [_parse_term(term.strip()) for term in text.split("+")]
+        bank = terms[0]
+        for term in terms[1:]:
+            bank = bank + term
+        return bank
+
+    # -- files ------------------------------------------------------------------------------
+
+    def save(self, path):
+        """Write the bank to ``.npz`` (keys ``psfs``, ``values``, ``unit``, ``name``).
+
+        ``psfs`` is a (K, h, w) array when all PSFs share a size, else an object array.
+        """
+        from . import io
+
+        io.write_bank_npz(path, self.psfs, self.values, self.unit, self.name,
+                          self.descriptions)
+
+    @classmethod
+    def load(cls, path, *, key=None):
+        """Read a bank from ``.npz``, a multi-page TIFF stack or a MATLAB ``.mat`` file.
+
+        A ``.mat`` file may hold a cell array of 2-D kernels or an ``h x w x K`` array;
+        ``key`` names the variable when there are several.
+        """
+        from . import io
+
+        psfs, values, unit, name, descriptions = io.read_bank(path, key=key)
+        return cls(psfs, values, unit=unit, name=name, descriptions=descriptions)
+
+
+_NUMBER = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"
+_TERM = re.compile(rf"^(?P<family>[a-z]+):(?P<range>[^@]+?)(?:@(?P<angle>-?{_NUMBER}))?$")
+_FAMILIES = {"box": "motion", "motion": "motion", "gaussian": "gaussian", "disk": "disk"}
+
+
+def _parse_range(text, term):
+    text = text.strip()
+    if re.fullmatch(rf"{_NUMBER}(,{_NUMBER})*", text):
+        return [float(v) for v in text.split(",")]
+    match = re.fullmatch(rf"(?P<a>{_NUMBER})-(?P<b>{_NUMBER})(?::(?P<step>{_NUMBER}))?", text)
+    if not match:
+        raise ValueError(f"bad range {text!r} in bank spec {term!r} (use a, a,b,c or a-b[:step])")
+    a, b = float(match["a"]), float(match["b"])
+    step = float(match["step"]) if match["step"] else 1.0
+    if step <= 0 or b < a:
+        raise ValueError(f"bad range {text!r} in bank spec {term!r}: need a <= b and step > 0")
+    count = int(np.floor((b - a) / step + 1e-9)) + 1
+    return np.round(a + step * np.arange(count), 10).tolist()
+
+
+def _parse_term(term):
+    match = _TERM.match(term)
+    if not match or match["family"] not in _FAMILIES:
+        raise ValueError(f"unknown bank spec {term!r}: expected FAMILY:RANGE[@ANGLE] with "
+                         f"FAMILY in box, gaussian, disk (e.g. box:1-10@90), or a bank file")
+    values = _parse_range(match["range"], term)
+    family = _FAMILIES[match["family"]]
+    if match["angle"] is not None and family != "motion":
+        raise ValueError(f"an @ANGLE only applies to box (motion) blurs, in {term!r}")
+    if family == "motion":
+        return PSFBank.motion(values, angle=float(match["angle"] or 0.0))
+    return getattr(PSFBank, family)(values)

@@ -1,0 +1,146 @@
+"""Spatially varying blur for testing: a scene, a bank, a layout of labels -> image and truth.
+
+Each region of the layout is cut from the whole scene blurred by one PSF of the bank (the scene
+padded by reflection, then a "valid" convolution), so every patch inside a region follows the
+model ``y = H_k x + n`` exactly, borders included.
+"""
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy import signal
+
+from .bank import PSFBank
+
+LAYOUTS = ("rows", "cols", "blocks", "uniform:K")
+
+
+def layout_labels(shape, n_labels, layout):
+    """A pixel map of labels ``0 .. n_labels - 1``.
+
+    ``rows``: horizontal bands, label 0 at the bottom rising to the top (the paper's Fig. 1);
+    ``cols``: vertical stripes from left to right (Fig. 2); ``blocks``: a near-square grid of
+    blocks in raster order; ``uniform:K``: label K everywhere.
+
+    Examples
+    --------
+    >>> layout_labels((4, 3), 2, "rows")[:, 0].tolist()
+    [1, 1, 0, 0]
+    >>> layout_labels((2, 4), 4, "uniform:3").max()
+    np.int64(3)
+    """
+    height, width = shape
+    if layout == "rows":
+        band = (height - 1 - np.arange(height)) * n_labels // height
+        return np.repeat(band[:, None], width, axis=1)
+    if layout == "cols":
+        stripe = np.arange(width) * n_labels // width
+        return np.repeat(stripe[None, :], height, axis=0)
+    if layout == "blocks":
+        across = int(np.ceil(np.sqrt(n_labels)))
+        down = int(np.ceil(n_labels / across))
+        r = np.arange(height) * down // height
+        c = np.arange(width) * across // width
+        return np.minimum(r[:, None] * across + c[None, :], n_labels - 1)
+    if isinstance(layout, str) and layout.startswith("uniform:"):
+        try:
+            k = int(layout.split(":", 1)[1])
+        except ValueError:
+            k = -1
+        if not 0 <= k < n_labels:
+            raise ValueError(f"layout {layout!r}: K must be a label in 0..{n_labels - 1}")
+        return np.full(shape, k, dtype=np.int64)
+    raise ValueError(f"unknown layout {layout!r}: use one of {', '.join(LAYOUTS)}")
+
+
+def blur(scene, psf):
+    """``scene`` blurred by ``psf``, same shape: reflect padding, then a valid convolution.
+
+    Examples
+    --------
+    >>> blur(np.eye(3), np.ones((1, 1))).tolist() == np.eye(3).tolist()
+    True
+    """
+    p1, p2 = psf.shape
+    top, left = (p1 - 1) // 2, (p2 - 1) // 2
+    padded = np.pad(scene, ((top, p1 - 1 - top), (left, p2 - 1 - left)), mode="symmetric")
+    return signal.fftconvolve(padded, psf, mode="valid")
+
+
+def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None):
+    """A spatially varying blurred image of ``scene`` and its true label map.
+
+    Parameters
+    ----------
+    scene : ndarray, 2-D float
+        The sharp scene, grey levels in [0, 1].
+    bank : PSFBank
+    layout : str, optional
+        See :func:`layout_labels`; ignored when ``labels`` is given.
+    labels : ndarray of int, optional
+        An explicit pixel map of labels.
+    noise : float, optional
+        Standard deviation of the white Gaussian noise added (no clipping).
+    seed : int, optional
+
+    Returns
+    -------
+    image : ndarray
+    truth : ndarray of int
+        The label of the PSF that made each pixel.
+
+    Examples
+    --------
+    >>> img, truth = simulate(np.random.default_rng(0).random((20, 30)),
+    ...                       PSFBank.motion([1, 2, 3]), layout="cols", noise=0.0)
+    >>> img.shape, np.unique(truth).tolist()
+    ((20, 30), [0, 1, 2])
+    """
+    if not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    scene = np.asarray(scene, dtype=np.float64)
+    if scene.ndim != 2:
+        raise ValueError(f"scene must be 2-D, got shape {scene.shape}")
+    if not np.isfinite(noise) or noise < 0:
+        raise ValueError(f"noise must be a non-negative number, got {noise!r}")
+    if labels is None:
+        labels = layout_labels(scene.shape, len(bank), layout)
+    labels = np.asarray(labels)
+    if labels.shape != scene.shape:
+        raise ValueError(f"labels shape {labels.shape} differs from the scene {scene.shape}")
+    image = np.zeros_like(scene)
+    for k in np.unique(labels):
+        region = labels == k
+        image[region] = blur(scene, bank[int(k)])[region]
+    rng = np.random.default_rng(seed)
+    return image + noise * rng.normal(size=image.shape), labels.astype(np.int64)
+
+
+def patch_truth(truth, rows, cols, patch):
+    """The true label of each patch of a grid, -1 where the patch straddles two regions.
+
+    Examples
+    --------
+    >>> truth = np.repeat([[0, 0, 1, 1]], 2, axis=0)
+    >>> patch_truth(truth, np.array([0]), np.array([0, 1, 2]), (2, 2)).tolist()
+    [[0, -1, 1]]
+    """
+    windows = sliding_window_view(np.asarray(truth), patch)[np.ix_(rows, cols)]
+    low, high = windows.min(axis=(2, 3)), windows.max(axis=(2, 3))
+    return np.where(low == high, low, -1).astype(np.int64)
+
+
+def accuracy(bmap, truth):
+    """Share of correct labels over the estimated patches that lie inside one region.
+
+    Returns a dict with ``correct`` (share of exact labels), ``within_one`` (share with
+    ``|value - true value| <= 1`` in the bank's unit), ``patches`` (how many were compared).
+    """
+    grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+    compared = (grid >= 0) & bmap.estimated
+    if not compared.any():
+        return {"correct": float("nan"), "within_one": float("nan"), "patches": 0}
+    values = bmap.bank.values
+    err = np.abs(values[bmap.label[compared]] - values[grid[compared]])
+    return {"correct": float(np.mean(bmap.label[compared] == grid[compared])),
+            "within_one": float(np.mean(err <= 1 + 1e-9)),
+            "patches": int(compared.sum())}
