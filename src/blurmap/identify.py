@@ -459,7 +459,7 @@ def _score_grid(image, rows, cols, patch, step, decompositions, log_alpha_grid, 
     windows = sliding_window_view(image, patch)[::step[0], ::step[1]]
     rows_per_chunk = max(1, chunk_size // n_c)
     starts = range(0, n_r, rows_per_chunk)
-    for r0 in tqdm(starts, disable=not progress, unit="chunk", desc="blurmap"):
+    for r0 in tqdm(starts, disable=None if progress else True, unit="chunk", desc="blurmap"):
         r1 = min(r0 + rows_per_chunk, n_r)
         block = windows[r0:r1].reshape(-1, patch[0] * patch[1])  # copies this chunk only
         flat[r0:r1] = (np.ptp(block, axis=1) <= 1e-12 * np.abs(block).max(axis=1)).reshape(

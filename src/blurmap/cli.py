@@ -1,0 +1,217 @@
+"""The ``blurmap`` command line: identify, bank, simulate, demo.
+
+Bad input ends with one line on stderr and exit code 2; outputs are written atomically.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__, io, plot
+from .bank import PSFBank
+from .identify import default_min_edges, identify
+from .simulate import LAYOUTS, accuracy, simulate
+
+SPEC_HELP = ("a bank file (.npz, .tif, .mat) or a spec: FAMILY:RANGE[@ANGLE] joined by '+', "
+             "FAMILY in box, gaussian, disk; RANGE a, a,b,c or a-b[:step]; "
+             "e.g. box:1-10, box:1-10@90, gaussian:0.5-3:0.5, box:1-10+box:2-10@90")
+SKIMAGE_SCENES = ("astronaut", "brick", "camera", "cat", "chelsea", "clock", "coffee", "coins",
+                  "grass", "gravel", "horse", "immunohistochemistry", "moon", "page", "rocket",
+                  "text")
+DEMO_SPEC = "box:1-9:2+box:3-9:2@90"
+
+
+class CommandError(ValueError):
+    """A user error reported on one line."""
+
+
+def parse_pair(text):
+    """``"25"`` -> 25, ``"1x20"`` -> (1, 20).
+
+    Examples
+    --------
+    >>> parse_pair("25"), parse_pair("1x20")
+    (25, (1, 20))
+    """
+    parts = text.lower().split("x")
+    try:
+        numbers = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N or ROWSxCOLS, got {text!r}") from None
+    if len(numbers) == 1:
+        return numbers[0]
+    if len(numbers) == 2:
+        return tuple(numbers)
+    raise argparse.ArgumentTypeError(f"expected N or ROWSxCOLS, got {text!r}")
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="blurmap", description="Which blur affects each part of an image.")
+    parser.add_argument("--version", action="version", version=f"blurmap {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("identify", help="identify the local blur of an image")
+    p.add_argument("image", help="image file (PNG, JPEG, TIFF, .npy); colour -> luminance")
+    p.add_argument("--bank", required=True, help=SPEC_HELP)
+    p.add_argument("--patch", required=True, type=parse_pair, help="N or ROWSxCOLS, e.g. 25x25")
+    grid = p.add_mutually_exclusive_group()
+    grid.add_argument("--step", type=parse_pair, help="grid step, N or ROWSxCOLS")
+    grid.add_argument("--overlap", type=float, help="overlap share in [0, 1)")
+    p.add_argument("--method", choices=("exact", "fourier"), default="exact")
+    p.add_argument("--texture", choices=("canny", "none"), default="canny")
+    p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
+    p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+
+    p = sub.add_parser("bank", help="build a PSF bank and draw it")
+    p.add_argument("spec", help=SPEC_HELP)
+    p.add_argument("--out", required=True, type=Path, help="bank file to write (.npz)")
+    p.add_argument("--show", type=Path, help="PNG picture of the bank")
+
+    p = sub.add_parser("simulate", help="blur a scene with a spatially varying layout")
+    p.add_argument("scene", help=f"image file or a scikit-image scene: {', '.join(SKIMAGE_SCENES)}")
+    p.add_argument("--bank", required=True, help=SPEC_HELP)
+    p.add_argument("--layout", default="rows", help=f"one of {', '.join(LAYOUTS)}")
+    p.add_argument("--noise", type=float, default=0.01, help="noise std on [0, 1] grey levels")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+
+    p = sub.add_parser("demo", help="simulate, identify and score on a built-in scene")
+    p.add_argument("--out", type=Path, default=Path("blurmap_demo"), help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _load_grey(path_or_name):
+    from .identify import as_float_image
+
+    if path_or_name in SKIMAGE_SCENES and not Path(path_or_name).exists():
+        from skimage import data
+
+        image = getattr(data, path_or_name)()
+    else:
+        image = io.read_image(path_or_name)
+    channel_axis = -1 if image.ndim == 3 and image.shape[-1] in (3, 4) else None
+    return as_float_image(image, channel_axis=channel_axis)
+
+
+def _summary(args_used, image_path, bmap, seconds):
+    bank = bmap.bank
+    counts = np.bincount(bmap.label[bmap.estimated], minlength=len(bank))
+    return {
+        "blurmap_version": __version__,
+        "image": str(image_path),
+        "image_shape": list(bmap.image_shape),
+        "bank": {"name": bank.name, "unit": bank.unit, "K": len(bank),
+                 "values": bank.values.tolist(), "descriptions": list(bank.descriptions)},
+        "settings": args_used,
+        "counts": {
+            "patches": int(bmap.label.size),
+            "estimated": int(bmap.estimated.sum()),
+            "not_estimated": int((~bmap.estimated).sum()),
+            "alpha_at_edge": int(bmap.alpha_at_edge.sum()),
+            "per_label": {bank.descriptions[k]: int(c) for k, c in enumerate(counts)},
+        },
+        "median_noise_sigma": (float(np.nanmedian(bmap.noise_sigma))
+                               if bmap.estimated.any() else None),
+        "timings_s": {**{k: v for k, v in bmap.timings.items() if k.endswith("_s")},
+                      "wall_s": seconds},
+    }
+
+
+def write_results(out_dir, image, bmap, summary):
+    """``blurmap.npz``, ``label.png``, ``overlay.png`` and ``summary.json`` in ``out_dir``."""
+    out_dir = Path(out_dir)
+    bmap.save(out_dir / "blurmap.npz")
+    plot.save_figure(plot.map_figure(bmap), out_dir / "label.png")
+    plot.save_figure(plot.overlay_figure(image, bmap), out_dir / "overlay.png")
+    io.write_json(out_dir / "summary.json", summary)
+
+
+def _cmd_identify(args):
+    started = time.perf_counter()
+    bank = PSFBank.from_spec(args.bank)
+    image = _load_grey(args.image)
+    bmap = identify(image, bank, patch=args.patch, step=args.step, overlap=args.overlap,
+                    texture=None if args.texture == "none" else "canny",
+                    method=args.method, min_edges=args.min_edges,
+                    cache=not args.no_cache, progress=not args.quiet)
+    settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
+                "method": args.method, "texture": args.texture,
+                "min_edges": (args.min_edges if args.min_edges is not None
+                              else default_min_edges(bmap.patch))}
+    write_results(args.out, image, bmap,
+                  _summary(settings, args.image, bmap, time.perf_counter() - started))
+    print(f"{int(bmap.estimated.sum())}/{bmap.label.size} patches estimated; "
+          f"results in {args.out}")
+
+
+def _cmd_bank(args):
+    bank = PSFBank.from_spec(args.spec)
+    if args.out.suffix.lower() != ".npz":
+        raise CommandError(f"--out must name a .npz file, got {str(args.out)!r}")
+    bank.save(args.out)
+    if args.show is not None:
+        plot.save_figure(plot.bank_figure(bank), args.show)
+    print(f"{len(bank)} PSFs ({bank.name}) written to {args.out}")
+
+
+def _cmd_simulate(args):
+    bank = PSFBank.from_spec(args.bank)
+    scene = _load_grey(args.scene)
+    blurred, truth = simulate(scene, bank, layout=args.layout, noise=args.noise, seed=args.seed)
+    out = args.out
+    io.write_image(out / "blurred.tif", blurred)
+    io.write_image(out / "blurred.png", blurred)
+    io.write_npz(out / "truth.npz", label=truth, value=bank.values[truth])
+    bank.save(out / "bank.npz")
+    plot.save_figure(plot.truth_figure(truth, bank), out / "truth.png")
+    print(f"blurred image and truth written to {out}")
+
+
+def _cmd_demo(args):
+    from skimage import data
+
+    bank = PSFBank.from_spec(DEMO_SPEC)
+    scene = data.camera() / 255.0
+    blurred, truth = simulate(scene, bank, layout="blocks", noise=0.01, seed=0)
+    started = time.perf_counter()
+    bmap = identify(blurred, bank, patch=25, step=12, progress=not args.quiet)
+    score = accuracy(bmap, truth)
+    settings = {"scene": "skimage.data.camera", "bank": DEMO_SPEC, "layout": "blocks",
+                "noise": 0.01, "patch": [25, 25], "step": [12, 12], "method": "exact",
+                "accuracy": score}
+    write_results(args.out, blurred, bmap,
+                  _summary(settings, "camera (simulated)", bmap, time.perf_counter() - started))
+    plot.save_figure(plot.truth_figure(truth, bank), args.out / "truth.png")
+    print(f"demo: {100 * score['correct']:.1f} % of {score['patches']} textured patches "
+          f"inside one region correctly identified ({len(bank)} motion PSFs, noise 0.01); "
+          f"pictures in {args.out}")
+
+
+COMMANDS = {"identify": _cmd_identify, "bank": _cmd_bank, "simulate": _cmd_simulate,
+            "demo": _cmd_demo}
+
+
+def main(argv=None):
+    """Entry point of the ``blurmap`` command; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        COMMANDS[args.command](args)
+    except (ValueError, TypeError, OSError) as err:
+        message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        print(f"blurmap: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("blurmap: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
