@@ -16,8 +16,9 @@ def _label_colormap(bank):
     if len(np.unique(bank.values)) == n_labels or n_labels > 20:
         base = colormaps["viridis"] if n_labels <= 12 else colormaps["turbo"]
         colours = base(np.linspace(0.0, 1.0, n_labels))
-    else:
-        colours = colormaps["tab10" if n_labels <= 10 else "tab20"](np.arange(n_labels))
+    else:  # categorical, without the greys that mean "not estimated"
+        palette = colormaps["tab10"].colors if n_labels <= 9 else colormaps["tab20"].colors
+        colours = [c for c in palette if len(set(np.round(c, 3))) > 1][:n_labels]
     cmap = ListedColormap(colours)
     cmap.set_bad(NOT_ESTIMATED_GREY)
     return cmap, BoundaryNorm(np.arange(-0.5, n_labels), n_labels)
