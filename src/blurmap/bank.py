@@ -38,7 +38,9 @@ def _as_psf(psf, index=None):
         raise ValueError(f"PSF{where} is all zero")
     if total <= 0:
         raise ValueError(f"PSF{where} has a non-positive sum ({total:g})")
-    return np.ascontiguousarray(psf / total)
+    if abs(total - 1.0) > 1e-13:  # leave normalised PSFs bit-identical (stable cache keys)
+        psf = psf / total
+    return np.ascontiguousarray(psf)
 
 
 def _positive_values(values, what):
