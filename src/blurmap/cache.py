@@ -91,7 +91,7 @@ class DecompositionCache:
             return None
         n = patch_shape[0] * patch_shape[1]
         try:
-            with np.load(path, allow_pickle=False) as data:
+            with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as data:
                 g, basis = data["g"], data["basis"]
                 stored_key, checksum = str(data["key"]), str(data["checksum"])
             valid = (stored_key == key and g.shape == (n - 1,) and basis.shape == (n, n - 1)

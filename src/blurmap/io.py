@@ -107,7 +107,7 @@ def load_npz(path):
     if not path.is_file():
         raise ValueError(f"cannot read {str(path)!r}: no such file")
     try:
-        with np.load(path, allow_pickle=True) as data:
+        with open(path, "rb") as handle, np.load(handle, allow_pickle=True) as data:
             return {key: data[key] for key in data.files}
     except Exception as err:
         raise ValueError(f"cannot read {str(path)!r}: {err}") from None
