@@ -130,7 +130,8 @@ def test_min_over_alpha_matches_dense_formula(psf_shape, patch_shape, method):
     interior = np.flatnonzero(~scores.at_edge)
     assert interior.size >= 1
     for i in interior:  # on an edge the dense formula itself is ill-conditioned
-        assert abs(scores.cost[i] - dense_min_over_alpha(patches[i], psf, patch_shape, periodic)) < 1e-6
+        dense = dense_min_over_alpha(patches[i], psf, patch_shape, periodic)
+        assert abs(scores.cost[i] - dense) < 1e-6
 
 
 def test_grid_minimum_is_not_below_refined_minimum():

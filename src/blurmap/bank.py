@@ -132,6 +132,7 @@ def disk_psf(radius):
     top = np.minimum(centres[:, None, None] + 0.5, chord[None])
     bottom = np.maximum(centres[:, None, None] - 0.5, -chord[None])
     area = np.clip(top - bottom, 0.0, None).mean(axis=2)  # (row, column)
+    area = 0.5 * (area + area.T)  # exact along rows, midpoint along columns: average both
     return _crop_to_support(area) / area.sum()
 
 
@@ -198,7 +199,7 @@ def thin_lens_blur_diameter(depth, *, focal_length, f_number, focus_distance, pi
     --------
     >>> round(float(thin_lens_blur_diameter(3.8, focal_length=0.035, f_number=3.0,
     ...                                     focus_distance=1.9, pixel_pitch=5e-6)), 3)
-    21.984
+    21.895
     """
     for name, value in (("focal_length", focal_length), ("f_number", f_number),
                         ("focus_distance", focus_distance), ("pixel_pitch", pixel_pitch)):

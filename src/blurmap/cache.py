@@ -106,8 +106,8 @@ class DecompositionCache:
 
     def _write(self, key, decomposition):
         try:
-            io.write_npz(self.path(key), compressed=False, g=decomposition.g, basis=decomposition.basis,
-                         key=np.str_(key),
+            io.write_npz(self.path(key), compressed=False, g=decomposition.g,
+                         basis=decomposition.basis, key=np.str_(key),
                          checksum=np.str_(_checksum(decomposition.g, decomposition.basis)))
         except OSError as err:
             warnings.warn(f"blurmap: cannot write the cache in {self.directory}: {err}",

@@ -74,7 +74,8 @@ def _parser():
     p.add_argument("--show", type=Path, help="PNG picture of the bank")
 
     p = sub.add_parser("simulate", help="blur a scene with a spatially varying layout")
-    p.add_argument("scene", help=f"image file or a scikit-image scene: {', '.join(SKIMAGE_SCENES)}")
+    p.add_argument("scene",
+                   help=f"image file or a scikit-image scene: {', '.join(SKIMAGE_SCENES)}")
     p.add_argument("--bank", required=True, help=SPEC_HELP)
     p.add_argument("--layout", default="rows", help=f"one of {', '.join(LAYOUTS)}")
     p.add_argument("--noise", type=float, default=0.01, help="noise std on [0, 1] grey levels")

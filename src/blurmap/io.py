@@ -8,6 +8,7 @@ import contextlib
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -57,7 +58,10 @@ def read_image(path):
             return tifffile.imread(path)
         if suffix == ".npy":
             return np.load(path, allow_pickle=False)
-        return iio.imread(path)
+        content = path.read_bytes()  # imageio leaks its handle on files it cannot decode
+        with warnings.catch_warnings():  # and its plugins warn while they try one
+            warnings.simplefilter("ignore")
+            return iio.imread(content, extension=suffix)
     except Exception as err:  # the readers raise many types; the user needs one line
         raise ValueError(f"cannot read image {str(path)!r}: {err}") from None
 

@@ -19,8 +19,7 @@ def _label_colormap(bank):
     else:  # categorical, without the greys that mean "not estimated"
         palette = colormaps["tab10"].colors if n_labels <= 9 else colormaps["tab20"].colors
         colours = [c for c in palette if len(set(np.round(c, 3))) > 1][:n_labels]
-    cmap = ListedColormap(colours)
-    cmap.set_bad(NOT_ESTIMATED_GREY)
+    cmap = ListedColormap(colours).with_extremes(bad=NOT_ESTIMATED_GREY)
     return cmap, BoundaryNorm(np.arange(-0.5, n_labels), n_labels)
 
 
@@ -97,7 +96,7 @@ def overlay_figure(image, bmap, *, opacity=0.55, title=None):
     ax = fig.add_subplot()
     ax.imshow(image, cmap="gray", interpolation="nearest")
     cmap, norm = _label_colormap(bmap.bank)
-    cmap.set_bad((0, 0, 0, 0))
+    cmap = cmap.with_extremes(bad=(0, 0, 0, 0))
     shown = ax.imshow(_label_image(bmap), cmap=cmap, norm=norm, alpha=opacity,
                       interpolation="nearest")
     _colorbar(fig, shown, ax, bmap.bank)
