@@ -7,7 +7,7 @@ from skimage import data
 from blurmap import BlurMap, PSFBank, identify, simulate, thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
 from blurmap.datasets import levin_coded_aperture
-from blurmap.identify import as_float_image, patch_grid
+from blurmap.identify import as_float_image, edge_map, patch_grid
 from blurmap.simulate import accuracy
 
 RNG = np.random.default_rng(0)
@@ -200,3 +200,10 @@ def test_coded_aperture_depth_bias_is_under_a_decimetre():
         assert bmap.estimated.sum() >= 20
         bias.append(np.mean(bmap.value[bmap.estimated]) - depth)
     assert np.mean(np.abs(bias)) < 0.1
+
+
+def test_banded_edges_match_a_single_pass():
+    scene = data.camera() / 255.0
+    whole = edge_map(scene)
+    banded = edge_map(scene, band_rows=100)
+    assert np.mean(whole != banded) < 1e-3

@@ -239,17 +239,27 @@ def log_gl_grid(z2, g, log_alpha):
     return np.log(np.maximum(residual, tiny)) - logw.mean(axis=0), residual
 
 
-def _gl_derivatives(z2, g, log_alpha):
-    """log GL and its first two derivatives in ``t = log alpha``, one alpha per patch."""
+def _gl_slope_curvature(z2, g, log_alpha):
+    """First two derivatives of log GL in ``t = log alpha``, one alpha per patch.
+
+    With ``w' = w (1 - w)``: ``f' = S'/S - mean(1 - w)`` and
+    ``f'' = S''/S - (S'/S)^2 + mean(w (1 - w))``.
+    """
     w = 1.0 / (1.0 + g[None, :] * np.exp(-log_alpha)[:, None])
     dw = w * (1.0 - w)
     s0 = np.einsum("ij,ij->i", z2, w)
     s1 = np.einsum("ij,ij->i", z2, dw) / s0
     s2 = np.einsum("ij,ij->i", z2, dw * (1.0 - 2.0 * w)) / s0
-    value = np.log(s0) + np.log1p(g[None, :] * np.exp(-log_alpha)[:, None]).mean(axis=1)
     slope = s1 - (1.0 - w).mean(axis=1)
     curvature = s2 - s1**2 + dw.mean(axis=1)
-    return value, slope, curvature, s0
+    return slope, curvature
+
+
+def _gl_value(z2, g, log_alpha):
+    """log GL and ``S(alpha)``, one alpha per patch."""
+    logw = -np.log1p(g[None, :] * np.exp(-log_alpha)[:, None])
+    residual = np.einsum("ij,ij->i", z2, np.exp(logw))
+    return np.log(residual) - logw.mean(axis=1), residual
 
 
 def _refine(z2, g, lower, upper, start, *, tol=1e-9, max_iter=40):
@@ -258,7 +268,7 @@ def _refine(z2, g, lower, upper, start, *, tol=1e-9, max_iter=40):
     lower, upper = lower.copy(), upper.copy()
     active = np.arange(len(t))
     for _ in range(max_iter):
-        _, slope, curvature, _ = _gl_derivatives(z2[active], g, t[active])
+        slope, curvature = _gl_slope_curvature(z2[active], g, t[active])
         lo, hi, now = lower[active], upper[active], t[active]
         lo = np.where(slope < 0, now, lo)
         hi = np.where(slope > 0, now, hi)
@@ -315,7 +325,7 @@ def score_patches(z2, g, log_alpha_grid, *, refine=True):
         lower = log_alpha_grid[np.maximum(best - 1, 0)]
         upper = log_alpha_grid[np.minimum(best + 1, last)]
         refined = _refine(z2, g, lower, upper, log_alpha)
-        value, _, _, s0 = _gl_derivatives(z2, g, refined)
+        value, s0 = _gl_value(z2, g, refined)
         better = value < cost
         cost = np.where(better, value, cost)
         log_alpha = np.where(better, refined, log_alpha)

@@ -183,7 +183,9 @@ def as_float_image(image, *, channel_axis=None):
         raise ValueError(f"image must be 2-D, got shape {image.shape}{hint}")
     if image.size == 0:
         raise ValueError(f"image is empty (shape {image.shape})")
-    image = util.img_as_float64(image) if image.dtype.kind in "ui" else image.astype(np.float64)
+    if image.dtype.kind in "ui":
+        image = util.img_as_float64(image)
+    image = np.asarray(image, dtype=np.float64)  # no copy of a float64 image
     if not np.all(np.isfinite(image)):
         raise ValueError("image has NaN or infinite pixels")
     if image.min() == image.max():
@@ -266,8 +268,12 @@ def patch_grid(image_shape, patch, *, step=None, overlap=None):
     return rows, cols, patch, step
 
 
-def edge_map(image, *, sigma=1.0):
+def edge_map(image, *, sigma=1.0, band_rows=1024):
     """Canny edges (scikit-image, its default thresholds on the [0, 1] float image).
+
+    Large images are processed in bands of ``band_rows`` rows with a margin of
+    ``8 sigma + 8`` rows on each side, so memory stays flat; only hysteresis chains that
+    would cross more than a margin can differ from a single pass.
 
     Examples
     --------
@@ -275,7 +281,15 @@ def edge_map(image, *, sigma=1.0):
     >>> bool(edge_map(img)[:, 9:11].any()), bool(edge_map(img)[:, :5].any())
     (True, False)
     """
-    return feature.canny(image, sigma=sigma)
+    if image.shape[0] <= 2 * band_rows:
+        return feature.canny(image, sigma=sigma)
+    margin = int(np.ceil(8 * sigma)) + 8
+    edges = np.empty(image.shape, dtype=bool)
+    for top in range(0, image.shape[0], band_rows):
+        bottom = min(top + band_rows, image.shape[0])
+        lo, hi = max(0, top - margin), min(image.shape[0], bottom + margin)
+        edges[top:bottom] = feature.canny(image[lo:hi], sigma=sigma)[top - lo:bottom - lo]
+    return edges
 
 
 def count_in_patches(mask, rows, cols, patch):
