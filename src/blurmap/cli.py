@@ -116,7 +116,7 @@ def _summary(args_used, image_path, bmap, seconds):
             "estimated": int(bmap.estimated.sum()),
             "not_estimated": int((~bmap.estimated).sum()),
             "alpha_at_edge": int(bmap.alpha_at_edge.sum()),
-            "per_label": {bank.descriptions[k]: int(c) for k, c in enumerate(counts)},
+            "per_label": {f"{k}: {bank.descriptions[k]}": int(c) for k, c in enumerate(counts)},
         },
         "median_noise_sigma": (float(np.nanmedian(bmap.noise_sigma))
                                if bmap.estimated.any() else None),
