@@ -437,6 +437,14 @@ class PSFBank:
         """Write the bank to ``.npz`` (keys ``psfs``, ``values``, ``unit``, ``name``).
 
         ``psfs`` is a (K, h, w) array when all PSFs share a size, else an object array.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "bank.npz"
+        >>> PSFBank.motion([1, 2]).save(path)
+        >>> PSFBank.load(path).values.tolist()
+        [1.0, 2.0]
         """
         from . import io
 
@@ -449,6 +457,12 @@ class PSFBank:
 
         A ``.mat`` file may hold a cell array of 2-D kernels or an ``h x w x K`` array;
         ``key`` names the variable when there are several.
+
+        Examples
+        --------
+        >>> from blurmap.datasets import coded_aperture_kernels_path
+        >>> len(PSFBank.load(coded_aperture_kernels_path("recover_kernel.mat")))
+        8
         """
         from . import io
 

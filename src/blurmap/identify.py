@@ -107,7 +107,18 @@ class BlurMap:
         return np.where(covered, out.astype(np.float64), np.nan)
 
     def save(self, path):
-        """Write the fields to ``.npz`` (the bank as ``bank_psfs``, ``bank_values``, ...)."""
+        """Write the fields to ``.npz`` (the bank as ``bank_psfs``, ``bank_values``, ...).
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> img = np.random.default_rng(0).random((8, 20))
+        >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "map.npz"
+        >>> bmap.save(path)
+        >>> bool(np.array_equal(BlurMap.load(path).label, bmap.label))
+        True
+        """
         psfs = np.empty(len(self.bank), dtype=object)
         psfs[:] = list(self.bank.psfs)
         io.write_npz(

@@ -90,7 +90,16 @@ def truth_figure(truth, bank, *, title="true labels"):
 
 
 def overlay_figure(image, bmap, *, opacity=0.55, title=None):
-    """The label map drawn over the grey image; patches not estimated show the image only."""
+    """The label map drawn over the grey image; patches not estimated show the image only.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((20, 40))
+    >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+    >>> overlay_figure(img, bmap).axes[0].get_title()
+    'blur map over the image'
+    """
     image = np.asarray(image, dtype=np.float64)
     fig = _figure_for(image.shape)
     ax = fig.add_subplot()
