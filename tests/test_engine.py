@@ -183,3 +183,20 @@ def test_true_psf_has_lowest_cost_among_lengths():
 def test_unknown_method_is_rejected():
     with pytest.raises(ValueError, match="method must be one of"):
         decompose(np.ones((2, 2)) / 4, (4, 4), method="gsvd")
+
+
+def test_optimum_on_the_lower_edge_is_the_zero_noise_limit():
+    # A box PSF on a 2-D patch has all g_i > 0: log GL has a finite limit as alpha -> 0,
+    # and a nearly noise-free patch reaches its infimum there.
+    rng = np.random.default_rng(2)
+    psf = np.ones((1, 3)) / 3
+    dec = decompose(psf, (8, 8))
+    assert dec.g.min() > 1e-6
+    scenes = 0.5 + np.cumsum(np.cumsum(0.05 * rng.normal(size=(5, 8, 10)), 1), 2)
+    patches = np.array([signal.convolve2d(x, psf, mode="valid").ravel() for x in scenes])
+    patches += 1e-7 * rng.normal(size=patches.shape)
+    z2 = (patches @ dec.basis) ** 2
+    scores = score_patches(z2, dec.g, LOG_ALPHA)
+    assert scores.at_edge.all()
+    limit, _ = log_gl_grid(z2, dec.g, np.log([1e-30]))
+    np.testing.assert_allclose(scores.cost, limit[:, 0], atol=1e-6)

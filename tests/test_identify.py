@@ -207,3 +207,15 @@ def test_banded_edges_match_a_single_pass():
     whole = edge_map(scene)
     banded = edge_map(scene, band_rows=100)
     assert np.mean(whole != banded) < 1e-3
+
+
+@pytest.mark.parametrize("noise", [1e-4, 1e-3, 1e-2, 1e-1])
+def test_alpha_range_holds_the_optimum_and_noise_is_recovered(noise):
+    bank = PSFBank.gaussian([1.0, 1.5, 2.0])
+    scene = data.camera()[250:450, 100:300] / 255.0
+    blurred, _ = simulate(scene, bank, layout="uniform:1", noise=noise, seed=3)
+    bmap = identify(blurred, bank, patch=25, step=12, cache=False)
+    est = bmap.estimated
+    assert est.sum() >= 40
+    assert np.mean(bmap.alpha_at_edge[est]) < 0.2
+    assert np.nanmedian(bmap.noise_sigma) == pytest.approx(noise, rel=0.2)

@@ -50,7 +50,10 @@ class BlurMap:
     textured : ndarray of bool
         Passed the texture test (patches with no texture are not estimated).
     alpha_at_edge : ndarray of bool
-        The optimum of the chosen PSF sat on an end of the searched alpha range.
+        The optimum of the chosen PSF sat on an end of the searched alpha range. log GL has
+        finite limits at both ends: at the low end the noise is below what the patch resolves
+        (``noise_sigma`` tends to 0, the label stays valid), at the high end the patch is all
+        noise (every PSF scores alike, ``confidence`` is about 1/K).
     image_shape : tuple of int
         Shape of the analysed image.
     method : str
