@@ -200,3 +200,16 @@ def test_optimum_on_the_lower_edge_is_the_zero_noise_limit():
     assert scores.at_edge.all()
     limit, _ = log_gl_grid(z2, dec.g, np.log([1e-30]))
     np.testing.assert_allclose(scores.cost, limit[:, 0], atol=1e-6)
+
+
+def test_refined_cost_is_the_exact_formula_at_the_refined_alpha():
+    rng = np.random.default_rng(4)
+    psf = rng.random((5, 5))
+    dec = decompose(psf / psf.sum(), (9, 9))
+    patches = np.array([random_patch(rng, psf / psf.sum(), (9, 9), s, relative=True)
+                        for s in np.linspace(0.02, 0.5, 30)])
+    z2 = (patches @ dec.basis) ** 2
+    scores = score_patches(z2, dec.g, LOG_ALPHA)
+    exact = [log_gl_grid(z2[i:i + 1], dec.g, scores.log_alpha[i:i + 1])[0][0, 0]
+             for i in range(len(z2))]
+    np.testing.assert_allclose(scores.cost, exact, atol=1e-10)

@@ -219,3 +219,56 @@ def test_alpha_range_holds_the_optimum_and_noise_is_recovered(noise):
     assert est.sum() >= 40
     assert np.mean(bmap.alpha_at_edge[est]) < 0.2
     assert np.nanmedian(bmap.noise_sigma) == pytest.approx(noise, rel=0.2)
+
+
+# -- speed options give the same answers -------------------------------------------------------
+
+def test_rejected_patches_are_not_scored_unless_asked():
+    image = np.full((40, 60), 0.5)
+    image[20:, :] = TEXTURE[20:, :]
+    image[:20] += 0.01 * np.sin(np.arange(60) / 7.0)  # smooth, not flat: fails Canny only
+    default = identify(image, BANK, patch=(5, 5), cache=False)
+    rejected = ~default.textured
+    assert rejected.any() and np.all(np.isnan(default.cost[:, rejected]))
+    scored = identify(image, BANK, patch=(5, 5), cache=False, score_rejected=True)
+    assert np.all(np.isfinite(scored.cost[:, rejected]))
+    np.testing.assert_array_equal(scored.label, default.label)
+
+
+def test_fft_projection_matches_gemm_on_a_dense_grid():
+    gemm = identify(TEXTURE, BANK, patch=(6, 6), step=1, projection="gemm", cache=False,
+                    texture=None, chunk_size=300)
+    fft = identify(TEXTURE, BANK, patch=(6, 6), step=1, projection="fft", cache=False,
+                   texture=None, chunk_size=300)
+    assert fft.timings["projection"] == "fft"
+    np.testing.assert_allclose(fft.cost, gemm.cost, atol=1e-9)
+    auto = identify(TEXTURE, BANK, patch=(6, 6), step=1, cache=False, texture=None)
+    assert auto.timings["projection"] in ("gemm", "fft")
+    np.testing.assert_allclose(auto.cost, gemm.cost, atol=1e-9)
+
+
+def test_threads_give_the_same_scores():
+    one = small(texture=None, step=(2, 5), chunk_size=16)
+    two = small(texture=None, step=(2, 5), chunk_size=16, n_jobs=2)
+    np.testing.assert_allclose(two.cost, one.cost, rtol=1e-12)
+
+
+def test_float32_projections_agree_with_float64():
+    blurred, _ = simulate(data.camera()[200:400, 100:300] / 255.0, BANK, layout="cols",
+                          noise=0.01, seed=0)
+    double = identify(blurred, BANK, patch=15, step=8, cache=False)
+    single = identify(blurred, BANK, patch=15, step=8, cache=False, dtype="float32")
+    est = double.estimated
+    assert np.mean(single.label[est] == double.label[est]) > 0.97
+    np.testing.assert_allclose(single.cost[:, est], double.cost[:, est], atol=1e-3)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"dtype": "float16"}, "dtype must be"),
+    ({"projection": "magic"}, "projection must be"),
+    ({"projection": "fft", "step": 2}, "needs a dense grid"),
+    ({"n_jobs": 0}, "n_jobs must be"),
+])
+def test_bad_speed_options_are_rejected(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        small(**kwargs)

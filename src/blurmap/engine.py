@@ -235,60 +235,157 @@ def log_gl_grid(z2, g, log_alpha):
     """
     logw = log_weights(g, log_alpha)
     residual = z2 @ np.exp(logw)
-    tiny = np.finfo(np.float64).tiny
-    return np.log(np.maximum(residual, tiny)) - logw.mean(axis=0), residual
+    return _log_gl(residual, logw.mean(axis=0)), residual
 
 
-def _gl_slope_curvature(z2, g, log_alpha):
-    """First two derivatives of log GL in ``t = log alpha``, one alpha per patch.
+def _log_gl(residual, mean_log_w):
+    return np.log(np.maximum(residual, np.finfo(np.float64).tiny)) - mean_log_w
 
-    With ``w' = w (1 - w)``: ``f' = S'/S - mean(1 - w)`` and
-    ``f'' = S''/S - (S'/S)^2 + mean(w (1 - w))``.
+
+CHEBYSHEV_DEGREE = 16  # w_i(t) is analytic 3.14 away from the real axis: 1e-13 on a bracket
+
+
+def _chebyshev_nodes_and_transform(degree):
+    """Nodes on [-1, 1] and the matrix taking values there to Chebyshev coefficients."""
+    m = np.arange(degree)
+    nodes = np.cos(np.pi * (m + 0.5) / degree)
+    transform = (2.0 / degree) * np.cos(np.pi * np.outer(m + 0.5, m) / degree)
+    transform[:, 0] *= 0.5
+    return nodes, transform
+
+
+class Scorer:
+    """Minimum over alpha of eq. (3) for one decomposition and a fixed alpha grid.
+
+    The grid search is one matrix product per batch, ``S = z2 @ W``. The refinement between
+    the neighbours of the best grid point works on Chebyshev expansions in ``log alpha`` of
+    ``S`` and of ``mean log w``, exact to about 1e-13 on each bracket: their coefficients for
+    a batch are one more small product, ``z2 @ C_j``, so the 1-D search never touches the
+    N - 1 modes again.
+
+    Parameters
+    ----------
+    g : ndarray, shape (N - 1,)
+    log_alpha_grid : ndarray, shape (A,)
+        Increasing natural logs of alpha.
     """
-    w = 1.0 / (1.0 + g[None, :] * np.exp(-log_alpha)[:, None])
-    dw = w * (1.0 - w)
-    s0 = np.einsum("ij,ij->i", z2, w)
-    s1 = np.einsum("ij,ij->i", z2, dw) / s0
-    s2 = np.einsum("ij,ij->i", z2, dw * (1.0 - 2.0 * w)) / s0
-    slope = s1 - (1.0 - w).mean(axis=1)
-    curvature = s2 - s1**2 + dw.mean(axis=1)
-    return slope, curvature
+
+    def __init__(self, g, log_alpha_grid):
+        self.g = np.asarray(g, dtype=np.float64)
+        self.grid = np.asarray(log_alpha_grid, dtype=np.float64)
+        logw = log_weights(self.g, self.grid)
+        self.weights = np.exp(logw)  # (n, A)
+        self.mean_log_w = logw.mean(axis=0)  # (A,)
+        last = len(self.grid) - 1
+        index = np.arange(len(self.grid))
+        self.lower = self.grid[np.maximum(index - 1, 0)]
+        self.upper = self.grid[np.minimum(index + 1, last)]
+        self._tables = None
+
+    def _chebyshev_tables(self):
+        """Per bracket j: C_j (n, D) for S and d_j (D,) for mean log w, as coefficients."""
+        if self._tables is None:
+            nodes, transform = _chebyshev_nodes_and_transform(CHEBYSHEV_DEGREE)
+            centre, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
+            t = centre[:, None] + half[:, None] * nodes[None, :]  # (A, D)
+            logw = log_weights(self.g, t)  # (n, A, D)
+            tables = np.ascontiguousarray((np.exp(logw) @ transform).transpose(1, 0, 2))
+            den = logw.mean(axis=0) @ transform
+            self._tables = (tables, den, centre, half)
+        return self._tables
+
+    def grid_scores(self, z2):
+        """log GL (P, A) and S (P, A) on the grid."""
+        residual = z2 @ self.weights
+        return _log_gl(residual, self.mean_log_w), residual
+
+    def score(self, z2, *, refine=True):
+        """:class:`PatchScores` of a batch ``z2`` (P, N - 1) of squared projections."""
+        log_gl, residual = self.grid_scores(z2)
+        best = np.argmin(log_gl, axis=1)
+        rows = np.arange(len(best))
+        cost = log_gl[rows, best]
+        log_alpha = self.grid[best]
+        residual = residual[rows, best]
+        at_edge = (best == 0) | (best == len(self.grid) - 1)
+        if refine and len(self.grid) > 2 and len(best):
+            refined, value, s0 = self._refine(z2, best)
+            better = value < cost
+            cost = np.where(better, value, cost)
+            log_alpha = np.where(better, refined, log_alpha)
+            residual = np.where(better, s0, residual)
+        return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual, at_edge=at_edge)
+
+    def _refine(self, z2, best):
+        tables, den, centre, half = self._chebyshev_tables()
+        coef = np.empty((len(best), CHEBYSHEV_DEGREE))
+        order = np.argsort(best, kind="stable")
+        groups, starts = np.unique(best[order], return_index=True)
+        for j, lo, hi in zip(groups, starts, np.append(starts[1:], len(best)), strict=True):
+            members = order[lo:hi]
+            coef[members] = z2[members] @ tables[j]
+        start = (self.grid[best] - centre[best]) / half[best]
+        x, value, s0 = _minimise_chebyshev(coef, den[best], start)
+        return centre[best] + half[best] * x, value, s0
 
 
-def _gl_value(z2, g, log_alpha):
-    """log GL and ``S(alpha)``, one alpha per patch."""
-    logw = -np.log1p(g[None, :] * np.exp(-log_alpha)[:, None])
-    residual = np.einsum("ij,ij->i", z2, np.exp(logw))
-    return np.log(residual) - logw.mean(axis=1), residual
+def _chebyshev_basis(x, degree):
+    """``T_k(x)`` for k < degree, shape (P, degree), by the three-term recurrence."""
+    basis = np.empty((len(x), degree))
+    basis[:, 0] = 1.0
+    if degree > 1:
+        basis[:, 1] = x
+    for k in range(2, degree):
+        basis[:, k] = 2.0 * x * basis[:, k - 1] - basis[:, k - 2]
+    return basis
 
 
-def _refine(z2, g, lower, upper, start, *, tol=1e-9, max_iter=40):
-    """Safeguarded Newton (Newton inside a shrinking bracket, bisection when it fails)."""
-    t = start.copy()
-    lower, upper = lower.copy(), upper.copy()
-    active = np.arange(len(t))
+def _series_with_derivatives(coef):
+    """A Chebyshev series (P, D) and its first two derivative series, padded to D terms."""
+    d = coef.shape[1]
+    d1 = np.polynomial.chebyshev.chebder(coef, axis=1)
+    d2 = np.polynomial.chebyshev.chebder(d1, axis=1)
+    return coef, np.pad(d1, ((0, 0), (0, 1))), np.pad(d2, ((0, 0), (0, 2)))[:, :d]
+
+
+def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-10, max_iter=50):
+    """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket."""
+    s_series = _series_with_derivatives(s_coef)
+    den_series = _series_with_derivatives(den_coef)
+    degree = s_coef.shape[1]
+    x = start.copy()
+    lower = np.full(len(x), -1.0)
+    upper = np.full(len(x), 1.0)
+    active = np.arange(len(x))
     for _ in range(max_iter):
-        slope, curvature = _gl_slope_curvature(z2[active], g, t[active])
-        lo, hi, now = lower[active], upper[active], t[active]
+        basis = _chebyshev_basis(x[active], degree)
+        s, s1, s2 = (np.einsum("pk,pk->p", c[active], basis) for c in s_series)
+        e1, e2 = (np.einsum("pk,pk->p", c[active], basis) for c in den_series[1:])
+        slope = s1 / s - e1
+        curvature = s2 / s - (s1 / s) ** 2 - e2
+        lo, hi, now = lower[active], upper[active], x[active]
         lo = np.where(slope < 0, now, lo)
         hi = np.where(slope > 0, now, hi)
         with np.errstate(divide="ignore", invalid="ignore"):
             newton = now - slope / curvature
         ok = (curvature > 0) & (newton > lo) & (newton < hi)
         nxt = np.where(ok, newton, 0.5 * (lo + hi))
-        lower[active], upper[active], t[active] = lo, hi, nxt
+        lower[active], upper[active], x[active] = lo, hi, nxt
         moving = (np.abs(nxt - now) > tol) & (hi - lo > tol)
         active = active[moving]
         if active.size == 0:
             break
-    return t
+    basis = _chebyshev_basis(x, degree)
+    s = np.einsum("pk,pk->p", s_coef, basis)
+    return x, _log_gl(s, np.einsum("pk,pk->p", den_coef, basis)), s
 
 
 def score_patches(z2, g, log_alpha_grid, *, refine=True):
     """Minimum over alpha of eq. (3) for one PSF and a batch of patches (eq. 4 for fixed k).
 
-    A grid search over ``log_alpha_grid``, refined by a safeguarded Newton search in
-    ``log alpha`` between the neighbours of the best grid point.
+    A grid search over ``log_alpha_grid``, refined between the neighbours of the best grid
+    point by a safeguarded Newton search in ``log alpha`` (see :class:`Scorer`, which also
+    keeps its tables between batches).
 
     Parameters
     ----------
@@ -313,21 +410,64 @@ def score_patches(z2, g, log_alpha_grid, *, refine=True):
     >>> s.cost.shape, bool(np.all(np.isfinite(s.cost)))
     ((4,), True)
     """
-    log_gl, residual = log_gl_grid(z2, g, log_alpha_grid)
-    best = np.argmin(log_gl, axis=1)
-    rows = np.arange(len(best))
-    cost = log_gl[rows, best]
-    log_alpha = log_alpha_grid[best]
-    residual = residual[rows, best]
-    at_edge = (best == 0) | (best == len(log_alpha_grid) - 1)
-    if refine and len(log_alpha_grid) > 2 and len(best):
-        last = len(log_alpha_grid) - 1
-        lower = log_alpha_grid[np.maximum(best - 1, 0)]
-        upper = log_alpha_grid[np.minimum(best + 1, last)]
-        refined = _refine(z2, g, lower, upper, log_alpha)
-        value, s0 = _gl_value(z2, g, refined)
-        better = value < cost
-        cost = np.where(better, value, cost)
-        log_alpha = np.where(better, refined, log_alpha)
-        residual = np.where(better, s0, residual)
-    return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual, at_edge=at_edge)
+    return Scorer(g, log_alpha_grid).score(z2, refine=refine)
+
+
+def basis_spectra(basis, patch_shape, fft_shape):
+    """FFTs of the basis vectors as correlation kernels, for :func:`project_windows`.
+
+    Returns
+    -------
+    BasisSpectra
+    """
+    n1, n2 = patch_shape
+    kernels = basis.T.reshape(-1, n1, n2)[:, ::-1, ::-1]  # correlation = flipped convolution
+    return BasisSpectra(fft.rfft2(kernels, s=fft_shape, axes=(1, 2)), tuple(fft_shape))
+
+
+@dataclass(frozen=True)
+class BasisSpectra:
+    """Spectra (n, F1, F2 // 2 + 1) of the basis vectors on an FFT grid ``shape``."""
+
+    spectra: np.ndarray
+    shape: tuple
+
+
+def project_windows(region, spectra, patch_shape, *, workers=None):
+    """``z`` of every patch position of ``region`` at step 1, by FFT correlation.
+
+    Equivalent to stacking every ``patch_shape`` window of ``region`` (row-major positions)
+    and multiplying by the basis, at a cost that grows with the region's area times ``log``
+    of it instead of the patch's N pixels per position.
+
+    Parameters
+    ----------
+    region : ndarray, shape (r1, r2)
+        At most ``spectra.shape`` in each axis.
+    spectra : BasisSpectra
+        From :func:`basis_spectra`.
+    patch_shape : tuple of int
+    workers : int, optional
+        Threads for scipy.fft.
+
+    Returns
+    -------
+    ndarray, shape ((r1 - n1 + 1) * (r2 - n2 + 1), n)
+
+    Examples
+    --------
+    >>> from numpy.lib.stride_tricks import sliding_window_view
+    >>> rng = np.random.default_rng(0)
+    >>> region, basis = rng.random((9, 12)), rng.random((6, 4))
+    >>> direct = sliding_window_view(region, (2, 3)).reshape(-1, 6) @ basis
+    >>> fast = project_windows(region, basis_spectra(basis, (2, 3), (9, 12)), (2, 3))
+    >>> bool(np.allclose(fast, direct))
+    True
+    """
+    n1, n2 = patch_shape
+    out1, out2 = region.shape[0] - n1 + 1, region.shape[1] - n2 + 1
+    spectrum = fft.rfft2(region, s=spectra.shape, workers=workers)
+    full = fft.irfft2(spectra.spectra * spectrum, s=spectra.shape, axes=(1, 2),
+                      workers=workers)
+    valid = full[:, n1 - 1:n1 - 1 + out1, n2 - 1:n2 - 1 + out2]
+    return valid.reshape(len(valid), -1).T

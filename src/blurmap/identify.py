@@ -8,13 +8,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from skimage import color, feature, util
-from tqdm.auto import tqdm
 
 from . import engine, io
 from .bank import PSFBank
 from .cache import resolve_cache
+from .scoring import flat_patches, score_grid
 
 DEFAULT_ALPHA_RANGE = (1e-12, 1e4)
 DEFAULT_ALPHA_PER_DECADE = 4
@@ -35,7 +34,9 @@ class BlurMap:
     noise_sigma : ndarray of float
         ``sqrt(S(alpha) / N)``, the fitted noise standard deviation; NaN where not estimated.
     cost : ndarray of float, shape (K, rows, cols)
-        ``min over alpha of log GL`` for each PSF and every patch, rejected ones included.
+        ``min over alpha of log GL`` for each PSF and patch. NaN for the patches that were not
+        scored: those failing the texture test (unless ``score_rejected=True``) and those
+        whose pixels are all equal.
     confidence : ndarray of float
         Posterior probability of the chosen label under a uniform prior over the bank, from
         the generalized (profile) likelihood ``GL^(-(N-1)/2)``: ``softmax(-(N-1)/2 * cost)``
@@ -335,7 +336,8 @@ def _log_alpha_grid(alpha_range, per_decade):
 def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", method="exact",
              channel_axis=None, min_edges=None, canny_sigma=1.0,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
-             refine_alpha=True, cache=True, chunk_size=4096, progress=False):
+             refine_alpha=True, score_rejected=False, dtype="float64", projection="auto",
+             n_jobs=1, cache=True, chunk_size=4096, progress=False):
     """Identify, on each patch, the PSF of ``bank`` that best explains the image.
 
     On each patch ``y`` the label ``k`` and the SNR parameter ``alpha`` jointly minimise the
@@ -373,6 +375,19 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         Points per decade of the alpha grid before refinement.
     refine_alpha : bool, optional
         Refine the grid minimum by a safeguarded Newton search in ``log alpha`` (to 1e-9).
+    score_rejected : bool, optional
+        Also score the patches that fail the texture test (their ``cost`` is NaN by default:
+        they are never projected). Patches whose pixels are all equal are never scored.
+    dtype : {"float64", "float32"}, optional
+        Type of the projections ``z = U^T y`` (the cost of the method); the alpha search
+        stays in float64. float32 is about twice as fast, with labels that can differ on a
+        few ambiguous patches.
+    projection : {"auto", "gemm", "fft"}, optional
+        How the projections are computed: matrix products on copied patches, or FFT
+        correlation of the image with the basis (dense grids, step 1, only). "auto" uses
+        GEMM, except on a dense grid where it times both on the first chunk.
+    n_jobs : int, optional
+        Chunks scored in parallel threads, sharing the BLAS threads (no oversubscription).
     cache : bool, path or DecompositionCache, optional
         Reuse per-PSF decompositions from disk (``$BLURMAP_CACHE`` or the user cache dir);
         False computes them in memory only.
@@ -443,17 +458,23 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     t_decompose = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scores = _score_grid(image, rows, cols, patch, step, decompositions, log_alpha_grid,
-                         refine_alpha, chunk_size, progress)
-    t_score = time.perf_counter() - t0
-    cost, log_alpha, residual, at_edge, flat = scores
-
+    scorers = [engine.Scorer(d.g, log_alpha_grid) for d in decompositions]
+    flat = flat_patches(image, rows, cols, patch)
     estimated = textured & ~flat
-    best = np.argmin(cost, axis=0)
+    scores, route = score_grid(
+        image, rows, cols, patch, step, decompositions, scorers,
+        ~flat if score_rejected else estimated, refine=refine_alpha, dtype=dtype,
+        projection=projection, chunk_size=chunk_size, n_jobs=n_jobs, progress=progress)
+    t_score = time.perf_counter() - t0
+    cost, log_alpha, residual, at_edge = (scores.cost, scores.log_alpha, scores.residual,
+                                          scores.at_edge)
+
+    best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
     pick = (best[None],)
     chosen_cost = np.take_along_axis(cost, best[None], axis=0)[0]
     dof = patch[0] * patch[1] - 1
-    confidence = 1.0 / np.exp(-0.5 * dof * (cost - chosen_cost[None])).sum(axis=0)
+    with np.errstate(invalid="ignore"):
+        confidence = 1.0 / np.exp(-0.5 * dof * (cost - chosen_cost[None])).sum(axis=0)
     label = np.where(estimated, best, -1)
     nan = np.full(label.shape, np.nan)
     alpha = np.exp(np.take_along_axis(log_alpha, *pick, axis=0)[0])
@@ -469,34 +490,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         textured=textured,
         alpha_at_edge=estimated & np.take_along_axis(at_edge, *pick, axis=0)[0],
         image_shape=image.shape, method=method,
-        timings={"decompose_s": t_decompose, "score_s": t_score,
+        timings={"decompose_s": t_decompose, "score_s": t_score, "projection": route,
                  "total_s": time.perf_counter() - started,
                  "cache_hits": cache.hits, "cache_misses": cache.misses},
     )
-
-
-def _score_grid(image, rows, cols, patch, step, decompositions, log_alpha_grid, refine,
-                chunk_size, progress):
-    """Score every patch of the grid against every PSF, a block of grid rows at a time."""
-    n_k, n_r, n_c = len(decompositions), len(rows), len(cols)
-    cost = np.empty((n_k, n_r, n_c))
-    log_alpha = np.empty((n_k, n_r, n_c))
-    residual = np.empty((n_k, n_r, n_c))
-    at_edge = np.empty((n_k, n_r, n_c), dtype=bool)
-    flat = np.empty((n_r, n_c), dtype=bool)
-    windows = sliding_window_view(image, patch)[::step[0], ::step[1]]
-    rows_per_chunk = max(1, chunk_size // n_c)
-    starts = range(0, n_r, rows_per_chunk)
-    for r0 in tqdm(starts, disable=None if progress else True, unit="chunk", desc="blurmap"):
-        r1 = min(r0 + rows_per_chunk, n_r)
-        block = windows[r0:r1].reshape(-1, patch[0] * patch[1])  # copies this chunk only
-        flat[r0:r1] = (np.ptp(block, axis=1) <= 1e-12 * np.abs(block).max(axis=1)).reshape(
-            r1 - r0, n_c)
-        for k, dec in enumerate(decompositions):
-            z = block @ dec.basis
-            s = engine.score_patches(z * z, dec.g, log_alpha_grid, refine=refine)
-            cost[k, r0:r1] = s.cost.reshape(r1 - r0, n_c)
-            log_alpha[k, r0:r1] = s.log_alpha.reshape(r1 - r0, n_c)
-            residual[k, r0:r1] = s.residual.reshape(r1 - r0, n_c)
-            at_edge[k, r0:r1] = s.at_edge.reshape(r1 - r0, n_c)
-    return cost, log_alpha, residual, at_edge, flat

@@ -1,0 +1,204 @@
+"""Scoring every patch of a grid against every PSF: chunks, projections, threads.
+
+The projections ``z = y @ U_k`` are the whole cost of the method. They are computed chunk by
+chunk (memory stays flat in the image size), only for the patches that will be estimated
+unless asked otherwise, by one of two routes:
+
+- ``"gemm"``: the patches of a chunk are copied into a (P, N) block and multiplied by each
+  basis, one matrix product per PSF;
+- ``"fft"``: for a dense grid (step 1), every patch position of a band of the image is
+  projected at once by FFT correlation with the N - 1 basis vectors.
+
+``"auto"`` uses GEMM for grids with a step above 1; on a dense grid it times both routes on
+the first band and keeps the faster one for the rest.
+"""
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy import fft, ndimage
+from threadpoolctl import threadpool_info, threadpool_limits
+from tqdm.auto import tqdm
+
+from . import engine
+
+PROJECTIONS = ("auto", "gemm", "fft")
+DTYPES = ("float64", "float32")
+
+
+def flat_patches(image, rows, cols, patch, *, band=256):
+    """Patches whose pixels are all equal (no information at all), by bands of grid rows."""
+    flat = np.empty((len(rows), len(cols)), dtype=bool)
+    for r0 in range(0, len(rows), band):
+        r1 = min(r0 + band, len(rows))
+        top, bottom = rows[r0], rows[r1 - 1] + patch[0]
+        sub = image[top:bottom]
+        origin = (-(patch[0] // 2), -(patch[1] // 2))
+        high = ndimage.maximum_filter(sub, size=patch, origin=origin, mode="nearest")
+        low = ndimage.minimum_filter(sub, size=patch, origin=origin, mode="nearest")
+        grid = np.ix_(rows[r0:r1] - top, cols)
+        flat[r0:r1] = high[grid] == low[grid]
+    return flat
+
+
+class GridScores:
+    """Per PSF and patch: cost, log alpha, residual S and the alpha-edge flag (K, rows, cols).
+
+    Patches that were not scored hold NaN (``at_edge`` False).
+    """
+
+    def __init__(self, n_psfs, grid_shape):
+        shape = (n_psfs, *grid_shape)
+        self.cost = np.full(shape, np.nan)
+        self.log_alpha = np.full(shape, np.nan)
+        self.residual = np.full(shape, np.nan)
+        self.at_edge = np.zeros(shape, dtype=bool)
+
+    def store(self, k, r0, r1, selected, scores):
+        for name in ("cost", "log_alpha", "residual", "at_edge"):
+            target = getattr(self, name)[k, r0:r1]
+            target[selected] = getattr(scores, name)
+
+
+def _blas_threads():
+    counts = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    return max(counts) if counts else 1
+
+
+def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected, *,
+               refine=True, dtype="float64", projection="auto", chunk_size=4096, n_jobs=1,
+               progress=False):
+    """Score the ``selected`` patches of the grid against every decomposition.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D float64
+    rows, cols : ndarray of int
+        Top-left corners of the grid.
+    patch, step : tuple of int
+    decompositions : list of engine.Decomposition
+    scorers : list of engine.Scorer
+        One per decomposition, on the common alpha grid.
+    selected : ndarray of bool, shape (rows, cols)
+        Patches to score.
+    refine : bool
+    dtype : {"float64", "float32"}
+        Type of the projections; the alpha search is always float64.
+    projection : {"auto", "gemm", "fft"}
+    chunk_size : int
+        Patches per chunk.
+    n_jobs : int
+        Chunks scored in parallel threads, the BLAS threads shared among them.
+    progress : bool
+
+    Returns
+    -------
+    GridScores, str
+        The scores and the projection route used.
+    """
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+    if projection not in PROJECTIONS:
+        raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
+    if not isinstance(n_jobs, (int, np.integer)) or n_jobs < 1:
+        raise ValueError(f"n_jobs must be a positive int, got {n_jobs!r}")
+    dense = step == (1, 1)
+    if projection == "fft" and not dense:
+        raise ValueError("projection='fft' needs a dense grid (step 1)")
+    route = "gemm" if projection == "auto" and not dense else projection
+    out = GridScores(len(decompositions), (len(rows), len(cols)))
+    bases = [np.ascontiguousarray(d.basis, dtype=dtype) for d in decompositions]
+    rows_per_chunk = max(1, chunk_size // len(cols))
+    chunks = [(r0, min(r0 + rows_per_chunk, len(rows)))
+              for r0 in range(0, len(rows), rows_per_chunk)]
+    chunks = [c for c in chunks if selected[c[0]:c[1]].any()]
+    bar = tqdm(total=len(chunks), disable=None if progress else True, unit="chunk",
+               desc="blurmap")
+    context = _Context(image, rows, cols, patch, step, bases, scorers, selected, refine, dtype)
+    if route == "auto":
+        route = context.faster_route(chunks) if chunks else "gemm"
+    if route == "fft":
+        per_job = _blas_threads()
+        for k in range(len(bases)):  # one PSF's spectra at a time: memory stays bounded
+            spectra = context.basis_spectra(k, chunks)
+            for chunk in chunks:
+                context.fft_chunk(k, spectra, chunk, out, workers=per_job)
+            bar.update(len(chunks) / len(bases))
+    elif n_jobs == 1 or len(chunks) < 2:
+        for chunk in chunks:
+            context.gemm_chunk(chunk, out)
+            bar.update(1)
+    else:
+        per_job = max(1, _blas_threads() // n_jobs)
+        with threadpool_limits(limits=per_job, user_api="blas"), \
+                ThreadPoolExecutor(max_workers=n_jobs) as pool:
+            for _ in pool.map(lambda c: context.gemm_chunk(c, out), chunks):
+                bar.update(1)
+    bar.close()
+    return out, route
+
+
+class _Context:
+    """What every chunk needs; one method per projection route."""
+
+    def __init__(self, image, rows, cols, patch, step, bases, scorers, selected, refine,
+                 dtype):
+        self.image, self.rows, self.cols = image, rows, cols
+        self.patch, self.step = patch, step
+        self.bases, self.scorers = bases, scorers
+        self.selected, self.refine, self.dtype = selected, refine, dtype
+        self.windows = sliding_window_view(image, patch)[::step[0], ::step[1]]
+        self._spectra = {}
+
+    def _score(self, k, z, chunk, mask, out):
+        z2 = np.square(z, dtype=np.float64) if z.dtype != np.float64 else z * z
+        out.store(k, chunk[0], chunk[1], mask, self.scorers[k].score(z2, refine=self.refine))
+
+    def _block(self, chunk):
+        r0, r1 = chunk
+        mask = self.selected[r0:r1]
+        n_pixels = self.patch[0] * self.patch[1]
+        block = self.windows[r0:r1][mask].reshape(-1, n_pixels).astype(self.dtype, copy=False)
+        return block, mask
+
+    def gemm_chunk(self, chunk, out):
+        block, mask = self._block(chunk)
+        for k, basis in enumerate(self.bases):
+            self._score(k, block @ basis, chunk, mask, out)
+
+    def _region(self, chunk):
+        r0, r1 = chunk
+        return self.image[self.rows[r0]:self.rows[r1 - 1] + self.patch[0],
+                          self.cols[0]:self.cols[-1] + self.patch[1]].astype(self.dtype)
+
+    def fft_shape(self, chunks):
+        tallest = max(r1 - r0 for r0, r1 in chunks) + self.patch[0] - 1
+        width = len(self.cols) + self.patch[1] - 1
+        return tuple(fft.next_fast_len(s, real=True) for s in (tallest, width))
+
+    def basis_spectra(self, k, chunks):
+        return engine.basis_spectra(self.bases[k], self.patch, self.fft_shape(chunks))
+
+    def fft_chunk(self, k, spectra, chunk, out, workers=None):
+        r0, r1 = chunk
+        mask = self.selected[r0:r1]
+        z = engine.project_windows(self._region(chunk), spectra, self.patch, workers=workers)
+        z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
+        self._score(k, z, chunk, mask, out)
+
+    def faster_route(self, chunks):
+        """Time both projections of PSF 0 on the first chunk; the FFT pays its spectra once."""
+        block, _ = self._block(chunks[0])
+        started = time.perf_counter()
+        _ = block @ self.bases[0]
+        gemm = time.perf_counter() - started
+        started = time.perf_counter()
+        spectra = self.basis_spectra(0, chunks)
+        setup = time.perf_counter() - started
+        started = time.perf_counter()
+        engine.project_windows(self._region(chunks[0]), spectra, self.patch,
+                               workers=_blas_threads())
+        per_chunk = time.perf_counter() - started
+        return "fft" if per_chunk + setup / len(chunks) < gemm else "gemm"
