@@ -53,6 +53,7 @@ class DecompositionCache:
         self.directory = Path(directory) if directory is not None else default_cache_dir()
         self.disk = disk
         self._memory = {}
+        self._scorers = {}
         self.hits = 0
         self.misses = 0
 
@@ -84,6 +85,17 @@ class DecompositionCache:
             self.hits += 1
         self._memory[key] = decomposition
         return decomposition
+
+    def scorer(self, psf, patch_shape, method, log_alpha_grid):
+        """The :class:`engine.Scorer` of a decomposition on an alpha grid, kept in memory."""
+        grid = np.ascontiguousarray(log_alpha_grid, dtype=np.float64)
+        decomposition_key = self.key(psf, patch_shape, method)
+        key = (decomposition_key, hashlib.sha256(grid.tobytes()).hexdigest())
+        if key not in self._scorers:
+            decomposition = (self._memory.get(decomposition_key)
+                             or self.get(psf, patch_shape, method))
+            self._scorers[key] = engine.Scorer(decomposition.g, grid)
+        return self._scorers[key]
 
     def _read(self, key, patch_shape):
         path = self.path(key)

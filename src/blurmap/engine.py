@@ -278,20 +278,19 @@ class Scorer:
         self.mean_log_w = logw.mean(axis=0)  # (A,)
         last = len(self.grid) - 1
         index = np.arange(len(self.grid))
-        self.lower = self.grid[np.maximum(index - 1, 0)]
-        self.upper = self.grid[np.minimum(index + 1, last)]
+        lower = self.grid[np.maximum(index - 1, 0)]
+        upper = self.grid[np.minimum(index + 1, last)]
+        self.centre, self.half = (upper + lower) / 2, (upper - lower) / 2
         self._tables = None
 
     def _chebyshev_tables(self):
         """Per bracket j: C_j (n, D) for S and d_j (D,) for mean log w, as coefficients."""
         if self._tables is None:
             nodes, transform = _chebyshev_nodes_and_transform(CHEBYSHEV_DEGREE)
-            centre, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
-            t = centre[:, None] + half[:, None] * nodes[None, :]  # (A, D)
+            t = self.centre[:, None] + self.half[:, None] * nodes[None, :]  # (A, D)
             logw = log_weights(self.g, t)  # (n, A, D)
             tables = np.ascontiguousarray((np.exp(logw) @ transform).transpose(1, 0, 2))
-            den = logw.mean(axis=0) @ transform
-            self._tables = (tables, den, centre, half)
+            self._tables = (tables, logw.mean(axis=0) @ transform)
         return self._tables
 
     def grid_scores(self, z2):
@@ -307,26 +306,47 @@ class Scorer:
         cost = log_gl[rows, best]
         log_alpha = self.grid[best]
         residual = residual[rows, best]
-        at_edge = (best == 0) | (best == len(self.grid) - 1)
+        last = len(self.grid) - 1
+        at_edge = (best == 0) | (best == last)
         if refine and len(self.grid) > 2 and len(best):
-            refined, value, s0 = self._refine(z2, best)
+            start = _parabola_vertex(log_gl, self.grid, best)
+            refined, value, s0 = self._refine(z2, best, start)
             better = value < cost
             cost = np.where(better, value, cost)
             log_alpha = np.where(better, refined, log_alpha)
             residual = np.where(better, s0, residual)
         return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual, at_edge=at_edge)
 
-    def _refine(self, z2, best):
-        tables, den, centre, half = self._chebyshev_tables()
-        coef = np.empty((len(best), CHEBYSHEV_DEGREE))
+    def _refine(self, z2, best, start):
+        tables, den = self._chebyshev_tables()
         order = np.argsort(best, kind="stable")
         groups, starts = np.unique(best[order], return_index=True)
-        for j, lo, hi in zip(groups, starts, np.append(starts[1:], len(best)), strict=True):
-            members = order[lo:hi]
-            coef[members] = z2[members] @ tables[j]
-        start = (self.grid[best] - centre[best]) / half[best]
-        x, value, s0 = _minimise_chebyshev(coef, den[best], start)
-        return centre[best] + half[best] * x, value, s0
+        ends = np.append(starts[1:], len(best))
+        if len(groups) == 1:
+            coef = z2 @ tables[groups[0]]
+        else:
+            ordered = z2[order]  # one copy; each bracket's patches are then a contiguous slice
+            coef = np.empty((len(best), CHEBYSHEV_DEGREE))
+            coef[order] = np.concatenate([ordered[lo:hi] @ tables[j]
+                                          for j, lo, hi in zip(groups, starts, ends,
+                                                               strict=True)])
+        centre, half = self.centre[best], self.half[best]
+        x, value, s0 = _minimise_chebyshev(coef, den[best], (start - centre) / half)
+        return centre + half * x, value, s0
+
+
+def _parabola_vertex(log_gl, grid, best):
+    """log alpha at the vertex of the parabola through the best grid point and its
+    neighbours: the Newton search's start (the grid point itself on an edge)."""
+    rows = np.arange(len(best))
+    last = len(grid) - 1
+    inner = np.clip(best, 1, last - 1)
+    left, mid, right = (log_gl[rows, inner - 1], log_gl[rows, inner], log_gl[rows, inner + 1])
+    bend = left - 2 * mid + right
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.where(bend > 0, 0.5 * (left - right) / bend, 0.0)
+    offset = np.where(best == inner, np.clip(offset, -1.0, 1.0), 0.0)
+    return grid[best] + offset * (grid[inner + 1] - grid[inner - 1]) / 2
 
 
 def _chebyshev_basis(x, degree):
@@ -340,40 +360,47 @@ def _chebyshev_basis(x, degree):
     return basis
 
 
+def _derivative_matrices(degree):
+    """``[I, D, D^2]`` (degree, 3 degree): coefficients -> series, derivative, second."""
+    first = np.polynomial.chebyshev.chebder(np.eye(degree), axis=0)
+    first = np.vstack([first, np.zeros((1, degree))])  # (degree, degree): row k -> d/dx
+    return np.hstack([np.eye(degree), first.T, (first @ first).T])
+
+
+_DERIVATIVES = _derivative_matrices(CHEBYSHEV_DEGREE)
+
+
 def _series_with_derivatives(coef):
-    """A Chebyshev series (P, D) and its first two derivative series, padded to D terms."""
-    d = coef.shape[1]
-    d1 = np.polynomial.chebyshev.chebder(coef, axis=1)
-    d2 = np.polynomial.chebyshev.chebder(d1, axis=1)
-    return coef, np.pad(d1, ((0, 0), (0, 1))), np.pad(d2, ((0, 0), (0, 2)))[:, :d]
+    """A Chebyshev series (P, D) and its first two derivative series, as (P, 3, D)."""
+    return (coef @ _DERIVATIVES[: coef.shape[1], : 3 * coef.shape[1]]).reshape(
+        len(coef), 3, coef.shape[1])
 
 
-def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-10, max_iter=50):
-    """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket."""
-    s_series = _series_with_derivatives(s_coef)
-    den_series = _series_with_derivatives(den_coef)
+def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-10, max_iter=40):
+    """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket.
+
+    All rows iterate together (a few vector operations per step) until every step is below
+    ``tol``.
+    """
+    series = np.concatenate([_series_with_derivatives(s_coef),
+                             _series_with_derivatives(den_coef)[:, 1:]], axis=1)  # (P, 5, D)
     degree = s_coef.shape[1]
     x = start.copy()
     lower = np.full(len(x), -1.0)
     upper = np.full(len(x), 1.0)
-    active = np.arange(len(x))
     for _ in range(max_iter):
-        basis = _chebyshev_basis(x[active], degree)
-        s, s1, s2 = (np.einsum("pk,pk->p", c[active], basis) for c in s_series)
-        e1, e2 = (np.einsum("pk,pk->p", c[active], basis) for c in den_series[1:])
+        s, s1, s2, e1, e2 = np.einsum("pkd,pd->kp", series, _chebyshev_basis(x, degree))
         slope = s1 / s - e1
         curvature = s2 / s - (s1 / s) ** 2 - e2
-        lo, hi, now = lower[active], upper[active], x[active]
-        lo = np.where(slope < 0, now, lo)
-        hi = np.where(slope > 0, now, hi)
+        lower = np.where(slope < 0, x, lower)
+        upper = np.where(slope > 0, x, upper)
         with np.errstate(divide="ignore", invalid="ignore"):
-            newton = now - slope / curvature
-        ok = (curvature > 0) & (newton > lo) & (newton < hi)
-        nxt = np.where(ok, newton, 0.5 * (lo + hi))
-        lower[active], upper[active], x[active] = lo, hi, nxt
-        moving = (np.abs(nxt - now) > tol) & (hi - lo > tol)
-        active = active[moving]
-        if active.size == 0:
+            newton = x - slope / curvature
+        ok = (curvature > 0) & (newton > lower) & (newton < upper)
+        nxt = np.where(ok, newton, 0.5 * (lower + upper))
+        done = np.all((np.abs(nxt - x) <= tol) | (upper - lower <= tol))
+        x = nxt
+        if done:
             break
     basis = _chebyshev_basis(x, degree)
     s = np.einsum("pk,pk->p", s_coef, basis)

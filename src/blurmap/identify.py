@@ -13,7 +13,7 @@ from skimage import color, feature, util
 from . import engine, io
 from .bank import PSFBank
 from .cache import resolve_cache
-from .scoring import flat_patches, score_grid
+from .scoring import score_grid
 
 DEFAULT_ALPHA_RANGE = (1e-12, 1e4)
 DEFAULT_ALPHA_PER_DECADE = 4
@@ -458,14 +458,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     t_decompose = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scorers = [engine.Scorer(d.g, log_alpha_grid) for d in decompositions]
-    flat = flat_patches(image, rows, cols, patch)
-    estimated = textured & ~flat
+    scorers = [cache.scorer(psf, patch, method, log_alpha_grid) for psf in bank]
+    selected = np.ones_like(textured) if score_rejected else textured
     scores, route = score_grid(
-        image, rows, cols, patch, step, decompositions, scorers,
-        ~flat if score_rejected else estimated, refine=refine_alpha, dtype=dtype,
-        projection=projection, chunk_size=chunk_size, n_jobs=n_jobs, progress=progress)
+        image, rows, cols, patch, step, decompositions, scorers, selected,
+        refine=refine_alpha, dtype=dtype, projection=projection, chunk_size=chunk_size,
+        n_jobs=n_jobs, progress=progress)
     t_score = time.perf_counter() - t0
+    estimated = textured & selected & ~scores.flat
     cost, log_alpha, residual, at_edge = (scores.cost, scores.log_alpha, scores.residual,
                                           scores.at_edge)
 

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy import fft, ndimage
+from scipy import fft
 from threadpoolctl import threadpool_info, threadpool_limits
 from tqdm.auto import tqdm
 
@@ -28,25 +28,12 @@ PROJECTIONS = ("auto", "gemm", "fft")
 DTYPES = ("float64", "float32")
 
 
-def flat_patches(image, rows, cols, patch, *, band=256):
-    """Patches whose pixels are all equal (no information at all), by bands of grid rows."""
-    flat = np.empty((len(rows), len(cols)), dtype=bool)
-    for r0 in range(0, len(rows), band):
-        r1 = min(r0 + band, len(rows))
-        top, bottom = rows[r0], rows[r1 - 1] + patch[0]
-        sub = image[top:bottom]
-        origin = (-(patch[0] // 2), -(patch[1] // 2))
-        high = ndimage.maximum_filter(sub, size=patch, origin=origin, mode="nearest")
-        low = ndimage.minimum_filter(sub, size=patch, origin=origin, mode="nearest")
-        grid = np.ix_(rows[r0:r1] - top, cols)
-        flat[r0:r1] = high[grid] == low[grid]
-    return flat
-
-
 class GridScores:
     """Per PSF and patch: cost, log alpha, residual S and the alpha-edge flag (K, rows, cols).
 
-    Patches that were not scored hold NaN (``at_edge`` False).
+    Patches that were not scored hold NaN (``at_edge`` False); ``flat`` marks the scored
+    patches whose pixels are all equal (to rounding), which get NaN too: they carry no
+    likelihood at all (``S = 0`` for every PSF).
     """
 
     def __init__(self, n_psfs, grid_shape):
@@ -55,11 +42,16 @@ class GridScores:
         self.log_alpha = np.full(shape, np.nan)
         self.residual = np.full(shape, np.nan)
         self.at_edge = np.zeros(shape, dtype=bool)
+        self.flat = np.zeros(grid_shape, dtype=bool)
 
-    def store(self, k, r0, r1, selected, scores):
+    def store(self, k, r0, r1, selected, scores, flat):
         for name in ("cost", "log_alpha", "residual", "at_edge"):
+            values = getattr(scores, name)
+            if name != "at_edge":
+                values = np.where(flat, np.nan, values)
             target = getattr(self, name)[k, r0:r1]
-            target[selected] = getattr(scores, name)
+            target[selected] = values
+        self.flat[r0:r1][selected] = flat
 
 
 def _blas_threads():
@@ -150,11 +142,16 @@ class _Context:
         self.bases, self.scorers = bases, scorers
         self.selected, self.refine, self.dtype = selected, refine, dtype
         self.windows = sliding_window_view(image, patch)[::step[0], ::step[1]]
+        # ||y - mean||^2 = sum z^2 below this is rounding: the patch is flat
+        scale = 100 * np.finfo(dtype).eps * np.abs(image).max()
+        self.flat_energy = patch[0] * patch[1] * scale**2
         self._spectra = {}
 
     def _score(self, k, z, chunk, mask, out):
-        z2 = np.square(z, dtype=np.float64) if z.dtype != np.float64 else z * z
-        out.store(k, chunk[0], chunk[1], mask, self.scorers[k].score(z2, refine=self.refine))
+        z2 = np.square(z, dtype=np.float64)
+        flat = z2.sum(axis=1) <= self.flat_energy
+        scores = self.scorers[k].score(z2, refine=self.refine)
+        out.store(k, chunk[0], chunk[1], mask, scores, flat)
 
     def _block(self, chunk):
         r0, r1 = chunk
