@@ -115,7 +115,9 @@ def test_chunking_does_not_change_results():
     whole = small(texture=None, step=(3, 5))
     pieces = small(texture=None, step=(3, 5), chunk_size=7)
     np.testing.assert_allclose(whole.cost, pieces.cost, rtol=1e-12)  # BLAS blocking only
-    np.testing.assert_array_equal(whole.label, pieces.label)
+    ordered = np.sort(whole.cost, axis=0)
+    clear = ordered[1] - ordered[0] > 1e-9  # a tie at rounding level may go either way
+    np.testing.assert_array_equal(whole.label[clear], pieces.label[clear])
 
 
 def test_flat_patches_are_never_estimated():
