@@ -67,3 +67,13 @@ def test_cache_false_writes_nothing(tmp_path, monkeypatch):
 def test_resolve_cache_rejects_other_types():
     with pytest.raises(TypeError, match="cache must be"):
         resolve_cache(3)
+
+
+def test_parallel_decompositions_equal_serial_ones(tmp_path):
+    psfs = [np.ones((1, k)) / k for k in range(2, 6)]
+    many = DecompositionCache(tmp_path / "a").get_many(psfs, (1, 12), "exact")
+    for psf, dec in zip(psfs, many, strict=True):
+        alone = DecompositionCache(disk=False).get(psf, (1, 12), "exact")
+        np.testing.assert_allclose(dec.g, alone.g, atol=1e-12)
+        np.testing.assert_allclose(np.abs(dec.basis.T @ alone.basis).max(axis=0), 1, atol=1e-8)
+    assert len(list((tmp_path / "a").glob("*.npz"))) == 4

@@ -9,12 +9,15 @@ warning, recomputed and rewritten, never trusted.
 import hashlib
 import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import platformdirs
+from threadpoolctl import threadpool_limits
 
 from . import engine, io
+from .threads import blas_threads
 
 FORMAT_VERSION = 1
 
@@ -85,6 +88,22 @@ class DecompositionCache:
             self.hits += 1
         self._memory[key] = decomposition
         return decomposition
+
+    def get_many(self, psfs, patch_shape, method):
+        """Decompositions of several PSFs; missing ones are computed in parallel threads.
+
+        ``eigh`` is partly memory-bound: one PSF per core with one BLAS thread each is about
+        twice as fast as one PSF at a time with all BLAS threads.
+        """
+        keys = [self.key(p, patch_shape, method) for p in psfs]
+        missing = [p for p, k in zip(psfs, keys, strict=True)
+                   if k not in self._memory and not (self.disk and self.path(k).exists())]
+        workers = min(len(missing), blas_threads())
+        if workers > 1:
+            with threadpool_limits(limits=1, user_api="blas"), \
+                    ThreadPoolExecutor(max_workers=workers) as pool:
+                list(pool.map(lambda p: self.get(p, patch_shape, method), missing))
+        return [self.get(p, patch_shape, method) for p in psfs]
 
     def scorer(self, psf, patch_shape, method, log_alpha_grid):
         """The :class:`engine.Scorer` of a decomposition on an alpha grid, kept in memory."""

@@ -162,18 +162,32 @@ def _periodic_prior_covariance(psf, patch_shape):
                   (cols[None, :] - cols[:, None]) % patch_shape[1]]
 
 
-def _deflate_constant(covariance):
-    """``Q^T C Q`` and ``Q`` for a Householder basis ``Q`` of the complement of ``1``.
-
-    The constant direction is removed exactly, never searched for among eigenvectors: for
-    smooth PSFs many eigenvalues are close to 0 and their eigenvectors mix with it.
-    """
-    n = len(covariance)
+def _householder_vector(n):
+    """``u`` with ``P = I - 2 u u^T / (u^T u)`` sending e_0 to the unit constant vector."""
     u = np.full(n, -1.0 / np.sqrt(n))
     u[0] += 1.0
-    reflector = np.eye(n) - np.outer(u, u) * (2.0 / (u @ u))
-    complement = reflector[:, 1:]
-    return complement.T @ covariance @ complement, complement
+    return u, 2.0 / (u @ u)
+
+
+def _deflate_constant(covariance):
+    """``Q^T C Q`` for the Householder basis ``Q = P[:, 1:]`` of the complement of ``1``.
+
+    The constant direction is removed exactly, never searched for among eigenvectors: for
+    smooth PSFs many eigenvalues are close to 0 and their eigenvectors mix with it. ``P C P``
+    is formed by rank-one updates, O(N^2).
+    """
+    u, beta = _householder_vector(len(covariance))
+    v = beta * (covariance @ u)
+    v -= (0.5 * beta * (u @ v)) * u
+    reflected = covariance - np.outer(u, v) - np.outer(v, u)
+    return reflected[1:, 1:]
+
+
+def _complement_times(vectors):
+    """``Q @ vectors`` for ``Q = P[:, 1:]``, without forming ``Q``."""
+    u, beta = _householder_vector(len(vectors) + 1)
+    padded = np.vstack([np.zeros((1, vectors.shape[1])), vectors])
+    return padded - np.outer(u, beta * (u[1:] @ vectors))
 
 
 def decompose(psf, patch_shape, *, method="exact"):
@@ -208,9 +222,9 @@ def decompose(psf, patch_shape, *, method="exact"):
         covariance = _exact_prior_covariance(psf, patch_shape)
     else:
         covariance = _periodic_prior_covariance(psf, patch_shape)
-    deflated, complement = _deflate_constant(covariance)
-    g, vectors = linalg.eigh(deflated, overwrite_a=True, check_finite=False)
-    return Decomposition(g=np.clip(g, 0.0, None), basis=complement @ vectors)
+    g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
+                             check_finite=False, driver="evd")
+    return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))
 
 
 def log_weights(g, log_alpha):

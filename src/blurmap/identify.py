@@ -456,7 +456,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         textured = count_in_patches(edges, rows, cols, patch) >= needed
 
     t0 = time.perf_counter()
-    decompositions = [cache.get(psf, patch, method) for psf in bank]
+    decompositions = cache.get_many(bank.psfs, patch, method)
     t_decompose = time.perf_counter() - t0
 
     t0 = time.perf_counter()

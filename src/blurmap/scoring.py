@@ -19,10 +19,11 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft
-from threadpoolctl import threadpool_info, threadpool_limits
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from . import engine
+from .threads import blas_threads
 
 PROJECTIONS = ("auto", "gemm", "fft")
 DTYPES = ("float64", "float32")
@@ -52,11 +53,6 @@ class GridScores:
             target = getattr(self, name)[k, r0:r1]
             target[selected] = values
         self.flat[r0:r1][selected] = flat
-
-
-def _blas_threads():
-    counts = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
-    return max(counts) if counts else 1
 
 
 def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected, *,
@@ -112,7 +108,7 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
     if route == "auto":
         route = context.faster_route(chunks) if chunks else "gemm"
     if route == "fft":
-        per_job = _blas_threads()
+        per_job = blas_threads()
         for k in range(len(bases)):  # one PSF's spectra at a time: memory stays bounded
             spectra = context.basis_spectra(k, chunks)
             for chunk in chunks:
@@ -123,7 +119,7 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
             context.gemm_chunk(chunk, out)
             bar.update(1)
     else:
-        per_job = max(1, _blas_threads() // n_jobs)
+        per_job = max(1, blas_threads() // n_jobs)
         with threadpool_limits(limits=per_job, user_api="blas"), \
                 ThreadPoolExecutor(max_workers=n_jobs) as pool:
             for _ in pool.map(lambda c: context.gemm_chunk(c, out), chunks):
@@ -196,6 +192,6 @@ class _Context:
         setup = time.perf_counter() - started
         started = time.perf_counter()
         engine.project_windows(self._region(chunks[0]), spectra, self.patch,
-                               workers=_blas_threads())
+                               workers=blas_threads())
         per_chunk = time.perf_counter() - started
         return "fft" if per_chunk + setup / len(chunks) < gemm else "gemm"

@@ -1,0 +1,185 @@
+"""blurmap against the bare matrix products of the same shapes, in one process.
+
+For each case: identify's time with a warm decomposition cache, the time of the bare matrix
+products of the same shapes and dtype on random data (the projections ``Y @ U_k`` of the
+projected patches for every PSF, and the alpha-grid products ``Z^2 @ W_k``), their ratio, the
+cold time (decompositions computed), the peak memory of identify (tracemalloc; numpy reports
+its buffers to it), the float32 option's speed-up and label agreement, and the machine.
+
+Cases (scenes: a mosaic of scikit-image's natural images, blurred by the bank in vertical
+stripes, noise 0.01):
+  a  1170 x 1760, 25 x 25 patches, step 12, 15 coded-aperture PSFs of 21 x 21
+  b  900 x 600, 1 x 61 patches, 30 % overlap along the row, every row, 8 box PSFs
+  c  225 x 210, 25 x 25 patches, step 1 (dense), 19 PSFs (box 1..10 horizontal, 2..10
+     vertical); both projection routes (GEMM and FFT) timed
+  d  6000 x 6000 (the blurred image of a, tiled), settings of a
+
+Writes ``benchmarks/results/perf.md``. ``--quick`` runs small versions of a to c (seconds).
+
+Usage: python benchmarks/perf.py [--quick] [--cases abcd]
+"""
+
+import argparse
+import tempfile
+import time
+import tracemalloc
+
+import numpy as np
+
+from blurmap import PSFBank, identify, simulate
+from blurmap.cache import DecompositionCache
+from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE
+from common import RESULTS, best_time, coded_aperture_bank, machine, markdown_table, mosaic
+
+CASES = {
+    "a": {"shape": (1170, 1760), "patch": (25, 25), "step": (12, 12), "bank": "coded"},
+    "b": {"shape": (900, 600), "patch": (1, 61), "step": (1, 43), "bank": "box:1-8"},
+    "c": {"shape": (225, 210), "patch": (25, 25), "step": (1, 1),
+          "bank": "box:1-10+box:2-10@90"},
+    "d": {"shape": (6000, 6000), "patch": (25, 25), "step": (12, 12), "bank": "coded"},
+}
+QUICK_SHAPES = {"a": (300, 400), "b": (120, 300), "c": (80, 90)}
+
+
+def make_bank(spec):
+    return coded_aperture_bank() if spec == "coded" else PSFBank.from_spec(spec)
+
+
+def make_image(case, shape, bank, cache_of_images):
+    if case == "d":  # tile the blurred image of case a: real texture at 36 Mpx, cheaply
+        base = cache_of_images.get("a")
+        if base is None:
+            base = make_image("a", CASES["a"]["shape"], bank, cache_of_images)
+        reps = (int(np.ceil(shape[0] / base.shape[0])), int(np.ceil(shape[1] / base.shape[1])))
+        return np.tile(base, reps)[:shape[0], :shape[1]]
+    blurred, _ = simulate(mosaic(shape), bank, layout="cols", noise=0.01, seed=0)
+    cache_of_images[case] = blurred
+    return blurred
+
+
+def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
+    """Seconds of ``K`` projections ``(P, N) @ (N, N - 1)`` and grid products, random data."""
+    rng = np.random.default_rng(0)
+    rows = max(1, min(chunk, n_patches))
+    block = rng.random((rows, n_pixels)).astype(dtype)
+    basis = rng.random((n_pixels, n_pixels - 1)).astype(dtype)
+    lo, hi = DEFAULT_ALPHA_RANGE
+    n_alpha = int(np.ceil(np.log10(hi / lo) * DEFAULT_ALPHA_PER_DECADE)) + 1
+    weights = rng.random((n_pixels - 1, n_alpha))
+    squares = rng.random((rows, n_pixels - 1))
+    full, rest = divmod(n_patches, rows)
+
+    def projections():
+        for _ in range(n_psfs):
+            for _ in range(full):
+                block @ basis
+            if rest:
+                block[:rest] @ basis
+
+    def grid():
+        for _ in range(n_psfs):
+            for _ in range(full):
+                squares @ weights
+            if rest:
+                squares[:rest] @ weights
+
+    return best_time(projections)[0], best_time(grid)[0]
+
+
+def peak_memory(func):
+    tracemalloc.start()
+    result = func()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak, result
+
+
+def run_case(case, shape, images, quick):
+    spec = CASES[case]
+    bank = make_bank(spec["bank"])
+    image = make_image(case, shape, bank, images)
+    settings = {"patch": spec["patch"], "step": spec["step"]}
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = DecompositionCache(tmp)
+        started = time.perf_counter()
+        cold = identify(image, bank, cache=cache, **settings)
+        cold_s = time.perf_counter() - started
+        repeat = 1 if case == "d" else 3
+        warm_s, warm = best_time(lambda: identify(image, bank, cache=cache, **settings),
+                                 repeat)
+        single_s, single = best_time(
+            lambda: identify(image, bank, cache=cache, dtype="float32", **settings), repeat)
+        threads_s = best_time(
+            lambda: identify(image, bank, cache=cache, n_jobs=2, **settings), repeat)[0]
+        routes = {}
+        if spec["step"] == (1, 1):
+            for route in ("gemm", "fft"):
+                routes[route] = best_time(lambda r=route: identify(
+                    image, bank, cache=cache, projection=r, **settings), repeat)[0]
+        peak, _ = peak_memory(lambda: identify(image, bank, cache=cache, **settings))
+    n_pixels = spec["patch"][0] * spec["patch"][1]
+    projected = int(warm.estimated.sum())
+    proj_s, grid_s = bare_products(projected, n_pixels, len(bank), np.float64, 4096)
+    proj32_s, _ = bare_products(projected, n_pixels, len(bank), np.float32, 4096)
+    est = warm.estimated
+    agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
+    return {
+        "case": case, "image": f"{shape[0]} x {shape[1]}",
+        "patch": f"{spec['patch'][0]} x {spec['patch'][1]}",
+        "step": f"{spec['step'][0]} x {spec['step'][1]}", "K": len(bank),
+        "patches": warm.label.size, "projected": projected,
+        "warm_s": warm_s, "bare_projections_s": proj_s, "bare_grid_s": grid_s,
+        "ratio": warm_s / proj_s, "ratio_with_grid": warm_s / (proj_s + grid_s),
+        "cold_s": cold_s, "decompose_s": cold.timings["decompose_s"],
+        "peak_gib": peak / 2**30, "image_gib": image.nbytes / 2**30,
+        "float32_s": single_s, "float32_speedup": warm_s / single_s,
+        "float32_bare_speedup": proj_s / proj32_s, "float32_agreement": agreement,
+        "n_jobs2_s": threads_s, "route": warm.timings["projection"], "routes": routes,
+    }
+
+
+def report(results):
+    header = ["case", "image", "patch", "step", "K", "patches (projected)", "warm identify",
+              "bare GEMM (proj. + grid)", "ratio (to proj. + grid)", "cold", "peak memory",
+              "float32 (speed-up, labels equal)", "n_jobs=2"]
+    rows = []
+    for r in results:
+        rows.append([
+            r["case"], r["image"], r["patch"], r["step"], r["K"],
+            f"{r['patches']} ({r['projected']})", f"{r['warm_s']:.2f} s",
+            f"{r['bare_projections_s']:.2f} + {r['bare_grid_s']:.2f} s",
+            f"{r['ratio']:.2f} ({r['ratio_with_grid']:.2f})",
+            f"{r['cold_s']:.2f} s (decomp. {r['decompose_s']:.2f} s)",
+            f"{r['peak_gib']:.2f} GiB", f"{r['float32_s']:.2f} s "
+            f"(x{r['float32_speedup']:.2f}, {100 * r['float32_agreement']:.2f} %)",
+            f"{r['n_jobs2_s']:.2f} s"])
+    table = markdown_table(header, rows)
+    extra = [f"- case {r['case']}: dense grid, GEMM route {r['routes']['gemm']:.2f} s, FFT "
+             f"route {r['routes']['fft']:.2f} s; 'auto' chose {r['route']}"
+             for r in results if r["routes"]]
+    extra += ["- float32 bare GEMM speed-up: " + ", ".join(
+        f"{r['case']} x{r['float32_bare_speedup']:.2f}" for r in results)]
+    return table + "\n\n" + "\n".join(extra)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small images, seconds")
+    parser.add_argument("--cases", default="abcd", help="which cases, e.g. abc")
+    args = parser.parse_args()
+    cases = [c for c in args.cases if c in CASES and not (args.quick and c == "d")]
+    images, results = {}, []
+    for case in cases:
+        shape = QUICK_SHAPES[case] if args.quick else CASES[case]["shape"]
+        results.append(run_case(case, shape, images, args.quick))
+        print(f"case {case} done: ratio {results[-1]['ratio']:.2f}", flush=True)
+    text = (f"# blurmap against the bare matrix products\n\nMachine: {machine()}\n\n"
+            + report(results) + "\n")
+    print(text)
+    if not args.quick:
+        RESULTS.mkdir(exist_ok=True)
+        (RESULTS / "perf.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
