@@ -6,7 +6,7 @@ from scipy import optimize, signal
 
 from blurmap.engine import decompose, log_gl_grid, prior_axes, score_patches
 
-LOG_ALPHA = np.log(np.logspace(-12, 4, 65))
+LOG_ALPHA = np.log(np.logspace(-12, 4, 33))  # the default grid of identify
 
 
 def difference_operator(grid_shape, axes, periodic=False):

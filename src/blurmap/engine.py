@@ -256,7 +256,9 @@ def _log_gl(residual, mean_log_w):
     return np.log(np.maximum(residual, np.finfo(np.float64).tiny)) - mean_log_w
 
 
-CHEBYSHEV_DEGREE = 16  # w_i(t) is analytic 3.14 away from the real axis: 1e-13 on a bracket
+# w_i(t) is analytic up to pi away from the real axis: on a bracket of two grid steps of half
+# a decade, Chebyshev series converge like 5.6^-degree, so 12 terms give ~1e-9 relative on S
+CHEBYSHEV_DEGREE = 12
 
 
 def _chebyshev_nodes_and_transform(degree):
@@ -273,7 +275,7 @@ class Scorer:
 
     The grid search is one matrix product per batch, ``S = z2 @ W``. The refinement between
     the neighbours of the best grid point works on Chebyshev expansions in ``log alpha`` of
-    ``S`` and of ``mean log w``, exact to about 1e-13 on each bracket: their coefficients for
+    ``S`` and of ``mean log w``, exact to about 1e-9 on each bracket: their coefficients for
     a batch are one more small product, ``z2 @ C_j``, so the 1-D search never touches the
     N - 1 modes again.
 
@@ -390,7 +392,7 @@ def _series_with_derivatives(coef):
         len(coef), 3, coef.shape[1])
 
 
-def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-10, max_iter=40):
+def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-7, max_iter=40):
     """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket.
 
     All rows iterate together (a few vector operations per step) until every step is below

@@ -16,7 +16,7 @@ from .cache import resolve_cache
 from .scoring import score_grid
 
 DEFAULT_ALPHA_RANGE = (1e-12, 1e4)
-DEFAULT_ALPHA_PER_DECADE = 4
+DEFAULT_ALPHA_PER_DECADE = 2
 
 
 @dataclass

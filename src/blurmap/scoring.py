@@ -143,9 +143,8 @@ class _Context:
         self.flat_energy = patch[0] * patch[1] * scale**2
         self._spectra = {}
 
-    def _score(self, k, z, chunk, mask, out):
+    def _score(self, k, z, chunk, mask, out, flat):
         z2 = np.square(z, dtype=np.float64)
-        flat = z2.sum(axis=1) <= self.flat_energy
         scores = self.scorers[k].score(z2, refine=self.refine)
         out.store(k, chunk[0], chunk[1], mask, scores, flat)
 
@@ -158,8 +157,14 @@ class _Context:
 
     def gemm_chunk(self, chunk, out):
         block, mask = self._block(chunk)
+        flat = self._flat(block)
         for k, basis in enumerate(self.bases):
-            self._score(k, block @ basis, chunk, mask, out)
+            self._score(k, block @ basis, chunk, mask, out, flat)
+
+    def _flat(self, block):
+        """Patches whose ``||y - mean||^2`` is at rounding level."""
+        centred = block - block.mean(axis=1, keepdims=True)
+        return np.einsum("ij,ij->i", centred, centred) <= self.flat_energy
 
     def _region(self, chunk):
         r0, r1 = chunk
@@ -179,7 +184,8 @@ class _Context:
         mask = self.selected[r0:r1]
         z = engine.project_windows(self._region(chunk), spectra, self.patch, workers=workers)
         z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
-        self._score(k, z, chunk, mask, out)
+        flat = np.einsum("ij,ij->i", z, z) <= self.flat_energy  # sum z^2 = ||y - mean||^2
+        self._score(k, z, chunk, mask, out, flat)
 
     def faster_route(self, chunks):
         """Time both projections of PSF 0 on the first chunk; the FFT pays its spectra once."""
