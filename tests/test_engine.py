@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import optimize, signal
 
-from blurmap.engine import decompose, log_gl_grid, prior_axes, score_patches
+from blurmap.engine import Scorer, decompose, log_gl_grid, prior_axes, score_patches
 
 LOG_ALPHA = np.log(np.logspace(-12, 4, 33))  # the default grid of identify
 
@@ -213,3 +213,22 @@ def test_refined_cost_is_the_exact_formula_at_the_refined_alpha():
     exact = [log_gl_grid(z2[i:i + 1], dec.g, scores.log_alpha[i:i + 1])[0][0, 0]
              for i in range(len(z2))]
     np.testing.assert_allclose(scores.cost, exact, atol=1e-10)
+
+
+@pytest.mark.parametrize("mode_tol", [1e-8, 1e-6, 1e-4])
+def test_dropped_modes_change_log_gl_by_at_most_the_tolerance(mode_tol):
+    rng = np.random.default_rng(8)
+    x = np.arange(-6, 7)
+    psf = np.exp(-np.add.outer(x**2, x**2) / (2 * 2.5**2))
+    psf /= psf.sum()
+    dec = decompose(psf, (10, 10))
+    patches = np.array([random_patch(rng, psf, (10, 10), s, relative=True)
+                        for s in np.linspace(0.05, 0.5, 20)])
+    grid = np.log(np.logspace(-2, 4, 13))
+    full = Scorer(dec.g, grid).score((patches @ dec.basis) ** 2)
+    truncated = Scorer(dec.g, grid, mode_tol=mode_tol)
+    assert truncated.dropped > 0
+    kept = patches @ dec.basis[:, truncated.dropped:]
+    centred = patches - patches.mean(axis=1, keepdims=True)
+    fast = truncated.score(kept**2, energy=(centred**2).sum(axis=1))
+    assert np.max(np.abs(fast.cost - full.cost)) <= mode_tol

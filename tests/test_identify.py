@@ -274,3 +274,17 @@ def test_float32_projections_agree_with_float64():
 def test_bad_speed_options_are_rejected(kwargs, message):
     with pytest.raises(ValueError, match=message):
         small(**kwargs)
+
+
+@pytest.mark.parametrize("projection", ["gemm", "fft"])
+def test_skipping_negligible_modes_keeps_costs_within_the_tolerance(projection):
+    bank = PSFBank.gaussian([1.5, 2.5, 3.5])
+    blurred, _ = simulate(data.camera()[250:330, 150:240] / 255.0, bank, layout="cols",
+                          noise=0.01, seed=2)
+    options = {"patch": 15, "step": 1 if projection == "fft" else 5, "cache": False,
+               "alpha_range": (1e-6, 1e4), "projection": projection}
+    exact = identify(blurred, bank, mode_tol=0.0, **options)
+    fast = identify(blurred, bank, mode_tol=1e-6, **options)
+    assert fast.timings["modes_projected"] < 0.8 * exact.timings["modes_projected"]
+    est = exact.estimated
+    assert np.nanmax(np.abs(fast.cost[:, est] - exact.cost[:, est])) <= 1e-6

@@ -105,15 +105,15 @@ class DecompositionCache:
                 list(pool.map(lambda p: self.get(p, patch_shape, method), missing))
         return [self.get(p, patch_shape, method) for p in psfs]
 
-    def scorer(self, psf, patch_shape, method, log_alpha_grid):
+    def scorer(self, psf, patch_shape, method, log_alpha_grid, *, mode_tol=0.0):
         """The :class:`engine.Scorer` of a decomposition on an alpha grid, kept in memory."""
         grid = np.ascontiguousarray(log_alpha_grid, dtype=np.float64)
         decomposition_key = self.key(psf, patch_shape, method)
-        key = (decomposition_key, hashlib.sha256(grid.tobytes()).hexdigest())
+        key = (decomposition_key, hashlib.sha256(grid.tobytes()).hexdigest(), mode_tol)
         if key not in self._scorers:
             decomposition = (self._memory.get(decomposition_key)
                              or self.get(psf, patch_shape, method))
-            self._scorers[key] = engine.Scorer(decomposition.g, grid)
+            self._scorers[key] = engine.Scorer(decomposition.g, grid, mode_tol=mode_tol)
         return self._scorers[key]
 
     def _read(self, key, patch_shape):

@@ -279,19 +279,30 @@ class Scorer:
     a batch are one more small product, ``z2 @ C_j``, so the 1-D search never touches the
     N - 1 modes again.
 
+    Modes with ``g_i <= mode_tol * alpha_min`` (the first ``dropped`` ones, ``g`` being
+    ascending) need no projection: over the searched range ``w_i = 1 - g_i / alpha + ...`` is
+    1 to within ``mode_tol``, so their share of ``S`` is ``||y - mean(y)||^2`` minus the
+    energy of the kept modes, and the relative error on ``S``, hence the absolute error on
+    log GL, is at most ``mode_tol``. The determinant term keeps every mode, exactly.
+
     Parameters
     ----------
     g : ndarray, shape (N - 1,)
+        Ascending.
     log_alpha_grid : ndarray, shape (A,)
         Increasing natural logs of alpha.
+    mode_tol : float, optional
+        Bound on the error of log GL allowed to skip modes; 0 keeps them all.
     """
 
-    def __init__(self, g, log_alpha_grid):
-        self.g = np.asarray(g, dtype=np.float64)
+    def __init__(self, g, log_alpha_grid, *, mode_tol=0.0):
+        g = np.asarray(g, dtype=np.float64)
         self.grid = np.asarray(log_alpha_grid, dtype=np.float64)
-        logw = log_weights(self.g, self.grid)
-        self.weights = np.exp(logw)  # (n, A)
-        self.mean_log_w = logw.mean(axis=0)  # (A,)
+        self.dropped = int(np.searchsorted(g, mode_tol * np.exp(self.grid[0]), side="right"))
+        self.g = g[self.dropped:]
+        self.mean_log_w = log_weights(g, self.grid).mean(axis=0)  # (A,), every mode
+        self._all_g = g
+        self.weights = np.exp(log_weights(self.g, self.grid))  # (kept, A)
         last = len(self.grid) - 1
         index = np.arange(len(self.grid))
         lower = self.grid[np.maximum(index - 1, 0)]
@@ -304,19 +315,36 @@ class Scorer:
         if self._tables is None:
             nodes, transform = _chebyshev_nodes_and_transform(CHEBYSHEV_DEGREE)
             t = self.centre[:, None] + self.half[:, None] * nodes[None, :]  # (A, D)
-            logw = log_weights(self.g, t)  # (n, A, D)
-            tables = np.ascontiguousarray((np.exp(logw) @ transform).transpose(1, 0, 2))
-            self._tables = (tables, logw.mean(axis=0) @ transform)
+            weights = np.exp(log_weights(self.g, t))  # (kept, A, D)
+            tables = np.ascontiguousarray((weights @ transform).transpose(1, 0, 2))
+            den = log_weights(self._all_g, t).mean(axis=0) @ transform
+            self._tables = (tables, den)
         return self._tables
 
-    def grid_scores(self, z2):
+    def grid_scores(self, z2, dropped_energy=None):
         """log GL (P, A) and S (P, A) on the grid."""
         residual = z2 @ self.weights
+        if dropped_energy is not None:
+            residual += dropped_energy[:, None]
         return _log_gl(residual, self.mean_log_w), residual
 
-    def score(self, z2, *, refine=True):
-        """:class:`PatchScores` of a batch ``z2`` (P, N - 1) of squared projections."""
-        log_gl, residual = self.grid_scores(z2)
+    def score(self, z2, *, refine=True, energy=None):
+        """:class:`PatchScores` of a batch of squared projections on the kept modes.
+
+        Parameters
+        ----------
+        z2 : ndarray, shape (P, N - 1 - dropped)
+            Squared projections on ``basis[:, dropped:]``.
+        refine : bool, optional
+        energy : ndarray, shape (P,), optional
+            ``||y - mean(y)||^2`` of each patch; needed when modes are dropped.
+        """
+        dropped_energy = None
+        if self.dropped:
+            if energy is None:
+                raise ValueError("energy is needed when modes are dropped")
+            dropped_energy = np.maximum(energy - z2.sum(axis=1), 0.0)
+        log_gl, residual = self.grid_scores(z2, dropped_energy)
         best = np.argmin(log_gl, axis=1)
         rows = np.arange(len(best))
         cost = log_gl[rows, best]
@@ -326,14 +354,14 @@ class Scorer:
         at_edge = (best == 0) | (best == last)
         if refine and len(self.grid) > 2 and len(best):
             start = _parabola_vertex(log_gl, self.grid, best)
-            refined, value, s0 = self._refine(z2, best, start)
+            refined, value, s0 = self._refine(z2, best, start, dropped_energy)
             better = value < cost
             cost = np.where(better, value, cost)
             log_alpha = np.where(better, refined, log_alpha)
             residual = np.where(better, s0, residual)
         return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual, at_edge=at_edge)
 
-    def _refine(self, z2, best, start):
+    def _refine(self, z2, best, start, dropped_energy):
         tables, den = self._chebyshev_tables()
         order = np.argsort(best, kind="stable")
         groups, starts = np.unique(best[order], return_index=True)
@@ -346,6 +374,8 @@ class Scorer:
             coef[order] = np.concatenate([ordered[lo:hi] @ tables[j]
                                           for j, lo, hi in zip(groups, starts, ends,
                                                                strict=True)])
+        if dropped_energy is not None:
+            coef[:, 0] += dropped_energy  # w = 1 on the dropped modes: a constant series
         centre, half = self.centre[best], self.half[best]
         x, value, s0 = _minimise_chebyshev(coef, den[best], (start - centre) / half)
         return centre + half * x, value, s0

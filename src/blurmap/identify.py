@@ -338,7 +338,8 @@ def _log_alpha_grid(alpha_range, per_decade):
 def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", method="exact",
              channel_axis=None, min_edges=None, canny_sigma=1.0,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
-             refine_alpha=True, score_rejected=False, dtype="float64", projection="auto",
+             refine_alpha=True, mode_tol=1e-7, score_rejected=False, dtype="float64",
+             projection="auto",
              n_jobs=1, cache=True, chunk_size=4096, progress=False):
     """Identify, on each patch, the PSF of ``bank`` that best explains the image.
 
@@ -377,6 +378,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         Points per decade of the alpha grid before refinement.
     refine_alpha : bool, optional
         Refine the grid minimum by a safeguarded Newton search in ``log alpha`` (to 1e-9).
+    mode_tol : float, optional
+        Modes whose ``g_i`` is at most ``mode_tol * alpha_range[0]`` are not projected: over
+        the searched range their weight is 1 to within ``mode_tol``, and log GL changes by
+        at most ``mode_tol`` (their share of ``S`` comes from the patch's energy). Smooth
+        PSFs (Gaussians, large disks) have many such modes; narrowing ``alpha_range`` to the
+        noise levels of the data drops more. 0 projects every mode.
     score_rejected : bool, optional
         Also score the patches that fail the texture test (their ``cost`` is NaN by default:
         they are never projected). Patches whose pixels are all equal are never scored.
@@ -460,7 +467,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     t_decompose = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scorers = [cache.scorer(psf, patch, method, log_alpha_grid) for psf in bank]
+    if not (np.isfinite(mode_tol) and 0 <= mode_tol < 1):
+        raise ValueError(f"mode_tol must be in [0, 1), got {mode_tol!r}")
+    scorers = [cache.scorer(psf, patch, method, log_alpha_grid, mode_tol=mode_tol)
+               for psf in bank]
     selected = np.ones_like(textured) if score_rejected else textured
     scores, route = score_grid(
         image, rows, cols, patch, step, decompositions, scorers, selected,
@@ -493,6 +503,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         alpha_at_edge=estimated & np.take_along_axis(at_edge, *pick, axis=0)[0],
         image_shape=image.shape, method=method,
         timings={"decompose_s": t_decompose, "score_s": t_score, "projection": route,
+                 "modes_projected": int(sum(len(s.g) for s in scorers)),
+                 "modes_total": int(sum(len(d.g) for d in decompositions)),
                  "total_s": time.perf_counter() - started,
                  "cache_hits": cache.hits, "cache_misses": cache.misses},
     )

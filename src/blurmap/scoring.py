@@ -97,7 +97,8 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
         raise ValueError("projection='fft' needs a dense grid (step 1)")
     route = "gemm" if projection == "auto" and not dense else projection
     out = GridScores(len(decompositions), (len(rows), len(cols)))
-    bases = [np.ascontiguousarray(d.basis, dtype=dtype) for d in decompositions]
+    bases = [np.ascontiguousarray(d.basis[:, s.dropped:], dtype=dtype)
+             for d, s in zip(decompositions, scorers, strict=True)]
     rows_per_chunk = max(1, chunk_size // len(cols))
     chunks = [(r0, min(r0 + rows_per_chunk, len(rows)))
               for r0 in range(0, len(rows), rows_per_chunk)]
@@ -128,6 +129,21 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
     return out, route
 
 
+def _window_energy(region, patch):
+    """``||y - mean(y)||^2`` of every ``patch`` window of ``region`` (summed-area tables)."""
+    region = region.astype(np.float64)
+    n = patch[0] * patch[1]
+
+    def window_sums(values):
+        table = np.zeros((values.shape[0] + 1, values.shape[1] + 1))
+        table[1:, 1:] = values.cumsum(axis=0).cumsum(axis=1)
+        n1, n2 = patch
+        return table[n1:, n2:] - table[:-n1, n2:] - table[n1:, :-n2] + table[:-n1, :-n2]
+
+    total = window_sums(region)
+    return np.maximum(window_sums(region * region) - total * total / n, 0.0)
+
+
 class _Context:
     """What every chunk needs; one method per projection route."""
 
@@ -143,10 +159,10 @@ class _Context:
         self.flat_energy = patch[0] * patch[1] * scale**2
         self._spectra = {}
 
-    def _score(self, k, z, chunk, mask, out, flat):
+    def _score(self, k, z, chunk, mask, out, energy):
         z2 = np.square(z, dtype=np.float64)
-        scores = self.scorers[k].score(z2, refine=self.refine)
-        out.store(k, chunk[0], chunk[1], mask, scores, flat)
+        scores = self.scorers[k].score(z2, refine=self.refine, energy=energy)
+        out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
 
     def _block(self, chunk):
         r0, r1 = chunk
@@ -157,14 +173,10 @@ class _Context:
 
     def gemm_chunk(self, chunk, out):
         block, mask = self._block(chunk)
-        flat = self._flat(block)
+        centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
+        energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
         for k, basis in enumerate(self.bases):
-            self._score(k, block @ basis, chunk, mask, out, flat)
-
-    def _flat(self, block):
-        """Patches whose ``||y - mean||^2`` is at rounding level."""
-        centred = block - block.mean(axis=1, keepdims=True)
-        return np.einsum("ij,ij->i", centred, centred) <= self.flat_energy
+            self._score(k, block @ basis, chunk, mask, out, energy)
 
     def _region(self, chunk):
         r0, r1 = chunk
@@ -182,10 +194,10 @@ class _Context:
     def fft_chunk(self, k, spectra, chunk, out, workers=None):
         r0, r1 = chunk
         mask = self.selected[r0:r1]
-        z = engine.project_windows(self._region(chunk), spectra, self.patch, workers=workers)
+        region = self._region(chunk)
+        z = engine.project_windows(region, spectra, self.patch, workers=workers)
         z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
-        flat = np.einsum("ij,ij->i", z, z) <= self.flat_energy  # sum z^2 = ||y - mean||^2
-        self._score(k, z, chunk, mask, out, flat)
+        self._score(k, z, chunk, mask, out, _window_energy(region, self.patch)[mask])
 
     def faster_route(self, chunks):
         """Time both projections of PSF 0 on the first chunk; the FFT pays its spectra once."""
