@@ -2,7 +2,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: demo test lint clean
+BENCHMARKS := fig1_motion fig23_coded fig4_objects real_data ablations timing perf scaling \
+	truncation
+
+.PHONY: demo test bench clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -14,12 +17,21 @@ $(VENV)/.installed-test: $(VENV)/.installed
 	$(PIP) install --quiet -e ".[test]"
 	touch $@
 
+$(VENV)/.installed-bench: $(VENV)/.installed
+	$(PIP) install --quiet -e ".[bench]"
+	touch $@
+
 demo: $(VENV)/.installed
 	$(VENV)/bin/blurmap demo --out demo_output
 
 test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(PY) -m pytest src tests
+
+# Every table and figure of benchmarks/results, from scratch (about 30 min on 2 cores).
+bench: $(VENV)/.installed-bench
+	cd benchmarks && for b in $(BENCHMARKS); do \
+		echo "== $$b"; $(abspath $(PY)) $$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache

@@ -16,13 +16,14 @@ stripes, noise 0.01):
 
 Writes ``benchmarks/results/perf.md``. ``--quick`` runs small versions of a to c (seconds).
 
-Usage: python benchmarks/perf.py [--quick] [--cases abcd]
+Usage: python benchmarks/perf.py [--quick] [--cases abcd] [--out DIR]
 """
 
 import argparse
 import tempfile
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 
@@ -38,7 +39,7 @@ CASES = {
           "bank": "box:1-10+box:2-10@90"},
     "d": {"shape": (6000, 6000), "patch": (25, 25), "step": (12, 12), "bank": "coded"},
 }
-QUICK_SHAPES = {"a": (300, 400), "b": (120, 300), "c": (80, 90)}
+QUICK_SHAPES = {"a": (150, 200), "b": (60, 200), "c": (40, 45)}
 
 
 def make_bank(spec):
@@ -104,7 +105,7 @@ def run_case(case, shape, images, quick):
         started = time.perf_counter()
         cold = identify(image, bank, cache=cache, **settings)
         cold_s = time.perf_counter() - started
-        repeat = 1 if case == "d" else 3
+        repeat = 1 if case == "d" or quick else 3
         warm_s, warm = best_time(lambda: identify(image, bank, cache=cache, **settings),
                                  repeat)
         single_s, single = best_time(
@@ -166,6 +167,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small images, seconds")
     parser.add_argument("--cases", default="abcd", help="which cases, e.g. abc")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
     args = parser.parse_args()
     cases = [c for c in args.cases if c in CASES and not (args.quick and c == "d")]
     images, results = {}, []
@@ -176,9 +178,8 @@ def main():
     text = (f"# blurmap against the bare matrix products\n\nMachine: {machine()}\n\n"
             + report(results) + "\n")
     print(text)
-    if not args.quick:
-        RESULTS.mkdir(exist_ok=True)
-        (RESULTS / "perf.md").write_text(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "perf.md").write_text(text)
 
 
 if __name__ == "__main__":
