@@ -136,6 +136,7 @@ def run_case(case, shape, images, quick):
         "float32_s": single_s, "float32_speedup": warm_s / single_s,
         "float32_bare_speedup": proj_s / proj32_s, "float32_agreement": agreement,
         "n_jobs2_s": threads_s, "route": warm.timings["projection"], "routes": routes,
+        "stages": warm.timings,
     }
 
 
@@ -160,7 +161,22 @@ def report(results):
              for r in results if r["routes"]]
     extra += ["- float32 bare GEMM speed-up: " + ", ".join(
         f"{r['case']} x{r['float32_bare_speedup']:.2f}" for r in results)]
-    return table + "\n\n" + "\n".join(extra)
+    return table + "\n\n" + "\n".join(extra) + "\n\n" + profile(results)
+
+
+def profile(results):
+    """Where the warm time goes, stage by stage (identify's own timings of the last run)."""
+    header = ["case", "Canny test", "cache reads", "projections", "alpha search",
+              "patch copies, centring", "rest", "total"]
+    rows = []
+    for r in results:
+        t = r["stages"]
+        copies = t["score_s"] - t["projection_s"] - t["search_s"]
+        rest = t["total_s"] - t["texture_s"] - t["decompose_s"] - t["score_s"]
+        rows.append([r["case"]] + [f"{v:.3f} s" for v in (
+            t["texture_s"], t["decompose_s"], t["projection_s"], t["search_s"], copies, rest,
+            t["total_s"])])
+    return "Where the warm time goes:\n\n" + markdown_table(header, rows)
 
 
 def main():

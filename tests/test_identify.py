@@ -288,3 +288,12 @@ def test_skipping_negligible_modes_keeps_costs_within_the_tolerance(projection):
     assert fast.timings["modes_projected"] < 0.8 * exact.timings["modes_projected"]
     est = exact.estimated
     assert np.nanmax(np.abs(fast.cost[:, est] - exact.cost[:, est])) <= 1e-6
+
+
+def test_timings_break_the_scoring_into_projections_and_alpha_search():
+    image = np.random.default_rng(3).random((60, 80))
+    bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(9, 9), cache=False)
+    t = bmap.timings
+    assert t["projection_s"] > 0 and t["search_s"] > 0 and t["texture_s"] > 0
+    assert t["projection_s"] + t["search_s"] <= t["score_s"]
+    assert t["texture_s"] + t["decompose_s"] + t["score_s"] <= t["total_s"]

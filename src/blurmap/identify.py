@@ -60,7 +60,10 @@ class BlurMap:
     method : str
         "exact" or "fourier".
     timings : dict
-        Seconds spent decomposing and scoring.
+        Seconds per stage: ``texture_s`` (Canny test), ``decompose_s`` (decompositions, from
+        the cache when warm), ``score_s`` (everything after), within it ``projection_s`` (the
+        projections ``U^T y``) and ``search_s`` (the alpha search), summed over threads;
+        ``total_s``; plus the projection route and the modes projected.
     """
 
     label: np.ndarray
@@ -456,11 +459,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     log_alpha_grid = _log_alpha_grid(alpha_range, alpha_per_decade)
     cache = resolve_cache(cache)
 
+    t0 = time.perf_counter()
     textured = np.ones((len(rows), len(cols)), dtype=bool)
     if texture == "canny":
         edges = edge_map(image, sigma=canny_sigma)
         needed = default_min_edges(patch) if min_edges is None else int(min_edges)
         textured = count_in_patches(edges, rows, cols, patch) >= needed
+    t_texture = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     decompositions = cache.get_many(bank.psfs, patch, method)
@@ -502,7 +507,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         textured=textured,
         alpha_at_edge=estimated & np.take_along_axis(at_edge, *pick, axis=0)[0],
         image_shape=image.shape, method=method,
-        timings={"decompose_s": t_decompose, "score_s": t_score, "projection": route,
+        timings={"texture_s": t_texture, "decompose_s": t_decompose, "score_s": t_score,
+                 **scores.stage_seconds(), "projection": route,
                  "modes_projected": int(sum(len(s.g) for s in scorers)),
                  "modes_total": int(sum(len(d.g) for d in decompositions)),
                  "total_s": time.perf_counter() - started,

@@ -44,6 +44,11 @@ class GridScores:
         self.residual = np.full(shape, np.nan)
         self.at_edge = np.zeros(shape, dtype=bool)
         self.flat = np.zeros(grid_shape, dtype=bool)
+        self.seconds = {"projection": [], "search": []}  # per call; lists are thread-safe
+
+    def stage_seconds(self):
+        """Seconds spent in the projections and in the alpha search (summed over threads)."""
+        return {f"{stage}_s": float(sum(times)) for stage, times in self.seconds.items()}
 
     def store(self, k, r0, r1, selected, scores, flat):
         for name in ("cost", "log_alpha", "residual", "at_edge"):
@@ -160,9 +165,11 @@ class _Context:
         self._spectra = {}
 
     def _score(self, k, z, chunk, mask, out, energy):
+        started = time.perf_counter()
         z2 = np.square(z, dtype=np.float64)
         scores = self.scorers[k].score(z2, refine=self.refine, energy=energy)
         out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
+        out.seconds["search"].append(time.perf_counter() - started)
 
     def _block(self, chunk):
         r0, r1 = chunk
@@ -176,7 +183,10 @@ class _Context:
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
         for k, basis in enumerate(self.bases):
-            self._score(k, block @ basis, chunk, mask, out, energy)
+            started = time.perf_counter()
+            z = block @ basis
+            out.seconds["projection"].append(time.perf_counter() - started)
+            self._score(k, z, chunk, mask, out, energy)
 
     def _region(self, chunk):
         r0, r1 = chunk
@@ -195,8 +205,10 @@ class _Context:
         r0, r1 = chunk
         mask = self.selected[r0:r1]
         region = self._region(chunk)
+        started = time.perf_counter()
         z = engine.project_windows(region, spectra, self.patch, workers=workers)
         z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
+        out.seconds["projection"].append(time.perf_counter() - started)
         self._score(k, z, chunk, mask, out, _window_energy(region, self.patch)[mask])
 
     def faster_route(self, chunks):
