@@ -77,3 +77,19 @@ def markdown_table(header, rows):
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def value_colours(values, cmap="turbo"):
+    """A discrete colour map and norm, one colour per bank value, grey where NaN
+    (blurmap's "not estimated"): for ``imshow`` of ``bmap.to_pixels("value")``."""
+    from matplotlib import colormaps
+    from matplotlib.colors import BoundaryNorm
+
+    from blurmap.plot import NOT_ESTIMATED_GREY
+
+    values = np.asarray(values, dtype=np.float64)
+    mids = (values[1:] + values[:-1]) / 2
+    first = values[0] - (mids[0] - values[0] if len(mids) else 0.5)
+    last = values[-1] + (values[-1] - mids[-1] if len(mids) else 0.5)
+    colours = colormaps[cmap].resampled(len(values)).with_extremes(bad=NOT_ESTIMATED_GREY)
+    return colours, BoundaryNorm(np.concatenate([[first], mids, [last]]), len(values))
