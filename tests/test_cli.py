@@ -124,6 +124,14 @@ def test_interrupted_write_leaves_no_file(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_written_files_get_the_mode_of_a_plain_open(tmp_path):
+    plain, atomic = tmp_path / "plain.txt", tmp_path / "atomic.txt"
+    plain.write_text("x")
+    with atomic_path(atomic) as tmp:
+        tmp.write_text("x")
+    assert atomic.stat().st_mode == plain.stat().st_mode
+
+
 def test_failed_image_write_leaves_no_file(tmp_path, monkeypatch):
     def write_half_then_fail(path, image, **kwargs):
         path.write_bytes(b"\x89PNG half")
