@@ -232,3 +232,19 @@ def test_dropped_modes_change_log_gl_by_at_most_the_tolerance(mode_tol):
     centred = patches - patches.mean(axis=1, keepdims=True)
     fast = truncated.score(kept**2, energy=(centred**2).sum(axis=1))
     assert np.max(np.abs(fast.cost - full.cost)) <= mode_tol
+
+
+def test_scoring_in_passes_gives_the_scores_of_one_batch():
+    rng = np.random.default_rng(9)
+    psf = rng.random((3, 4))
+    dec = decompose(psf / psf.sum(), (6, 7))
+    patches = np.array([random_patch(rng, psf / psf.sum(), (6, 7), s, relative=True)
+                        for s in np.linspace(0.01, 0.5, 30)])
+    scorer = Scorer(dec.g, np.log(np.logspace(-8, 4, 25)), mode_tol=1e-7)
+    z2 = (patches @ dec.basis[:, scorer.dropped:]) ** 2
+    energy = ((patches - patches.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
+    whole = scorer.score(z2, energy=energy)
+    passes = scorer.finish([scorer.first_pass(z2[lo:lo + 7], energy=energy[lo:lo + 7])
+                            for lo in range(0, len(z2), 7)])
+    for field in ("cost", "log_alpha", "residual", "at_edge"):
+        np.testing.assert_array_equal(getattr(passes, field), getattr(whole, field))

@@ -339,6 +339,15 @@ class Scorer:
         energy : ndarray, shape (P,), optional
             ``||y - mean(y)||^2`` of each patch; needed when modes are dropped.
         """
+        return self.finish([self.first_pass(z2, refine=refine, energy=energy)], refine=refine)
+
+    def first_pass(self, z2, *, refine=True, energy=None):
+        """Everything that reads ``z2``: the grid search and the refinement's coefficients.
+
+        Callers that project patches in passes small enough to stay in the CPU's cache call
+        this on each pass, then :meth:`finish` once on the list (same arguments as
+        :meth:`score`); ``z2`` is not needed after this returns.
+        """
         dropped_energy = None
         if self.dropped:
             if energy is None:
@@ -347,22 +356,35 @@ class Scorer:
         log_gl, residual = self.grid_scores(z2, dropped_energy)
         best = np.argmin(log_gl, axis=1)
         rows = np.arange(len(best))
-        cost = log_gl[rows, best]
-        log_alpha = self.grid[best]
-        residual = residual[rows, best]
         last = len(self.grid) - 1
-        at_edge = (best == 0) | (best == last)
+        stage = {"cost": log_gl[rows, best], "log_alpha": self.grid[best],
+                 "residual": residual[rows, best], "at_edge": (best == 0) | (best == last),
+                 "best": best}
         if refine and len(self.grid) > 2 and len(best):
-            start = _parabola_vertex(log_gl, self.grid, best)
-            refined, value, s0 = self._refine(z2, best, start, dropped_energy)
+            stage["start"] = _parabola_vertex(log_gl, self.grid, best)
+            stage["coef"] = self._bracket_coefficients(z2, best, dropped_energy)
+        return stage
+
+    def finish(self, stages, *, refine=True):
+        """:class:`PatchScores` from the :meth:`first_pass` results of consecutive passes."""
+        joined = {key: np.concatenate([stage[key] for stage in stages]) for key in stages[0]}
+        cost, log_alpha, residual = joined["cost"], joined["log_alpha"], joined["residual"]
+        if refine and "coef" in joined:
+            best = joined["best"]
+            centre, half = self.centre[best], self.half[best]
+            _, den = self._chebyshev_tables()
+            x, value, s0 = _minimise_chebyshev(joined["coef"], den[best],
+                                               (joined["start"] - centre) / half)
             better = value < cost
             cost = np.where(better, value, cost)
-            log_alpha = np.where(better, refined, log_alpha)
+            log_alpha = np.where(better, centre + half * x, log_alpha)
             residual = np.where(better, s0, residual)
-        return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual, at_edge=at_edge)
+        return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual,
+                           at_edge=joined["at_edge"])
 
-    def _refine(self, z2, best, start, dropped_energy):
-        tables, den = self._chebyshev_tables()
+    def _bracket_coefficients(self, z2, best, dropped_energy):
+        """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``."""
+        tables, _ = self._chebyshev_tables()
         order = np.argsort(best, kind="stable")
         groups, starts = np.unique(best[order], return_index=True)
         ends = np.append(starts[1:], len(best))
@@ -376,9 +398,7 @@ class Scorer:
                                                                strict=True)])
         if dropped_energy is not None:
             coef[:, 0] += dropped_energy  # w = 1 on the dropped modes: a constant series
-        centre, half = self.centre[best], self.half[best]
-        x, value, s0 = _minimise_chebyshev(coef, den[best], (start - centre) / half)
-        return centre + half * x, value, s0
+        return coef
 
 
 def _parabola_vertex(log_gl, grid, best):

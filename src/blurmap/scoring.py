@@ -27,6 +27,9 @@ from .threads import blas_threads
 
 PROJECTIONS = ("auto", "gemm", "fft")
 DTYPES = ("float64", "float32")
+# Patches projected and squared per pass: their z (PASS_ROWS x N floats) stays in the CPU's
+# cache while the alpha search reads it, instead of going through memory several times.
+PASS_ROWS = 1024
 
 
 class GridScores:
@@ -183,10 +186,20 @@ class _Context:
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
         for k, basis in enumerate(self.bases):
+            stages = []
+            for lo in range(0, len(block), PASS_ROWS):
+                started = time.perf_counter()
+                z = block[lo:lo + PASS_ROWS] @ basis
+                projected = time.perf_counter()
+                stages.append(self.scorers[k].first_pass(
+                    np.square(z, dtype=np.float64), refine=self.refine,
+                    energy=energy[lo:lo + PASS_ROWS]))
+                out.seconds["projection"].append(projected - started)
+                out.seconds["search"].append(time.perf_counter() - projected)
             started = time.perf_counter()
-            z = block @ basis
-            out.seconds["projection"].append(time.perf_counter() - started)
-            self._score(k, z, chunk, mask, out, energy)
+            scores = self.scorers[k].finish(stages, refine=self.refine)
+            out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
+            out.seconds["search"].append(time.perf_counter() - started)
 
     def _region(self, chunk):
         r0, r1 = chunk
