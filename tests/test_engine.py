@@ -246,5 +246,6 @@ def test_scoring_in_passes_gives_the_scores_of_one_batch():
     whole = scorer.score(z2, energy=energy)
     passes = scorer.finish([scorer.first_pass(z2[lo:lo + 7], energy=energy[lo:lo + 7])
                             for lo in range(0, len(z2), 7)])
-    for field in ("cost", "log_alpha", "residual", "at_edge"):
-        np.testing.assert_array_equal(getattr(passes, field), getattr(whole, field))
+    for field in ("cost", "log_alpha", "residual"):  # to rounding: BLAS blocks differ
+        np.testing.assert_allclose(getattr(passes, field), getattr(whole, field), rtol=1e-12)
+    np.testing.assert_array_equal(passes.at_edge, whole.at_edge)
