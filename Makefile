@@ -28,10 +28,12 @@ test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(PY) -m pytest src tests
 
-# Every table and figure of benchmarks/results, from scratch (about 30 min on 2 cores).
+# Every table and figure of benchmarks/results, from scratch: an empty decomposition cache,
+# so that every timing and the total (under 30 min on 2 cores) are those of a fresh clone.
 bench: $(VENV)/.installed-bench
-	cd benchmarks && for b in $(BENCHMARKS); do \
-		echo "== $$b"; $(abspath $(PY)) $$b.py || exit 1; done
+	export BLURMAP_CACHE=$$(mktemp -d) && cd benchmarks && rc=0 && \
+	for b in $(BENCHMARKS); do echo "== $$b"; $(abspath $(PY)) $$b.py || { rc=1; break; }; \
+	done; rm -rf "$$BLURMAP_CACHE"; exit $$rc
 
 clean:
 	rm -rf $(VENV) demo_output .pytest_cache
