@@ -123,15 +123,16 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
             for chunk in chunks:
                 context.fft_chunk(k, spectra, chunk, out, workers=per_job)
             bar.update(len(chunks) / len(bases))
-    elif n_jobs == 1 or len(chunks) < 2:
+    elif n_jobs == 1:
         for chunk in chunks:
             context.gemm_chunk(chunk, out)
             bar.update(1)
-    else:
+    else:  # chunk by chunk (memory stays flat), its PSFs shared among the threads
         per_job = max(1, blas_threads() // n_jobs)
         with threadpool_limits(limits=per_job, user_api="blas"), \
                 ThreadPoolExecutor(max_workers=n_jobs) as pool:
-            for _ in pool.map(lambda c: context.gemm_chunk(c, out), chunks):
+            for chunk in chunks:
+                context.gemm_chunk(chunk, out, pool)
                 bar.update(1)
     bar.close()
     return out, route
@@ -181,25 +182,33 @@ class _Context:
         block = self.windows[r0:r1][mask].reshape(-1, n_pixels).astype(self.dtype, copy=False)
         return block, mask
 
-    def gemm_chunk(self, chunk, out):
+    def gemm_chunk(self, chunk, out, pool=None):
+        """Score one chunk against every PSF; with a thread pool, the PSFs in parallel."""
         block, mask = self._block(chunk)
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
-        for k, basis in enumerate(self.bases):
-            stages = []
-            for lo in range(0, len(block), PASS_ROWS):
-                started = time.perf_counter()
-                z = block[lo:lo + PASS_ROWS] @ basis
-                projected = time.perf_counter()
-                stages.append(self.scorers[k].first_pass(
-                    np.square(z, dtype=np.float64), refine=self.refine,
-                    energy=energy[lo:lo + PASS_ROWS]))
-                out.seconds["projection"].append(projected - started)
-                out.seconds["search"].append(time.perf_counter() - projected)
+        work = [(k, chunk, block, mask, energy, out) for k in range(len(self.bases))]
+        if pool is None:
+            for args in work:
+                self._gemm_psf(*args)
+        else:
+            list(pool.map(lambda args: self._gemm_psf(*args), work))
+
+    def _gemm_psf(self, k, chunk, block, mask, energy, out):
+        stages = []
+        for lo in range(0, len(block), PASS_ROWS):
             started = time.perf_counter()
-            scores = self.scorers[k].finish(stages, refine=self.refine)
-            out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
-            out.seconds["search"].append(time.perf_counter() - started)
+            z = block[lo:lo + PASS_ROWS] @ self.bases[k]
+            projected = time.perf_counter()
+            stages.append(self.scorers[k].first_pass(
+                np.square(z, dtype=np.float64), refine=self.refine,
+                energy=energy[lo:lo + PASS_ROWS]))
+            out.seconds["projection"].append(projected - started)
+            out.seconds["search"].append(time.perf_counter() - projected)
+        started = time.perf_counter()
+        scores = self.scorers[k].finish(stages, refine=self.refine)
+        out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
+        out.seconds["search"].append(time.perf_counter() - started)
 
     def _region(self, chunk):
         r0, r1 = chunk
