@@ -124,6 +124,8 @@ def run_case(case, shape, images, quick):
     proj32_s, _ = bare_products(projected, n_pixels, len(bank), np.float32, 4096)
     est = warm.estimated
     agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
+    both = np.isfinite(single.cost) & np.isfinite(warm.cost)
+    cost_change = float(np.max(np.abs(single.cost[both] - warm.cost[both]))) if both.any() else 0.0
     return {
         "case": case, "image": f"{shape[0]} x {shape[1]}",
         "patch": f"{spec['patch'][0]} x {spec['patch'][1]}",
@@ -135,6 +137,7 @@ def run_case(case, shape, images, quick):
         "peak_gib": peak / 2**30, "image_gib": image.nbytes / 2**30,
         "float32_s": single_s, "float32_speedup": warm_s / single_s,
         "float32_bare_speedup": proj_s / proj32_s, "float32_agreement": agreement,
+        "float32_cost_change": cost_change,
         "n_jobs2_s": threads_s, "route": warm.timings["projection"], "routes": routes,
         "stages": warm.timings,
     }
@@ -143,7 +146,7 @@ def run_case(case, shape, images, quick):
 def report(results):
     header = ["case", "image", "patch", "step", "K", "patches (projected)", "warm identify",
               "bare GEMM (proj. + grid)", "ratio (to proj. + grid)", "cold", "peak memory",
-              "float32 (speed-up, labels equal)", "n_jobs=2"]
+              "float32 (speed-up, labels equal, largest change of log GL)", "n_jobs=2"]
     rows = []
     for r in results:
         rows.append([
@@ -153,7 +156,8 @@ def report(results):
             f"{r['ratio']:.2f} ({r['ratio_with_grid']:.2f})",
             f"{r['cold_s']:.2f} s (decomp. {r['decompose_s']:.2f} s)",
             f"{r['peak_gib']:.2f} GiB", f"{r['float32_s']:.2f} s "
-            f"(x{r['float32_speedup']:.2f}, {100 * r['float32_agreement']:.2f} %)",
+            f"(x{r['float32_speedup']:.2f}, {100 * r['float32_agreement']:.2f} %, "
+            f"{r['float32_cost_change']:.0e})",
             f"{r['n_jobs2_s']:.2f} s"])
     table = markdown_table(header, rows)
     extra = [f"- case {r['case']}: dense grid, GEMM route {r['routes']['gemm']:.2f} s, FFT "
