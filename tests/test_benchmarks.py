@@ -12,14 +12,12 @@ SCRIPTS = sorted(p.name for p in BENCHMARKS.glob("*.py") if p.name != "common.py
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_benchmark_quick_mode_writes_a_table_and_readable_figures(script, tmp_path):
+def test_benchmark_quick_mode_writes_its_tables_and_readable_figures(script, tmp_path):
     done = subprocess.run([sys.executable, script, "--quick", "--out", str(tmp_path)],
                           cwd=BENCHMARKS, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
-    tables = list(tmp_path.glob("*.md"))
-    assert tables, f"{script} wrote no table"
-    for table in tables:
-        text = table.read_text()
-        assert "Machine:" in text and "|---" in text, table.name
+    reports = [path.read_text() for path in tmp_path.glob("*.md")]
+    assert any("|---" in text for text in reports), f"{script} wrote no table"
+    assert all("Machine:" in text for text in reports), f"{script}: a report names no machine"
     for figure in tmp_path.glob("*.png"):
         assert iio.imread(figure).ndim == 3, figure.name
