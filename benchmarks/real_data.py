@@ -135,11 +135,15 @@ def kernels_figure(image, maps):
     return fig
 
 
-def value_summary(bmap):
+def value_row(name, bmap):
+    """Bank, patches estimated, median value and the most chosen value with its share."""
     values = bmap.value[bmap.estimated]
-    counts = [int(np.sum(values == v)) for v in bmap.bank.values]
-    return (f"median {np.median(values):g} {bmap.bank.unit}, counts per value "
-            f"{dict(zip((f'{v:g}' for v in bmap.bank.values), counts, strict=True))}")
+    counts = np.array([np.sum(values == v) for v in bmap.bank.values])
+    top = int(np.argmax(counts))
+    unit = bmap.bank.unit
+    return [name, len(bmap.bank), f"{int(bmap.estimated.sum())} / {bmap.label.size}",
+            f"{np.median(values):g} {unit}",
+            f"{bmap.bank.values[top]:g} {unit} ({100 * counts[top] / len(values):.0f} %)"]
 
 
 def run_levin(out, quick):
@@ -153,14 +157,15 @@ def run_levin(out, quick):
             for name, b in (("recover_kernel.mat", recover),
                             ("FinalKernelResult.mat", final))}
     save_figure(kernels_figure(image, maps), out / "real_kernels.png")
-    lines = [f"- (a) calibrated 15 x 15 PSF rescaled to {diameters[0]:g}..{diameters[-1]:g} px"
-             f" ({diameters[0] / 15:.2f}x to {diameters[-1] / 15:.2f}x, {len(bank)} PSFs): "
-             f"{share_text(bmap)}; {value_summary(bmap)}"]
-    lines += [f"- (b) {name} ({len(m.bank)} kernels of {m.bank.psfs[0].shape[0]} x "
-              f"{m.bank.psfs[0].shape[1]}): {share_text(m)}; {value_summary(m)}"
-              for name, m in maps.items()]
+    rows = [value_row(f"(a) calibrated 15 x 15 PSF rescaled to {diameters[0]:g}.."
+                      f"{diameters[-1]:g} px ({diameters[0] / 15:.2f}x to "
+                      f"{diameters[-1] / 15:.2f}x)", bmap)]
+    rows += [value_row(f"(b) {name}, kernels of {m.bank.psfs[0].shape[0]} x "
+                       f"{m.bank.psfs[0].shape[1]}", m) for name, m in maps.items()]
+    header = ["bank", "PSFs", "patches estimated", "median", "most chosen (share)"]
     return (f"Photograph {image.shape[0]} x {image.shape[1]}, patches {LEVIN_PATCH[0]} x "
-            f"{LEVIN_PATCH[1]}, step {LEVIN_STEP[0]}.\n\n" + "\n".join(lines))
+            f"{LEVIN_PATCH[1]}, step {LEVIN_STEP[0]}. No ground truth: the chart is planar, "
+            "so one value should dominate.\n\n" + markdown_table(header, rows))
 
 
 # -- (c) real defocus -----------------------------------------------------------------------
