@@ -15,9 +15,7 @@ Writes ``benchmarks/results/ablations.md``.
 Usage: python benchmarks/ablations.py [--quick] [--out DIR]
 """
 
-import argparse
 import tempfile
-from pathlib import Path
 
 import numpy as np
 from skimage import transform
@@ -25,7 +23,7 @@ from skimage import transform
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
 from blurmap.simulate import patch_truth
-from common import RESULTS, coded_aperture_bank, grey, machine, markdown_table, mosaic
+from common import benchmark_parser, coded_aperture_bank, grey, machine, markdown_table, mosaic
 
 NOISES = (0.001, 0.005, 0.01, 0.02, 0.05)
 
@@ -80,9 +78,7 @@ def ablation_rows(name, spec, cache, quick):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
+    parser = benchmark_parser(__doc__, "small images, seconds")
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,5 +1,6 @@
 """Shared pieces of the benchmarks: scenes, banks of the paper's experiments, the machine."""
 
+import argparse
 import os
 import platform
 import time
@@ -93,3 +94,11 @@ def value_colours(values, cmap="turbo"):
     last = values[-1] + (values[-1] - mids[-1] if len(mids) else 0.5)
     colours = colormaps[cmap].resampled(len(values)).with_extremes(bad=NOT_ESTIMATED_GREY)
     return colours, BoundaryNorm(np.concatenate([[first], mids, [last]]), len(values))
+
+
+def benchmark_parser(doc, quick_help="small images, seconds"):
+    """The options every benchmark takes: ``--quick`` (the smoke test's) and ``--out``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
+    return parser

@@ -18,8 +18,6 @@ scenes at 1/4 size (seconds).
 Usage: python fig1_motion.py [--quick] [--out DIR] [--scenes camera,astronaut]
 """
 
-import argparse
-from pathlib import Path
 
 import numpy as np
 from matplotlib import colormaps
@@ -30,7 +28,7 @@ from skimage import transform
 from blurmap import PSFBank, identify, simulate
 from blurmap.plot import NOT_ESTIMATED_GREY, save_figure
 from blurmap.simulate import accuracy, patch_truth
-from common import NATURAL_SCENES, RESULTS, grey, machine, markdown_table
+from common import NATURAL_SCENES, benchmark_parser, grey, machine, markdown_table
 
 LENGTHS = range(1, 11)
 PATCH = (1, 45)
@@ -201,9 +199,7 @@ def figure(result, bank):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="two small scenes, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="output directory")
+    parser = benchmark_parser(__doc__, "two small scenes, seconds")
     parser.add_argument("--scenes", default=None, help="comma-separated scikit-image names")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (scene i: seed + i)")
     args = parser.parse_args()

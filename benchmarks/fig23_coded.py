@@ -23,8 +23,6 @@ images and 4 of the 15 depths (seconds).
 Usage: python fig23_coded.py [--quick] [--out DIR]
 """
 
-import argparse
-from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -37,7 +35,7 @@ from common import (
     DEPTHS,
     LENS,
     NATURAL_SCENES,
-    RESULTS,
+    benchmark_parser,
     coded_aperture_bank,
     grey,
     machine,
@@ -239,9 +237,7 @@ def bank_line(bank):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, 4 depths")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="output directory")
+    parser = benchmark_parser(__doc__, "small images, 4 depths")
     args = parser.parse_args()
     settings = QUICK if args.quick else FULL
     bank = coded_aperture_bank(depths=settings["depths"])

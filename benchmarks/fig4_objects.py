@@ -22,8 +22,6 @@ patches 15 x 15 (seconds).
 Usage: python fig4_objects.py [--quick] [--out DIR] [--step 5] [--seeds 5]
 """
 
-import argparse
-from pathlib import Path
 
 import numpy as np
 from matplotlib import colormaps
@@ -34,7 +32,7 @@ from matplotlib.patches import Patch
 from blurmap import PSFBank, identify, simulate
 from blurmap.plot import NOT_ESTIMATED_GREY, save_figure
 from blurmap.simulate import patch_truth
-from common import RESULTS, grey, machine, markdown_table
+from common import benchmark_parser, grey, machine, markdown_table
 
 BANK_SPEC = "box:1-10+box:2-10@90"
 SHAPE = (225, 210)
@@ -247,9 +245,7 @@ def run_seed(scene, labels, bank, settings, seed):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small scene, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="output directory")
+    parser = benchmark_parser(__doc__, "small scene, seconds")
     parser.add_argument("--step", type=int, default=None, help=f"grid step (default {STEP})")
     parser.add_argument("--seeds", type=int, default=None,
                         help="noise seeds for the spread table (default 5, --quick 2)")

@@ -19,18 +19,23 @@ Writes ``benchmarks/results/perf.md``. ``--quick`` runs small versions of a to c
 Usage: python benchmarks/perf.py [--quick] [--cases abcd] [--out DIR]
 """
 
-import argparse
 import tempfile
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
 from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE
-from common import RESULTS, best_time, coded_aperture_bank, machine, markdown_table, mosaic
+from common import (
+    benchmark_parser,
+    best_time,
+    coded_aperture_bank,
+    machine,
+    markdown_table,
+    mosaic,
+)
 
 CASES = {
     "a": {"shape": (1170, 1760), "patch": (25, 25), "step": (12, 12), "bank": "coded"},
@@ -184,10 +189,8 @@ def profile(results):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, seconds")
+    parser = benchmark_parser(__doc__, "small images, seconds")
     parser.add_argument("--cases", default="abcd", help="which cases, e.g. abc")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
     args = parser.parse_args()
     cases = [c for c in args.cases if c in CASES and not (args.quick and c == "d")]
     images, results = {}, []

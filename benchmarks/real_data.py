@@ -30,7 +30,6 @@ downsampled by 2 in (c) (seconds).
 Usage: python real_data.py [--quick] [--out DIR] [--data DIR] [--images N]
 """
 
-import argparse
 import time
 import warnings
 from pathlib import Path
@@ -44,7 +43,7 @@ from skimage import color, io
 from blurmap import PSFBank, identify
 from blurmap.datasets import coded_aperture_kernels_path, levin_coded_aperture
 from blurmap.plot import save_figure
-from common import RESULTS, machine, markdown_table, value_colours
+from common import benchmark_parser, machine, markdown_table, value_colours
 
 DATA = Path(__file__).parents[2] / "shared" / "data"
 LEVIN_DIAMETERS = np.arange(7.0, 23.5, 1.0)
@@ -367,9 +366,7 @@ def run_real_defocus(args, out):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="2 downsampled photos in (c)")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="output directory")
+    parser = benchmark_parser(__doc__, "2 downsampled photos in (c)")
     parser.add_argument("--data", type=Path, default=DATA,
                         help="folder holding dfd_indoor_train (part c)")
     parser.add_argument("--images", type=int, default=None,

@@ -12,9 +12,7 @@ Writes ``benchmarks/results/scaling.png`` and ``scaling.md``.
 Usage: python benchmarks/scaling.py [--quick] [--out DIR]
 """
 
-import argparse
 import tempfile
-from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -22,7 +20,7 @@ from matplotlib.figure import Figure
 from blurmap import PSFBank, identify
 from blurmap.cache import DecompositionCache
 from blurmap.plot import save_figure
-from common import RESULTS, best_time, machine, markdown_table, mosaic
+from common import benchmark_parser, best_time, machine, markdown_table, mosaic
 
 PATCH, STEP = (25, 25), (12, 12)
 BASE_SHAPE = (250, 400)
@@ -93,9 +91,7 @@ def report(patch_points, psf_points):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
+    parser = benchmark_parser(__doc__, "small images, seconds")
     args = parser.parse_args()
     scales, counts, shape, repeat = ([1, 4, 9, 16], [2, 4, 8, 12, 16], (500, 800), 3)
     if args.quick:

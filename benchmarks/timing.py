@@ -14,14 +14,19 @@ Writes ``benchmarks/results/timing.md``.
 Usage: python benchmarks/timing.py [--quick] [--out DIR]
 """
 
-import argparse
 import tempfile
 import time
-from pathlib import Path
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
-from common import RESULTS, best_time, coded_aperture_bank, machine, markdown_table, mosaic
+from common import (
+    benchmark_parser,
+    best_time,
+    coded_aperture_bank,
+    machine,
+    markdown_table,
+    mosaic,
+)
 
 CASES = [
     {"name": "jogger (Fig. 4a)", "shape": (900, 600), "patch": (1, 61),
@@ -58,9 +63,7 @@ def time_case(case, shape, patch):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
+    parser = benchmark_parser(__doc__, "small images, seconds")
     args = parser.parse_args()
     sizes = QUICK if args.quick else [(case["shape"], case["patch"]) for case in CASES]
     rows = [time_case(case, shape, patch)

@@ -16,15 +16,13 @@ Writes ``benchmarks/results/truncation.md``.
 Usage: python benchmarks/truncation.py [--quick] [--out DIR]
 """
 
-import argparse
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
-from common import RESULTS, best_time, machine, markdown_table, mosaic
+from common import benchmark_parser, best_time, machine, markdown_table, mosaic
 
 BANKS = {"gaussian sigma 1.5..3.5": "gaussian:1.5-3.5:0.25", "disk radius 4..8": "disk:4-8:0.5"}
 SETTINGS = [((1e-12, 1e4), 1e-7), ((1e-8, 1e4), 1e-7), ((1e-8, 1e4), 1e-5)]
@@ -65,9 +63,7 @@ def run(shape, repeat):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small images, seconds")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="folder for the results")
+    parser = benchmark_parser(__doc__, "small images, seconds")
     args = parser.parse_args()
     shape, repeat = ((120, 160), 1) if args.quick else ((1170, 1760), 3)
     header = ["bank", "alpha range", "mode_tol", "modes projected", "time, every mode",
