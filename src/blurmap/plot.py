@@ -1,5 +1,7 @@
 """Pictures of banks and blur maps (matplotlib, no global pyplot state)."""
 
+import re
+
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -10,15 +12,45 @@ from . import io
 NOT_ESTIMATED_GREY = (0.6, 0.6, 0.6, 1.0)
 
 
+# One light-to-dark ramp per family of a mixed bank (say horizontal and vertical motion)
+FAMILY_RAMPS = ("Greens", "Blues", "Oranges", "Purples", "Reds", "YlOrBr")
+
+
+def _family(description):
+    """A PSF's family: its description without its first number ("box # px @ 90")."""
+    return re.sub(r"[-+]?(\d+\.?\d*|\.\d+)(e[-+]?\d+)?", "#", description, count=1)
+
+
+def _family_colours(bank):
+    """Colours along each family's ramp by value, or None when the bank is not made of a few
+    families of several PSFs each."""
+    families = [_family(d) for d in bank.descriptions]
+    names = list(dict.fromkeys(families))
+    if not 1 < len(names) <= len(FAMILY_RAMPS) or len(names) == len(bank):
+        return None
+    colours = []
+    for family, value in zip(families, bank.values, strict=True):
+        members = bank.values[[f == family for f in families]]
+        low, high = members.min(), members.max()
+        share = 0.5 if high == low else (value - low) / (high - low)
+        colours.append(colormaps[FAMILY_RAMPS[names.index(family)]](0.3 + 0.65 * share))
+    return colours
+
+
 def _label_colormap(bank):
-    """Ordered colours when the values order the PSFs, categorical ones for mixed banks."""
+    """Ordered colours when the values order the PSFs; for mixed banks one ramp per family
+    (light to dark with the value), else categorical colours without the greys that mean
+    "not estimated"."""
     n_labels = len(bank)
-    if len(np.unique(bank.values)) == n_labels or n_labels > 20:
+    colours = None
+    if len(np.unique(bank.values)) < n_labels:
+        colours = _family_colours(bank)
+        if colours is None and n_labels <= 20:
+            palette = colormaps["tab10"].colors if n_labels <= 9 else colormaps["tab20"].colors
+            colours = [c for c in palette if len(set(np.round(c, 3))) > 1][:n_labels]
+    if colours is None:
         base = colormaps["viridis"] if n_labels <= 12 else colormaps["turbo"]
         colours = base(np.linspace(0.0, 1.0, n_labels))
-    else:  # categorical, without the greys that mean "not estimated"
-        palette = colormaps["tab10"].colors if n_labels <= 9 else colormaps["tab20"].colors
-        colours = [c for c in palette if len(set(np.round(c, 3))) > 1][:n_labels]
     cmap = ListedColormap(colours).with_extremes(bad=NOT_ESTIMATED_GREY)
     return cmap, BoundaryNorm(np.arange(-0.5, n_labels), n_labels)
 

@@ -1,0 +1,50 @@
+"""Pictures: colours that tell labels apart, grey for "not estimated", files that open."""
+
+import imageio.v3 as iio
+import numpy as np
+from matplotlib.colors import rgb_to_hsv
+
+from blurmap import PSFBank, identify
+from blurmap.plot import (
+    NOT_ESTIMATED_GREY,
+    _label_colormap,
+    bank_figure,
+    map_figure,
+    overlay_figure,
+    save_figure,
+)
+
+
+def label_colours(bank):
+    cmap, norm = _label_colormap(bank)
+    return np.array([cmap(norm(k)) for k in range(len(bank))]), cmap
+
+
+def test_every_label_has_its_own_colour_and_nan_is_grey():
+    for bank in (PSFBank.motion(range(1, 8)), PSFBank.from_spec("box:1-10+box:2-10@90"),
+                 PSFBank.from_arrays([np.ones((1, 1)), np.ones((2, 2)), np.ones((1, 3))],
+                                     values=[1, 1, 2])):
+        colours, cmap = label_colours(bank)
+        assert len({tuple(np.round(c, 4)) for c in colours}) == len(bank)
+        assert tuple(cmap(np.nan)) == NOT_ESTIMATED_GREY
+        assert not any(np.allclose(c, NOT_ESTIMATED_GREY, atol=0.05) for c in colours)
+
+
+def test_mixed_motion_bank_has_one_hue_per_direction_darker_with_length():
+    bank = PSFBank.from_spec("box:1-10+box:2-10@90")
+    colours, _ = label_colours(bank)
+    hsv = rgb_to_hsv(colours[:, :3])
+    horizontal, vertical = hsv[:10], hsv[10:]
+    assert horizontal[:, 0].max() < vertical[:, 0].min()  # greens, then blues
+    assert np.all(np.diff(horizontal[:, 2]) <= 1e-9) and np.all(np.diff(vertical[:, 2]) <= 1e-9)
+
+
+def test_figures_render_to_png_files(tmp_path):
+    image = np.random.default_rng(0).random((40, 60))
+    bank = PSFBank.from_spec("box:1-3+box:2-3@90")
+    bmap = identify(image, bank, patch=(9, 9), cache=False)
+    for name, fig in (("map", map_figure(bmap, title="t")), ("bank", bank_figure(bank)),
+                      ("overlay", overlay_figure(image, bmap))):
+        save_figure(fig, tmp_path / f"{name}.png")
+        picture = iio.imread(tmp_path / f"{name}.png")
+        assert picture.ndim == 3 and picture.shape[0] > 100 and picture[..., :3].std() > 0
