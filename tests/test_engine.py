@@ -202,12 +202,18 @@ def test_optimum_on_the_lower_edge_is_the_zero_noise_limit():
     np.testing.assert_allclose(scores.cost, limit[:, 0], atol=1e-6)
 
 
+def psf_and_patches(seed, psf_shape, patch_shape, noise_range):
+    """A random normalised PSF, its decomposition, and 30 patches at growing noise levels."""
+    rng = np.random.default_rng(seed)
+    psf = rng.random(psf_shape)
+    psf /= psf.sum()
+    patches = np.array([random_patch(rng, psf, patch_shape, s, relative=True)
+                        for s in np.linspace(*noise_range, 30)])
+    return decompose(psf, patch_shape), patches
+
+
 def test_refined_cost_is_the_exact_formula_at_the_refined_alpha():
-    rng = np.random.default_rng(4)
-    psf = rng.random((5, 5))
-    dec = decompose(psf / psf.sum(), (9, 9))
-    patches = np.array([random_patch(rng, psf / psf.sum(), (9, 9), s, relative=True)
-                        for s in np.linspace(0.02, 0.5, 30)])
+    dec, patches = psf_and_patches(4, (5, 5), (9, 9), (0.02, 0.5))
     z2 = (patches @ dec.basis) ** 2
     scores = score_patches(z2, dec.g, LOG_ALPHA)
     exact = [log_gl_grid(z2[i:i + 1], dec.g, scores.log_alpha[i:i + 1])[0][0, 0]
@@ -235,11 +241,7 @@ def test_dropped_modes_change_log_gl_by_at_most_the_tolerance(mode_tol):
 
 
 def test_scoring_in_passes_gives_the_scores_of_one_batch():
-    rng = np.random.default_rng(9)
-    psf = rng.random((3, 4))
-    dec = decompose(psf / psf.sum(), (6, 7))
-    patches = np.array([random_patch(rng, psf / psf.sum(), (6, 7), s, relative=True)
-                        for s in np.linspace(0.01, 0.5, 30)])
+    dec, patches = psf_and_patches(9, (3, 4), (6, 7), (0.01, 0.5))
     scorer = Scorer(dec.g, np.log(np.logspace(-8, 4, 25)), mode_tol=1e-7)
     z2 = (patches @ dec.basis[:, scorer.dropped:]) ** 2
     energy = ((patches - patches.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
