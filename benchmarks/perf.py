@@ -92,6 +92,19 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
     return best_time(projections)[0], best_time(grid)[0]
 
 
+def interleaved_times(run, bare, repeat):
+    """Best times of ``run`` and of the bare products, measured in turn ``repeat`` times, so
+    that a slow spell of a shared machine cannot fall on one side of the ratio only."""
+    runs, projections, grids = [], [], []
+    for _ in range(repeat):
+        seconds, result = best_time(run, 1)
+        runs.append(seconds)
+        proj_s, grid_s = bare()
+        projections.append(proj_s)
+        grids.append(grid_s)
+    return min(runs), result, min(projections), min(grids)
+
+
 def peak_memory(func):
     tracemalloc.start()
     result = func()
@@ -110,9 +123,11 @@ def run_case(case, shape, images, quick):
         started = time.perf_counter()
         cold = identify(image, bank, cache=cache, **settings)
         cold_s = time.perf_counter() - started
-        repeat = 1 if case == "d" or quick else 3
-        warm_s, warm = best_time(lambda: identify(image, bank, cache=cache, **settings),
-                                 repeat)
+        repeat = 1 if quick else {"a": 5, "b": 5, "c": 3, "d": 2}[case]
+        warm_s, warm, proj_s, grid_s = interleaved_times(
+            lambda: identify(image, bank, cache=cache, **settings),
+            lambda: bare_products(int(cold.estimated.sum()), spec["patch"][0] * spec["patch"][1],
+                                  len(bank), np.float64, 4096), repeat)
         single_s, single = best_time(
             lambda: identify(image, bank, cache=cache, dtype="float32", **settings), repeat)
         threads_s = best_time(
@@ -125,7 +140,6 @@ def run_case(case, shape, images, quick):
         peak, _ = peak_memory(lambda: identify(image, bank, cache=cache, **settings))
     n_pixels = spec["patch"][0] * spec["patch"][1]
     projected = int(warm.estimated.sum())
-    proj_s, grid_s = bare_products(projected, n_pixels, len(bank), np.float64, 4096)
     proj32_s, _ = bare_products(projected, n_pixels, len(bank), np.float32, 4096)
     est = warm.estimated
     agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
