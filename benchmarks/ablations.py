@@ -22,7 +22,7 @@ from skimage import transform
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
-from blurmap.simulate import patch_truth
+from blurmap.simulation import patch_truth
 from common import benchmark_parser, coded_aperture_bank, grey, machine, markdown_table, mosaic
 
 NOISES = (0.001, 0.005, 0.01, 0.02, 0.05)

@@ -27,7 +27,7 @@ from skimage import transform
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.plot import NOT_ESTIMATED_GREY, save_figure
-from blurmap.simulate import accuracy, patch_truth
+from blurmap.simulation import accuracy, patch_truth
 from common import NATURAL_SCENES, benchmark_parser, grey, machine, markdown_table
 
 LENGTHS = range(1, 11)

@@ -30,7 +30,7 @@ from skimage import transform
 
 from blurmap import identify, simulate, thin_lens_blur_diameter
 from blurmap.plot import save_figure
-from blurmap.simulate import patch_truth
+from blurmap.simulation import patch_truth
 from common import (
     DEPTHS,
     LENS,

@@ -31,7 +31,7 @@ from matplotlib.patches import Patch
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.plot import NOT_ESTIMATED_GREY, save_figure
-from blurmap.simulate import patch_truth
+from blurmap.simulation import patch_truth
 from common import benchmark_parser, grey, machine, markdown_table
 
 BANK_SPEC = "box:1-10+box:2-10@90"

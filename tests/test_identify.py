@@ -8,7 +8,7 @@ from blurmap import BlurMap, PSFBank, identify, simulate, thin_lens_blur_diamete
 from blurmap.cache import DecompositionCache
 from blurmap.datasets import levin_coded_aperture
 from blurmap.identify import as_float_image, edge_map, patch_grid
-from blurmap.simulate import accuracy
+from blurmap.simulation import accuracy
 
 RNG = np.random.default_rng(0)
 TEXTURE = RNG.random((40, 60))

@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 from .bank import PSFBank, thin_lens_blur_diameter
 from .cache import DecompositionCache
 from .identify import BlurMap, identify
-from .simulate import simulate
+from .simulation import simulate
 
 __all__ = ["BlurMap", "DecompositionCache", "PSFBank", "identify", "simulate",
            "thin_lens_blur_diameter", "__version__"]

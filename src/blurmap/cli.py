@@ -13,7 +13,7 @@ import numpy as np
 from . import __version__, io, plot
 from .bank import PSFBank
 from .identify import default_min_edges, identify
-from .simulate import LAYOUTS, accuracy, simulate
+from .simulation import LAYOUTS, accuracy, simulate
 
 SPEC_HELP = ("a bank file (.npz, .tif, .mat) or a spec: FAMILY:RANGE[@ANGLE] joined by '+', "
              "FAMILY in box, gaussian, disk; RANGE a, a,b,c or a-b[:step]; "

@@ -435,7 +435,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     Examples
     --------
     >>> from skimage import data
-    >>> from blurmap.simulate import simulate
+    >>> from blurmap.simulation import simulate
     >>> bank = PSFBank.motion(range(1, 6))
     >>> scene = data.camera()[::4, ::4] / 255.0
     >>> blurred, truth = simulate(scene, bank, layout="uniform:2", noise=0.005, seed=0)

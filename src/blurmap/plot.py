@@ -109,7 +109,7 @@ def map_figure(bmap, *, title=None):
 
 
 def truth_figure(truth, bank, *, title="true labels"):
-    """A pixel map of true labels (from :func:`blurmap.simulate.simulate`), same colours."""
+    """A pixel map of true labels (from :func:`blurmap.simulation.simulate`), same colours."""
     fig = _figure_for(truth.shape)
     ax = fig.add_subplot()
     cmap, norm = _label_colormap(bank)
