@@ -4,7 +4,7 @@ Two simulated experiments of the paper, each varied one setting at a time around
 - motion: horizontal boxes of 1..10 px, scikit-image's camera blurred row band by row band
   (Fig. 1), 1 x 45 patches, noise 0.01;
 - coded aperture: the paper's depth bank (15 PSFs of 21 x 21, 2.4..3.8 m), a mosaic of natural
-  scenes blurred in 15 blocks, 21 x 21 patches, noise 0.01.
+  scenes blurred in 15 blocks, 21 x 21 patches at a step of half the patch, noise 0.01.
 Settings varied: patch size (1 x 25 .. 1 x 85; 15, 21, 31), noise (0.001 .. 0.05), the Canny
 rejection (on: textured patches; off: every patch) and the alpha search (grid of 2 points per
 decade only, versus refined to 1e-9 in log alpha). Reported: share of correct labels, mean
@@ -36,17 +36,18 @@ def experiments(quick):
         coded_shape, coded_patches = (150, 150), [15, 21]
     return {
         "motion": {"bank": PSFBank.motion(range(1, 11)), "scene": motion_scene,
-                   "layout": "rows", "patch": (1, 45),
+                   "layout": "rows", "patch": (1, 45), "half_step": False,
                    "patches": [(1, 25), (1, 45), (1, 65), (1, 85)]},
         "coded aperture": {"bank": coded_aperture_bank(), "scene": mosaic(coded_shape),
-                           "layout": "blocks", "patch": (21, 21),
+                           "layout": "blocks", "patch": (21, 21), "half_step": True,
                            "patches": [(p, p) for p in coded_patches]},
     }
 
 
-def score(image, truth, bank, cache, *, patch, **options):
+def score(image, truth, bank, cache, *, patch, half_step=False, **options):
     """Share correct, mean absolute error (bank unit) and count over patches in one region."""
-    bmap = identify(image, bank, patch=patch, cache=cache, **options)
+    step = tuple(max(1, n // 2) for n in patch) if half_step else None
+    bmap = identify(image, bank, patch=patch, step=step, cache=cache, **options)
     grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
     compared = (grid >= 0) & bmap.estimated
     if not compared.any():
@@ -72,7 +73,8 @@ def ablation_rows(name, spec, cache, quick):
                  ("alpha: grid + refined", image, truth, {"patch": patch})]
     rows = []
     for label, img, tru, options in variants:
-        correct, error, count = score(img, tru, bank, cache, **options)
+        correct, error, count = score(img, tru, bank, cache, half_step=spec["half_step"],
+                                      **options)
         rows.append([name, label, f"{100 * correct:.1f} %", f"{error:.3f} {bank.unit}", count])
     return rows
 
