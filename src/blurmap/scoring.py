@@ -168,10 +168,18 @@ class _Context:
         self.flat_energy = patch[0] * patch[1] * scale**2
         self._spectra = {}
 
-    def _score(self, k, z, chunk, mask, out, energy):
+    def _first_pass(self, k, z, energy, out):
+        """The alpha search's pass over one block of projections (timed)."""
         started = time.perf_counter()
-        z2 = np.square(z, dtype=np.float64)
-        scores = self.scorers[k].score(z2, refine=self.refine, energy=energy)
+        stage = self.scorers[k].first_pass(np.square(z, dtype=np.float64), refine=self.refine,
+                                           energy=energy)
+        out.seconds["search"].append(time.perf_counter() - started)
+        return stage
+
+    def _finish(self, k, stages, chunk, mask, out, energy):
+        """End the alpha search of one chunk for PSF k and store its scores (timed)."""
+        started = time.perf_counter()
+        scores = self.scorers[k].finish(stages, refine=self.refine)
         out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
         out.seconds["search"].append(time.perf_counter() - started)
 
@@ -199,16 +207,9 @@ class _Context:
         for lo in range(0, len(block), PASS_ROWS):
             started = time.perf_counter()
             z = block[lo:lo + PASS_ROWS] @ self.bases[k]
-            projected = time.perf_counter()
-            stages.append(self.scorers[k].first_pass(
-                np.square(z, dtype=np.float64), refine=self.refine,
-                energy=energy[lo:lo + PASS_ROWS]))
-            out.seconds["projection"].append(projected - started)
-            out.seconds["search"].append(time.perf_counter() - projected)
-        started = time.perf_counter()
-        scores = self.scorers[k].finish(stages, refine=self.refine)
-        out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
-        out.seconds["search"].append(time.perf_counter() - started)
+            out.seconds["projection"].append(time.perf_counter() - started)
+            stages.append(self._first_pass(k, z, energy[lo:lo + PASS_ROWS], out))
+        self._finish(k, stages, chunk, mask, out, energy)
 
     def _region(self, chunk):
         r0, r1 = chunk
@@ -231,7 +232,8 @@ class _Context:
         z = engine.project_windows(region, spectra, self.patch, workers=workers)
         z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
         out.seconds["projection"].append(time.perf_counter() - started)
-        self._score(k, z, chunk, mask, out, _window_energy(region, self.patch)[mask])
+        energy = _window_energy(region, self.patch)[mask]
+        self._finish(k, [self._first_pass(k, z, energy, out)], chunk, mask, out, energy)
 
     def faster_route(self, chunks):
         """Time both projections of PSF 0 on the first chunk; the FFT pays its spectra once."""
