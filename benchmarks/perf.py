@@ -124,10 +124,11 @@ def run_case(case, shape, images, quick):
         cold = identify(image, bank, cache=cache, **settings)
         cold_s = time.perf_counter() - started
         repeat = 1 if quick else {"a": 5, "b": 5, "c": 3, "d": 2}[case]
+        n_pixels = spec["patch"][0] * spec["patch"][1]
+        projected = int(cold.estimated.sum())
         warm_s, warm, proj_s, grid_s = interleaved_times(
             lambda: identify(image, bank, cache=cache, **settings),
-            lambda: bare_products(int(cold.estimated.sum()), spec["patch"][0] * spec["patch"][1],
-                                  len(bank), np.float64, 4096), repeat)
+            lambda: bare_products(projected, n_pixels, len(bank), np.float64, 4096), repeat)
         single_s, single = best_time(
             lambda: identify(image, bank, cache=cache, dtype="float32", **settings), repeat)
         threads_s = best_time(
@@ -138,8 +139,6 @@ def run_case(case, shape, images, quick):
                 routes[route] = best_time(lambda r=route: identify(
                     image, bank, cache=cache, projection=r, **settings), repeat)[0]
         peak, _ = peak_memory(lambda: identify(image, bank, cache=cache, **settings))
-    n_pixels = spec["patch"][0] * spec["patch"][1]
-    projected = int(warm.estimated.sum())
     proj32_s, _ = bare_products(projected, n_pixels, len(bank), np.float32, 4096)
     est = warm.estimated
     agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
