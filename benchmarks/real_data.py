@@ -280,6 +280,15 @@ def spearman_table(results):
                            "median fitted focus (m)", "images above HiFST"], rows)
 
 
+def per_image_table(results):
+    """Spearman (and the fitted focus) of every method on every photograph."""
+    methods = list(results[0]["fits"])
+    rows = [[f"{r['index']:03d}", r["patches"]]
+            + [f"{r['fits'][m][1]:.2f} ({r['fits'][m][0]:.2f} m)" for m in methods]
+            for r in results]
+    return markdown_table(["image", "patches"] + [f"{m} (focus)" for m in methods], rows)
+
+
 def representative_images(results, method="blurmap Gaussian"):
     """The images at the quartiles and median of ``method``'s Spearman."""
     order = sorted(results, key=lambda r: r["fits"][method][1])
@@ -362,7 +371,8 @@ def run_real_defocus(args, out):
                 f"log-spaced, fitted per image and method. {seconds:.0f} s in all "
                 f"({seconds / len(indices):.1f} s per image, all methods)."
                 + ("" if hifst is not None else " HiFST skipped: blur-detector not installed."))
-    return settings + "\n\n" + spearman_table(results)
+    return (settings + "\n\n" + spearman_table(results) + "\n\nPer photograph: Spearman "
+            "(fitted focus distance).\n\n" + per_image_table(results))
 
 
 def main():
