@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from skimage import data
+from skimage import data, feature
 
 from blurmap import BlurMap, PSFBank, identify, simulate, thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
@@ -204,11 +204,13 @@ def test_coded_aperture_depth_bias_is_under_a_decimetre():
     assert np.mean(np.abs(bias)) < 0.1
 
 
-def test_banded_edges_match_a_single_pass():
+@pytest.mark.parametrize("threads", [1, 3])
+def test_banded_edges_match_a_single_pass(threads):
     scene = data.camera() / 255.0
-    whole = edge_map(scene)
-    banded = edge_map(scene, band_rows=100)
+    whole = feature.canny(scene.astype(np.float32), sigma=1.0)
+    banded = edge_map(scene, band_rows=100, threads=threads)
     assert np.mean(whole != banded) < 1e-3
+    assert np.array_equal(banded, edge_map(scene, band_rows=100, threads=1))
 
 
 @pytest.mark.parametrize("noise", [1e-4, 1e-3, 1e-2, 1e-1])

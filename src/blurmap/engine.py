@@ -311,14 +311,16 @@ class Scorer:
         self._tables = None
 
     def _chebyshev_tables(self):
-        """Per bracket j: C_j (n, D) for S and d_j (D,) for mean log w, as coefficients."""
+        """The refinement's tables per bracket (:class:`_BracketTables`), made once."""
         if self._tables is None:
             nodes, transform = _chebyshev_nodes_and_transform(CHEBYSHEV_DEGREE)
             t = self.centre[:, None] + self.half[:, None] * nodes[None, :]  # (A, D)
             weights = np.exp(log_weights(self.g, t))  # (kept, A, D)
-            tables = np.ascontiguousarray((weights @ transform).transpose(1, 0, 2))
-            den = log_weights(self._all_g, t).mean(axis=0) @ transform
-            self._tables = (tables, den)
+            den = log_weights(self._all_g, t).mean(axis=0) @ transform  # (A, D)
+            self._tables = _BracketTables(
+                s=np.ascontiguousarray((weights @ transform).transpose(1, 0, 2)),
+                den_series=_series_with_derivatives(den),
+                fine_scale=np.exp(-den @ _chebyshev_at_fine_points(CHEBYSHEV_DEGREE)))
         return self._tables
 
     def grid_scores(self, z2, dropped_energy=None):
@@ -361,7 +363,6 @@ class Scorer:
                  "residual": residual[rows, best], "at_edge": (best == 0) | (best == last),
                  "best": best}
         if refine and len(self.grid) > 2 and len(best):
-            stage["start"] = _parabola_vertex(log_gl, self.grid, best)
             stage["coef"] = self._bracket_coefficients(z2, best, dropped_energy)
         return stage
 
@@ -371,20 +372,19 @@ class Scorer:
         cost, log_alpha, residual = joined["cost"], joined["log_alpha"], joined["residual"]
         if refine and "coef" in joined:
             best = joined["best"]
-            centre, half = self.centre[best], self.half[best]
-            _, den = self._chebyshev_tables()
-            x, value, s0 = _minimise_chebyshev(joined["coef"], den[best],
-                                               (joined["start"] - centre) / half)
+            tables = self._chebyshev_tables()
+            x, value, s0 = _minimise_chebyshev(joined["coef"], tables.den_series[best],
+                                               tables.fine_scale[best])
             better = value < cost
             cost = np.where(better, value, cost)
-            log_alpha = np.where(better, centre + half * x, log_alpha)
+            log_alpha = np.where(better, self.centre[best] + self.half[best] * x, log_alpha)
             residual = np.where(better, s0, residual)
         return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual,
                            at_edge=joined["at_edge"])
 
     def _bracket_coefficients(self, z2, best, dropped_energy):
         """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``."""
-        tables, _ = self._chebyshev_tables()
+        tables = self._chebyshev_tables().s
         order = np.argsort(best, kind="stable")
         groups, starts = np.unique(best[order], return_index=True)
         ends = np.append(starts[1:], len(best))
@@ -401,18 +401,15 @@ class Scorer:
         return coef
 
 
-def _parabola_vertex(log_gl, grid, best):
-    """log alpha at the vertex of the parabola through the best grid point and its
-    neighbours: the Newton search's start (the grid point itself on an edge)."""
-    rows = np.arange(len(best))
-    last = len(grid) - 1
-    inner = np.clip(best, 1, last - 1)
-    left, mid, right = (log_gl[rows, inner - 1], log_gl[rows, inner], log_gl[rows, inner + 1])
-    bend = left - 2 * mid + right
-    with np.errstate(divide="ignore", invalid="ignore"):
-        offset = np.where(bend > 0, 0.5 * (left - right) / bend, 0.0)
-    offset = np.where(best == inner, np.clip(offset, -1.0, 1.0), 0.0)
-    return grid[best] + offset * (grid[inner + 1] - grid[inner - 1]) / 2
+@dataclass(frozen=True)
+class _BracketTables:
+    """Per bracket: ``s`` (A, n, D) takes z2 to the coefficients of ``S``; ``den_series``
+    (A, 3, D) holds those of ``mean log w`` and its two derivatives; ``fine_scale``
+    (A, FINE_POINTS) is ``exp(-mean log w)`` at the fine points."""
+
+    s: np.ndarray
+    den_series: np.ndarray
+    fine_scale: np.ndarray
 
 
 def _chebyshev_basis(x, degree):
@@ -442,35 +439,76 @@ def _series_with_derivatives(coef):
         len(coef), 3, coef.shape[1])
 
 
-def _minimise_chebyshev(s_coef, den_coef, start, *, tol=1e-7, max_iter=40):
+# Start of the Newton search: the best of this many equispaced points of the bracket, from
+# which two or three Newton steps reach the minimum to rounding
+FINE_POINTS = 17
+_FINE_X = np.linspace(-1.0, 1.0, FINE_POINTS)
+
+
+def _chebyshev_at_fine_points(degree):
+    """``T_k`` at the fine points, (degree, FINE_POINTS): a series' values are ``c @ T``."""
+    return _chebyshev_basis(_FINE_X, degree).T
+
+
+def _minimise_chebyshev(s_coef, den_series, fine_scale, *, xtol=1e-9, newton_stop=1e-4,
+                        max_iter=40):
     """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket.
 
-    All rows iterate together (a few vector operations per step) until every step is below
-    ``tol``.
+    Parameters
+    ----------
+    s_coef : ndarray, shape (P, D)
+        Chebyshev coefficients of ``S``.
+    den_series : ndarray, shape (P, 3, D)
+        Those of ``den`` and of its first two derivatives.
+    fine_scale : ndarray, shape (P, FINE_POINTS)
+        ``exp(-den)`` at the fine points.
+
+    Returns
+    -------
+    x, value, s : ndarray, shape (P,)
+        The minimiser, the minimum and ``S`` there.
+
+    Notes
+    -----
+    The search starts at the best fine point (``S exp(-den)`` is least there), inside the
+    bracket of its two neighbours, and each step works on the rows not yet converged only.
+    A Newton step shorter than ``newton_stop`` ends a row: the minimum is then within about
+    its square of the step's end, where a second-order Taylor expansion from the point just
+    evaluated gives ``S`` and ``den`` to about its cube (1e-12).
     """
-    series = np.concatenate([_series_with_derivatives(s_coef),
-                             _series_with_derivatives(den_coef)[:, 1:]], axis=1)  # (P, 5, D)
     degree = s_coef.shape[1]
-    x = start.copy()
-    lower = np.full(len(x), -1.0)
-    upper = np.full(len(x), 1.0)
-    for _ in range(max_iter):
-        s, s1, s2, e1, e2 = np.einsum("pkd,pd->kp", series, _chebyshev_basis(x, degree))
+    series = np.concatenate([_series_with_derivatives(s_coef), den_series], axis=1)  # (P,6,D)
+    s_fine = s_coef @ _chebyshev_at_fine_points(degree)
+    start = np.argmin(np.where(s_fine > 0, s_fine * fine_scale, np.inf), axis=1)
+    xa = _FINE_X[start]
+    lo = _FINE_X[np.maximum(start - 1, 0)]
+    hi = _FINE_X[np.minimum(start + 1, FINE_POINTS - 1)]
+    out_x, out_s, out_den = np.empty_like(xa), np.empty_like(xa), np.empty_like(xa)
+    rows = np.arange(len(xa))  # the rows still searched; their arrays are kept compact
+    for iteration in range(max_iter):
+        s, s1, s2, e, e1, e2 = np.einsum("pkd,pd->kp", series, _chebyshev_basis(xa, degree))
         slope = s1 / s - e1
         curvature = s2 / s - (s1 / s) ** 2 - e2
-        lower = np.where(slope < 0, x, lower)
-        upper = np.where(slope > 0, x, upper)
+        lo = np.where(slope < 0, xa, lo)
+        hi = np.where(slope > 0, xa, hi)
         with np.errstate(divide="ignore", invalid="ignore"):
-            newton = x - slope / curvature
-        ok = (curvature > 0) & (newton > lower) & (newton < upper)
-        nxt = np.where(ok, newton, 0.5 * (lower + upper))
-        done = np.all((np.abs(nxt - x) <= tol) | (upper - lower <= tol))
-        x = nxt
-        if done:
+            newton = xa - slope / curvature
+        ok = (curvature > 0) & (newton > lo) & (newton < hi)
+        nxt = np.where(ok, newton, 0.5 * (lo + hi))
+        delta = np.where(ok, nxt - xa, 0.0)
+        done = ((ok & (np.abs(delta) <= newton_stop)) | (np.abs(nxt - xa) <= xtol)
+                | (hi - lo <= xtol) | (iteration == max_iter - 1))
+        if done.any():
+            finished, d = rows[done], delta[done]
+            out_x[finished] = xa[done] + d
+            out_s[finished] = s[done] + d * (s1[done] + 0.5 * d * s2[done])
+            out_den[finished] = e[done] + d * (e1[done] + 0.5 * d * e2[done])
+            keep = ~done
+            rows, series, nxt, lo, hi = rows[keep], series[keep], nxt[keep], lo[keep], hi[keep]
+        if not len(rows):
             break
-    basis = _chebyshev_basis(x, degree)
-    s = np.einsum("pk,pk->p", s_coef, basis)
-    return x, _log_gl(s, np.einsum("pk,pk->p", den_coef, basis)), s
+        xa = nxt
+    return out_x, _log_gl(out_s, out_den), out_s
 
 
 def score_patches(z2, g, log_alpha_grid, *, refine=True):

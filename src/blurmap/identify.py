@@ -5,6 +5,7 @@ Data flow: image -> patches (a strided view, copied one chunk at a time) -> scor
 """
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,6 +15,7 @@ from . import engine, io
 from .bank import PSFBank
 from .cache import resolve_cache
 from .scoring import score_grid
+from .threads import blas_threads
 
 DEFAULT_ALPHA_RANGE = (1e-12, 1e4)
 DEFAULT_ALPHA_PER_DECADE = 2
@@ -286,12 +288,24 @@ def patch_grid(image_shape, patch, *, step=None, overlap=None):
     return rows, cols, patch, step
 
 
-def edge_map(image, *, sigma=1.0, band_rows=1024):
+def edge_map(image, *, sigma=1.0, band_rows=256, threads=None):
     """Canny edges (scikit-image, its default thresholds on the [0, 1] float image).
 
-    Large images are processed in bands of ``band_rows`` rows with a margin of
-    ``8 sigma + 8`` rows on each side, so memory stays flat; only hysteresis chains that
-    would cross more than a margin can differ from a single pass.
+    The image is processed in bands of ``band_rows`` rows with a margin of ``8 sigma + 8``
+    rows on each side, scored in parallel threads (scipy's filters release the GIL), so
+    memory stays flat and every core works. The bands depend on the image's shape only, so
+    the edges do not depend on the thread count; only hysteresis chains that would cross
+    more than a margin can differ from a single pass.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D float
+    sigma : float, optional
+        Gaussian smoothing of the detector.
+    band_rows : int, optional
+        Rows per band (at least ``8`` margins).
+    threads : int, optional
+        Default the BLAS thread count.
 
     Examples
     --------
@@ -300,14 +314,19 @@ def edge_map(image, *, sigma=1.0, band_rows=1024):
     (True, False)
     """
     image = image.astype(np.float32)  # twice as fast; edges are a yes/no per pixel anyway
-    if image.shape[0] <= 2 * band_rows:
-        return feature.canny(image, sigma=sigma)
     margin = int(np.ceil(8 * sigma)) + 8
+    band_rows = max(int(band_rows), 8 * margin)
+    if image.shape[0] <= band_rows + 2 * margin:
+        return feature.canny(image, sigma=sigma)
     edges = np.empty(image.shape, dtype=bool)
-    for top in range(0, image.shape[0], band_rows):
+
+    def one_band(top):
         bottom = min(top + band_rows, image.shape[0])
         lo, hi = max(0, top - margin), min(image.shape[0], bottom + margin)
         edges[top:bottom] = feature.canny(image[lo:hi], sigma=sigma)[top - lo:bottom - lo]
+
+    with ThreadPoolExecutor(max_workers=threads or blas_threads()) as pool:
+        list(pool.map(one_band, range(0, image.shape[0], band_rows)))
     return edges
 
 
