@@ -301,6 +301,7 @@ class Scorer:
         self.dropped = int(np.searchsorted(g, mode_tol * np.exp(self.grid[0]), side="right"))
         self.g = g[self.dropped:]
         self.mean_log_w = log_weights(g, self.grid).mean(axis=0)  # (A,), every mode
+        self.grid_scale = np.exp(-self.mean_log_w)  # log GL = log(S * grid_scale)
         self._all_g = g
         self.weights = np.exp(log_weights(self.g, self.grid))  # (kept, A)
         last = len(self.grid) - 1
@@ -322,13 +323,6 @@ class Scorer:
                 den_series=_series_with_derivatives(den),
                 fine_scale=np.exp(-den @ _chebyshev_at_fine_points(CHEBYSHEV_DEGREE)))
         return self._tables
-
-    def grid_scores(self, z2, dropped_energy=None):
-        """log GL (P, A) and S (P, A) on the grid."""
-        residual = z2 @ self.weights
-        if dropped_energy is not None:
-            residual += dropped_energy[:, None]
-        return _log_gl(residual, self.mean_log_w), residual
 
     def score(self, z2, *, refine=True, energy=None):
         """:class:`PatchScores` of a batch of squared projections on the kept modes.
@@ -355,13 +349,15 @@ class Scorer:
             if energy is None:
                 raise ValueError("energy is needed when modes are dropped")
             dropped_energy = np.maximum(energy - z2.sum(axis=1), 0.0)
-        log_gl, residual = self.grid_scores(z2, dropped_energy)
-        best = np.argmin(log_gl, axis=1)
-        rows = np.arange(len(best))
+        residual = z2 @ self.weights  # S on the grid, (P, A)
+        if dropped_energy is not None:
+            residual += dropped_energy[:, None]
+        best = np.argmin(residual * self.grid_scale, axis=1)  # log GL is monotone in this
+        residual = residual[np.arange(len(best)), best]
         last = len(self.grid) - 1
-        stage = {"cost": log_gl[rows, best], "log_alpha": self.grid[best],
-                 "residual": residual[rows, best], "at_edge": (best == 0) | (best == last),
-                 "best": best}
+        stage = {"cost": _log_gl(residual, self.mean_log_w[best]),
+                 "log_alpha": self.grid[best], "residual": residual,
+                 "at_edge": (best == 0) | (best == last), "best": best}
         if refine and len(self.grid) > 2 and len(best):
             stage["coef"] = self._bracket_coefficients(z2, best, dropped_energy)
         return stage
@@ -390,12 +386,11 @@ class Scorer:
         ends = np.append(starts[1:], len(best))
         if len(groups) == 1:
             coef = z2 @ tables[groups[0]]
-        else:
-            ordered = z2[order]  # one copy; each bracket's patches are then a contiguous slice
+        else:  # each bracket's rows copied just before their product, while in cache
             coef = np.empty((len(best), CHEBYSHEV_DEGREE))
-            coef[order] = np.concatenate([ordered[lo:hi] @ tables[j]
-                                          for j, lo, hi in zip(groups, starts, ends,
-                                                               strict=True)])
+            for j, lo, hi in zip(groups, starts, ends, strict=True):
+                rows = order[lo:hi]
+                coef[rows] = z2[rows] @ tables[j]
         if dropped_energy is not None:
             coef[:, 0] += dropped_energy  # w = 1 on the dropped modes: a constant series
         return coef
@@ -450,6 +445,28 @@ def _chebyshev_at_fine_points(degree):
     return _chebyshev_basis(_FINE_X, degree).T
 
 
+def _fine_start(s_fine, fine_scale):
+    """Start and bracket of the Newton search from ``S`` at the fine points (P, M).
+
+    The best fine point (``S exp(-den)`` is least there) and its two neighbours bracket a
+    minimum; the vertex of the parabola through their objective values starts the search
+    within about 1e-2 of it.
+    """
+    values = np.where(s_fine > 0, s_fine * fine_scale, np.inf)
+    best = np.argmin(values, axis=1)
+    inner = np.clip(best, 1, FINE_POINTS - 2)
+    rows = np.arange(len(best))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        left, mid, right = (np.log(values[rows, inner + i]) for i in (-1, 0, 1))
+        bend = left - 2.0 * mid + right
+        offset = np.where((bend > 0) & (best == inner), 0.5 * (left - right) / bend, 0.0)
+    spacing = _FINE_X[1] - _FINE_X[0]
+    start = _FINE_X[best] + spacing * np.clip(offset, -1.0, 1.0)
+    lower = _FINE_X[np.maximum(best - 1, 0)]
+    upper = _FINE_X[np.minimum(best + 1, FINE_POINTS - 1)]
+    return start, lower, upper
+
+
 def _minimise_chebyshev(s_coef, den_series, fine_scale, *, xtol=1e-9, newton_stop=1e-4,
                         max_iter=40):
     """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket.
@@ -470,19 +487,15 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, xtol=1e-9, newton_sto
 
     Notes
     -----
-    The search starts at the best fine point (``S exp(-den)`` is least there), inside the
-    bracket of its two neighbours, and each step works on the rows not yet converged only.
+    The search starts from :func:`_fine_start`, and each step works on the rows not yet
+    converged only.
     A Newton step shorter than ``newton_stop`` ends a row: the minimum is then within about
     its square of the step's end, where a second-order Taylor expansion from the point just
     evaluated gives ``S`` and ``den`` to about its cube (1e-12).
     """
     degree = s_coef.shape[1]
     series = np.concatenate([_series_with_derivatives(s_coef), den_series], axis=1)  # (P,6,D)
-    s_fine = s_coef @ _chebyshev_at_fine_points(degree)
-    start = np.argmin(np.where(s_fine > 0, s_fine * fine_scale, np.inf), axis=1)
-    xa = _FINE_X[start]
-    lo = _FINE_X[np.maximum(start - 1, 0)]
-    hi = _FINE_X[np.minimum(start + 1, FINE_POINTS - 1)]
+    xa, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(degree), fine_scale)
     out_x, out_s, out_den = np.empty_like(xa), np.empty_like(xa), np.empty_like(xa)
     rows = np.arange(len(xa))  # the rows still searched; their arrays are kept compact
     for iteration in range(max_iter):
