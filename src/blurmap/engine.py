@@ -467,9 +467,29 @@ def _fine_start(s_fine, fine_scale):
     return start, lower, upper
 
 
-def _minimise_chebyshev(s_coef, den_series, fine_scale, *, xtol=1e-9, newton_stop=1e-4,
-                        max_iter=40):
-    """Minimise ``log S(x) - den(x)`` on [-1, 1], per row: Newton inside a bisection bracket.
+def _evaluate(series, x):
+    """``S, S', S'', den, den', den''`` (6, P) at ``x`` (P,) from their series (P, 6, D)."""
+    return np.einsum("pkd,pd->kp", series, _chebyshev_basis(x, series.shape[2]))
+
+
+def _newton(values, x):
+    """Newton's point for ``log S - den`` from :func:`_evaluate`'s values at ``x``, its
+    slope and its curvature there."""
+    s, s1, s2, _, e1, e2 = values
+    slope = s1 / s - e1
+    curvature = s2 / s - (s1 / s) ** 2 - e2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return x - slope / curvature, slope, curvature
+
+
+def _taylor(values, delta):
+    """``S`` and ``den`` a step ``delta`` away, to second order."""
+    s, s1, s2, e, e1, e2 = values
+    return s + delta * (s1 + 0.5 * delta * s2), e + delta * (e1 + 0.5 * delta * e2)
+
+
+def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
+    """Minimise ``log S(x) - den(x)`` on [-1, 1], per row.
 
     Parameters
     ----------
@@ -487,41 +507,57 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, xtol=1e-9, newton_sto
 
     Notes
     -----
-    The search starts from :func:`_fine_start`, and each step works on the rows not yet
-    converged only.
-    A Newton step shorter than ``newton_stop`` ends a row: the minimum is then within about
-    its square of the step's end, where a second-order Taylor expansion from the point just
-    evaluated gives ``S`` and ``den`` to about its cube (1e-12).
+    From :func:`_fine_start`, within about 1e-2 of the minimum, two Newton steps end almost
+    every row: once a step is shorter than ``newton_stop`` the minimum is within about its
+    square of the step's end, where a second-order Taylor expansion from the point just
+    evaluated gives ``S`` and ``den`` to about its cube (1e-12). The other rows (a
+    concave start, a step out of the bracket) go to :func:`_safeguarded_search`.
     """
-    degree = s_coef.shape[1]
     series = np.concatenate([_series_with_derivatives(s_coef), den_series], axis=1)  # (P,6,D)
-    xa, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(degree), fine_scale)
+    x0, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(s_coef.shape[1]), fine_scale)
+    x1, _, curvature = _newton(_evaluate(series, x0), x0)
+    fast = (curvature > 0) & (x1 > lo) & (x1 < hi)
+    x1 = np.where(fast, x1, x0)
+    values = _evaluate(series, x1)
+    x2, _, curvature = _newton(values, x1)
+    fast &= (curvature > 0) & (np.abs(x2 - x1) <= newton_stop)
+    delta = np.where(fast, x2 - x1, 0.0)
+    s, den = _taylor(values, delta)
+    x = x1 + delta
+    slow = np.flatnonzero(~fast)
+    if len(slow):
+        x[slow], s[slow], den[slow] = _safeguarded_search(series[slow], x0[slow], lo[slow],
+                                                          hi[slow], newton_stop=newton_stop)
+    return x, _log_gl(s, den), s
+
+
+def _safeguarded_search(series, xa, lo, hi, *, newton_stop, xtol=1e-9, max_iter=40):
+    """Newton inside a bisection bracket ``[lo, hi]``, the unconverged rows kept compact.
+
+    Returns the minimiser, ``S`` and ``den`` there, as :func:`_minimise_chebyshev`.
+    """
     out_x, out_s, out_den = np.empty_like(xa), np.empty_like(xa), np.empty_like(xa)
-    rows = np.arange(len(xa))  # the rows still searched; their arrays are kept compact
+    rows = np.arange(len(xa))
     for iteration in range(max_iter):
-        s, s1, s2, e, e1, e2 = np.einsum("pkd,pd->kp", series, _chebyshev_basis(xa, degree))
-        slope = s1 / s - e1
-        curvature = s2 / s - (s1 / s) ** 2 - e2
+        values = _evaluate(series, xa)
+        newton, slope, curvature = _newton(values, xa)
         lo = np.where(slope < 0, xa, lo)
         hi = np.where(slope > 0, xa, hi)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            newton = xa - slope / curvature
         ok = (curvature > 0) & (newton > lo) & (newton < hi)
         nxt = np.where(ok, newton, 0.5 * (lo + hi))
         delta = np.where(ok, nxt - xa, 0.0)
         done = ((ok & (np.abs(delta) <= newton_stop)) | (np.abs(nxt - xa) <= xtol)
                 | (hi - lo <= xtol) | (iteration == max_iter - 1))
         if done.any():
-            finished, d = rows[done], delta[done]
-            out_x[finished] = xa[done] + d
-            out_s[finished] = s[done] + d * (s1[done] + 0.5 * d * s2[done])
-            out_den[finished] = e[done] + d * (e1[done] + 0.5 * d * e2[done])
+            finished = rows[done]
+            out_x[finished] = xa[done] + delta[done]
+            out_s[finished], out_den[finished] = _taylor(values[:, done], delta[done])
             keep = ~done
             rows, series, nxt, lo, hi = rows[keep], series[keep], nxt[keep], lo[keep], hi[keep]
         if not len(rows):
             break
         xa = nxt
-    return out_x, _log_gl(out_s, out_den), out_s
+    return out_x, out_s, out_den
 
 
 def score_patches(z2, g, log_alpha_grid, *, refine=True):
