@@ -362,7 +362,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, score_rejected=False, dtype="float64",
              projection="auto",
-             n_jobs=1, cache=True, chunk_size=4096, progress=False):
+             n_jobs=None, cache=True, chunk_size=4096, progress=False):
     """Identify, on each patch, the PSF of ``bank`` that best explains the image.
 
     On each patch ``y`` the label ``k`` and the SNR parameter ``alpha`` jointly minimise the
@@ -418,7 +418,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
         correlation of the image with the basis (dense grids, step 1, only). "auto" uses
         GEMM, except on a dense grid where it times both on the first chunk.
     n_jobs : int, optional
-        Chunks scored in parallel threads, sharing the BLAS threads (no oversubscription).
+        Threads sharing the PSFs of each chunk, and the BLAS threads among them (no
+        oversubscription). Default: as many as the BLAS threads for patches of 256 pixels
+        or more, where the projections dominate and threads keep every core busy during the
+        alpha search; 1 for smaller patches.
     cache : bool, path or DecompositionCache, optional
         Reuse per-PSF decompositions from disk (``$BLURMAP_CACHE`` or the user cache dir);
         False computes them in memory only.

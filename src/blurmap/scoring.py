@@ -30,6 +30,10 @@ DTYPES = ("float64", "float32")
 # Patches projected and squared per pass: their z (PASS_ROWS x N floats) stays in the CPU's
 # cache while the alpha search reads it, instead of going through memory several times.
 PASS_ROWS = 1024
+# From this many pixels per patch, the projections (which release the GIL) outweigh the
+# alpha search's small numpy operations (which mostly hold it): threads then keep every core
+# busy during the search, where BLAS alone leaves all but one idle
+THREADS_FROM_PIXELS = 256
 
 
 class GridScores:
@@ -64,7 +68,7 @@ class GridScores:
 
 
 def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected, *,
-               refine=True, dtype="float64", projection="auto", chunk_size=4096, n_jobs=1,
+               refine=True, dtype="float64", projection="auto", chunk_size=4096, n_jobs=None,
                progress=False):
     """Score the ``selected`` patches of the grid against every decomposition.
 
@@ -85,7 +89,7 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
     projection : {"auto", "gemm", "fft"}
     chunk_size : int
         Patches per chunk.
-    n_jobs : int
+    n_jobs : int or None
         Chunks scored in parallel threads, the BLAS threads shared among them.
     progress : bool
 
@@ -98,6 +102,8 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
         raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
     if projection not in PROJECTIONS:
         raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
+    if n_jobs is None:
+        n_jobs = auto_jobs(patch)
     if not isinstance(n_jobs, (int, np.integer)) or n_jobs < 1:
         raise ValueError(f"n_jobs must be a positive int, got {n_jobs!r}")
     dense = step == (1, 1)
@@ -136,6 +142,18 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
                 bar.update(1)
     bar.close()
     return out, route
+
+
+def auto_jobs(patch):
+    """Default ``n_jobs``: the BLAS thread count for patches of at least
+    ``THREADS_FROM_PIXELS`` pixels, else 1.
+
+    Examples
+    --------
+    >>> auto_jobs((1, 61))
+    1
+    """
+    return blas_threads() if patch[0] * patch[1] >= THREADS_FROM_PIXELS else 1
 
 
 def _window_energy(region, patch):
