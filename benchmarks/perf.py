@@ -27,7 +27,9 @@ import numpy as np
 
 from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
-from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE
+from blurmap.engine import CHEBYSHEV_DEGREE
+from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE, edge_map
+from blurmap.scoring import PASS_ROWS, auto_jobs
 from common import (
     benchmark_parser,
     best_time,
@@ -64,7 +66,14 @@ def make_image(case, shape, bank, cache_of_images):
 
 
 def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
-    """Seconds of ``K`` projections ``(P, N) @ (N, N - 1)`` and grid products, random data."""
+    """Seconds of the bare operations of the method's shapes, on random data, for K PSFs.
+
+    ``projections``: ``(P, N) @ (N, N - 1)``; ``grid``: the alpha-grid products
+    ``Z^2 @ W``. Beyond these two, any exact implementation must also square the
+    projections (``squares``) and read them once more for the refinement's coefficients
+    (``brackets``: one product with 12 columns, as if grouping the patches by bracket were
+    free); these are timed in passes of ``PASS_ROWS`` patches, as identify runs them.
+    """
     rng = np.random.default_rng(0)
     rows = max(1, min(chunk, n_patches))
     block = rng.random((rows, n_pixels)).astype(dtype)
@@ -72,37 +81,38 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
     lo, hi = DEFAULT_ALPHA_RANGE
     n_alpha = int(np.ceil(np.log10(hi / lo) * DEFAULT_ALPHA_PER_DECADE)) + 1
     weights = rng.random((n_pixels - 1, n_alpha))
-    squares = rng.random((rows, n_pixels - 1))
-    full, rest = divmod(n_patches, rows)
+    bracket = rng.random((n_pixels - 1, CHEBYSHEV_DEGREE))
+    z = rng.random((min(PASS_ROWS, rows), n_pixels - 1))
+    squares = z * z
 
-    def projections():
-        for _ in range(n_psfs):
-            for _ in range(full):
-                block @ basis
-            if rest:
-                block[:rest] @ basis
+    def repeated(operation, size):
+        def run():
+            full, rest = divmod(n_patches, size)
+            for _ in range(n_psfs):
+                for _ in range(full):
+                    operation(size)
+                if rest:
+                    operation(rest)
+        return run
 
-    def grid():
-        for _ in range(n_psfs):
-            for _ in range(full):
-                squares @ weights
-            if rest:
-                squares[:rest] @ weights
-
-    return best_time(projections)[0], best_time(grid)[0]
+    operations = {
+        "projections": repeated(lambda n: block[:n] @ basis, rows),
+        "grid": repeated(lambda n: squares[:n] @ weights, len(squares)),
+        "squares": repeated(lambda n: np.square(z[:n]), len(z)),
+        "brackets": repeated(lambda n: squares[:n] @ bracket, len(squares)),
+    }
+    return {name: best_time(run)[0] for name, run in operations.items()}
 
 
 def interleaved_times(run, bare, repeat):
-    """Best times of ``run`` and of the bare products, measured in turn ``repeat`` times, so
-    that a slow spell of a shared machine cannot fall on one side of the ratio only."""
-    runs, projections, grids = [], [], []
+    """Best times of ``run`` and of each bare operation, measured in turn ``repeat`` times,
+    so that a slow spell of a shared machine cannot fall on one side of the ratio only."""
+    runs, bares = [], []
     for _ in range(repeat):
         seconds, result = best_time(run, 1)
         runs.append(seconds)
-        proj_s, grid_s = bare()
-        projections.append(proj_s)
-        grids.append(grid_s)
-    return min(runs), result, min(projections), min(grids)
+        bares.append(bare())
+    return min(runs), result, {name: min(b[name] for b in bares) for name in bares[0]}
 
 
 def peak_memory(func):
@@ -126,20 +136,23 @@ def run_case(case, shape, images, quick):
         repeat = 1 if quick else {"a": 5, "b": 5, "c": 3, "d": 2}[case]
         n_pixels = spec["patch"][0] * spec["patch"][1]
         projected = int(cold.estimated.sum())
-        warm_s, warm, proj_s, grid_s = interleaved_times(
+        warm_s, warm, bare = interleaved_times(
             lambda: identify(image, bank, cache=cache, **settings),
-            lambda: bare_products(projected, n_pixels, len(bank), np.float64, 4096), repeat)
+            lambda: {**bare_products(projected, n_pixels, len(bank), np.float64, 4096),
+                     "canny": best_time(lambda: edge_map(image))[0]},
+            repeat)
+        proj_s, grid_s = bare["projections"], bare["grid"]
         single_s, single = best_time(
             lambda: identify(image, bank, cache=cache, dtype="float32", **settings), repeat)
-        threads_s = best_time(
-            lambda: identify(image, bank, cache=cache, n_jobs=2, **settings), repeat)[0]
+        one_thread_s = best_time(
+            lambda: identify(image, bank, cache=cache, n_jobs=1, **settings), repeat)[0]
         routes = {}
         if spec["step"] == (1, 1):
             for route in ("gemm", "fft"):
                 routes[route] = best_time(lambda r=route: identify(
                     image, bank, cache=cache, projection=r, **settings), repeat)[0]
         peak, _ = peak_memory(lambda: identify(image, bank, cache=cache, **settings))
-    proj32_s, _ = bare_products(projected, n_pixels, len(bank), np.float32, 4096)
+    proj32_s = bare_products(projected, n_pixels, len(bank), np.float32, 4096)["projections"]
     est = warm.estimated
     agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
     both = np.isfinite(single.cost) & np.isfinite(warm.cost)
@@ -156,7 +169,8 @@ def run_case(case, shape, images, quick):
         "float32_s": single_s, "float32_speedup": warm_s / single_s,
         "float32_bare_speedup": proj_s / proj32_s, "float32_agreement": agreement,
         "float32_cost_change": cost_change,
-        "n_jobs2_s": threads_s, "route": warm.timings["projection"], "routes": routes,
+        "one_thread_s": one_thread_s, "bare": bare, "threads": auto_jobs(spec["patch"]),
+        "route": warm.timings["projection"], "routes": routes,
         "stages": warm.timings,
     }
 
@@ -164,7 +178,7 @@ def run_case(case, shape, images, quick):
 def report(results):
     header = ["case", "image", "patch", "step", "K", "patches (projected)", "warm identify",
               "bare GEMM (proj. + grid)", "ratio (to proj. + grid)", "cold", "peak memory",
-              "float32 (speed-up, labels equal, largest change of log GL)", "n_jobs=2"]
+              "float32 (speed-up, labels equal, largest change of log GL)", "n_jobs=1"]
     rows = []
     for r in results:
         rows.append([
@@ -176,29 +190,47 @@ def report(results):
             f"{r['peak_gib']:.2f} GiB", f"{r['float32_s']:.2f} s "
             f"(x{r['float32_speedup']:.2f}, {100 * r['float32_agreement']:.2f} %, "
             f"{r['float32_cost_change']:.0e})",
-            f"{r['n_jobs2_s']:.2f} s"])
+            f"{r['one_thread_s']:.2f} s"])
     table = markdown_table(header, rows)
     extra = [f"- case {r['case']}: dense grid, GEMM route {r['routes']['gemm']:.2f} s, FFT "
              f"route {r['routes']['fft']:.2f} s; 'auto' chose {r['route']}"
              for r in results if r["routes"]]
     extra += ["- float32 bare GEMM speed-up: " + ", ".join(
         f"{r['case']} x{r['float32_bare_speedup']:.2f}" for r in results)]
-    return table + "\n\n" + "\n".join(extra) + "\n\n" + profile(results)
+    return (table + "\n\n" + "\n".join(extra) + "\n\n" + floor(results) + "\n\n"
+            + profile(results))
+
+
+def floor(results):
+    """The bare work of an exact implementation in numpy, against identify."""
+    header = ["case", "projections", "grid", "squares", "brackets", "Canny",
+              "floor", "floor / (proj. + grid)", "identify / floor"]
+    rows = []
+    for r in results:
+        b = r["bare"]
+        total = sum(b[name] for name in ("projections", "grid", "squares", "brackets", "canny"))
+        rows.append([r["case"]] + [f"{b[name]:.3f} s" for name in (
+            "projections", "grid", "squares", "brackets", "canny")] + [
+            f"{total:.3f} s", f"{total / (b['projections'] + b['grid']):.2f}",
+            f"{r['warm_s'] / total:.2f}"])
+    return ("The floor of an exact implementation in numpy (bare operations of the same "
+            "shapes, measured beside identify; Canny: scikit-image's, in bands on every "
+            "core, as identify runs it):\n\n" + markdown_table(header, rows))
 
 
 def profile(results):
     """Where the warm time goes, stage by stage (identify's own timings of the last run)."""
-    header = ["case", "Canny test", "cache reads", "projections", "alpha search",
-              "patch copies, centring", "rest", "total"]
+    header = ["case", "threads", "Canny test", "cache reads", "projections *",
+              "alpha search *", "scoring (wall)", "rest", "total"]
     rows = []
     for r in results:
         t = r["stages"]
-        copies = t["score_s"] - t["projection_s"] - t["search_s"]
         rest = t["total_s"] - t["texture_s"] - t["decompose_s"] - t["score_s"]
-        rows.append([r["case"]] + [f"{v:.3f} s" for v in (
-            t["texture_s"], t["decompose_s"], t["projection_s"], t["search_s"], copies, rest,
-            t["total_s"])])
-    return "Where the warm time goes:\n\n" + markdown_table(header, rows)
+        rows.append([r["case"], r["threads"]] + [f"{v:.3f} s" for v in (
+            t["texture_s"], t["decompose_s"], t["projection_s"], t["search_s"], t["score_s"],
+            rest, t["total_s"])])
+    return ("Where the warm time goes (* summed over the threads, which run at once; "
+            "scoring also copies and centres the patches):\n\n" + markdown_table(header, rows))
 
 
 def main():

@@ -13,6 +13,8 @@ unless asked otherwise, by one of two routes:
 the first band and keeps the faster one for the rest.
 """
 
+import collections
+import functools
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -131,17 +133,38 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
             bar.update(len(chunks) / len(bases))
     elif n_jobs == 1:
         for chunk in chunks:
-            context.gemm_chunk(chunk, out)
+            for task in context.gemm_work(chunk, out):
+                task()
             bar.update(1)
-    else:  # chunk by chunk (memory stays flat), its PSFs shared among the threads
-        per_job = max(1, blas_threads() // n_jobs)
-        with threadpool_limits(limits=per_job, user_api="blas"), \
-                ThreadPoolExecutor(max_workers=n_jobs) as pool:
-            for chunk in chunks:
-                context.gemm_chunk(chunk, out, pool)
-                bar.update(1)
+    else:
+        _gemm_in_threads(context, chunks, out, n_jobs, bar)
     bar.close()
     return out, route
+
+
+def _gemm_in_threads(context, chunks, out, n_jobs, bar):
+    """The PSFs of each chunk in ``n_jobs`` threads, the BLAS threads shared among them.
+
+    The next chunk's patches are copied while the threads score the current one, and its
+    tasks queue behind them, so no thread waits at the end of a chunk; at most two chunks
+    are in memory.
+    """
+    per_job = max(1, blas_threads() // n_jobs)
+    in_flight = collections.deque()
+    with threadpool_limits(limits=per_job, user_api="blas"), \
+            ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        for chunk in chunks:
+            in_flight.append([pool.submit(task) for task in context.gemm_work(chunk, out)])
+            if len(in_flight) == 2:
+                _wait(in_flight.popleft(), bar)
+        while in_flight:
+            _wait(in_flight.popleft(), bar)
+
+
+def _wait(futures, bar):
+    for future in futures:
+        future.result()  # raises what the task raised
+    bar.update(1)
 
 
 def auto_jobs(patch):
@@ -208,17 +231,13 @@ class _Context:
         block = self.windows[r0:r1][mask].reshape(-1, n_pixels).astype(self.dtype, copy=False)
         return block, mask
 
-    def gemm_chunk(self, chunk, out, pool=None):
-        """Score one chunk against every PSF; with a thread pool, the PSFs in parallel."""
+    def gemm_work(self, chunk, out):
+        """The tasks scoring one chunk, one per PSF, on the chunk's patches copied once."""
         block, mask = self._block(chunk)
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
-        work = [(k, chunk, block, mask, energy, out) for k in range(len(self.bases))]
-        if pool is None:
-            for args in work:
-                self._gemm_psf(*args)
-        else:
-            list(pool.map(lambda args: self._gemm_psf(*args), work))
+        return [functools.partial(self._gemm_psf, k, chunk, block, mask, energy, out)
+                for k in range(len(self.bases))]
 
     def _gemm_psf(self, k, chunk, block, mask, energy, out):
         stages = []
