@@ -207,7 +207,7 @@ def test_coded_aperture_depth_bias_is_under_a_decimetre():
 @pytest.mark.parametrize("threads", [1, 3])
 def test_banded_edges_match_a_single_pass(threads):
     scene = data.camera() / 255.0
-    whole = feature.canny(scene.astype(np.float32), sigma=1.0)
+    whole = feature.canny(scene.astype(np.float32), sigma=1.0, mode="nearest")
     banded = edge_map(scene, band_rows=100, threads=threads)
     assert np.mean(whole != banded) < 1e-3
     assert np.array_equal(banded, edge_map(scene, band_rows=100, threads=1))

@@ -291,6 +291,9 @@ def patch_grid(image_shape, patch, *, step=None, overlap=None):
 def edge_map(image, *, sigma=1.0, band_rows=256, threads=None):
     """Canny edges (scikit-image, its default thresholds on the [0, 1] float image).
 
+    The borders are replicated, as MATLAB's ``edge`` does (and scikit-image then skips the
+    two extra smoothing passes of its default zero padding).
+
     The image is processed in bands of ``band_rows`` rows with a margin of ``8 sigma + 8``
     rows on each side, scored in parallel threads (scipy's filters release the GIL), so
     memory stays flat and every core works. The bands depend on the image's shape only, so
@@ -317,13 +320,14 @@ def edge_map(image, *, sigma=1.0, band_rows=256, threads=None):
     margin = int(np.ceil(8 * sigma)) + 8
     band_rows = max(int(band_rows), 8 * margin)
     if image.shape[0] <= band_rows + 2 * margin:
-        return feature.canny(image, sigma=sigma)
+        return feature.canny(image, sigma=sigma, mode="nearest")
     edges = np.empty(image.shape, dtype=bool)
 
     def one_band(top):
         bottom = min(top + band_rows, image.shape[0])
         lo, hi = max(0, top - margin), min(image.shape[0], bottom + margin)
-        edges[top:bottom] = feature.canny(image[lo:hi], sigma=sigma)[top - lo:bottom - lo]
+        band = feature.canny(image[lo:hi], sigma=sigma, mode="nearest")
+        edges[top:bottom] = band[top - lo:bottom - lo]
 
     with ThreadPoolExecutor(max_workers=threads or blas_threads()) as pool:
         list(pool.map(one_band, range(0, image.shape[0], band_rows)))
