@@ -4,7 +4,13 @@ For each case: identify's time with a warm decomposition cache, the time of the 
 products of the same shapes and dtype on random data (the projections ``Y @ U_k`` of the
 projected patches for every PSF, and the alpha-grid products ``Z^2 @ W_k``), their ratio, the
 cold time (decompositions computed), the peak memory of identify (tracemalloc; numpy reports
-its buffers to it), the float32 option's speed-up and label agreement, and the machine.
+its buffers to it), the float32 option's speed-up and label agreement, one thread against the
+default threads, and the machine.
+
+Beside them, the floor of an exact implementation in numpy: the bare products plus what no
+such implementation can skip, each timed bare on the same shapes (squaring the projections,
+one more 12-column product over them for the refinement's coefficients, and the Canny test
+as identify runs it).
 
 Cases (scenes: a mosaic of scikit-image's natural images, blurred by the bank in vertical
 stripes, noise 0.01):
