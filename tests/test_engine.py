@@ -251,3 +251,28 @@ def test_scoring_in_passes_gives_the_scores_of_one_batch():
     for field in ("cost", "log_alpha", "residual"):  # to rounding: BLAS blocks differ
         np.testing.assert_allclose(getattr(passes, field), getattr(whole, field), rtol=1e-12)
     np.testing.assert_array_equal(passes.at_edge, whole.at_edge)
+
+
+def test_two_newton_steps_reach_the_safeguarded_search_minimum():
+    from blurmap import engine
+
+    dec, patches = psf_and_patches(5, (4, 4), (9, 9), (0.01, 0.5))
+    scorer = Scorer(dec.g, LOG_ALPHA)
+    z2 = (patches @ dec.basis) ** 2
+    stage = scorer.first_pass(z2)
+    tables = scorer._chebyshev_tables()
+    best = stage["best"]
+    args = (stage["coef"], tables.den_series[best], tables.fine_scale[best])
+    x, value, s = engine._minimise_chebyshev(*args)
+    series = np.concatenate([engine._series_with_derivatives(args[0]), args[1]], axis=1)
+    start, lower, upper = engine._fine_start(
+        args[0] @ engine._chebyshev_at_fine_points(args[0].shape[1]), args[2])
+    x_safe, s_safe, den_safe = engine._safeguarded_search(series, start, lower, upper,
+                                                          newton_stop=1e-4)
+    np.testing.assert_allclose(value, np.log(s_safe) - den_safe, atol=1e-12)
+    np.testing.assert_allclose(x, x_safe, atol=1e-6)
+    # and the minimum is a minimum: no fine point of the bracket is lower
+    fine = np.linspace(-1, 1, 201)
+    basis = np.polynomial.chebyshev.chebvander(fine, args[0].shape[1] - 1)
+    objective = np.log(args[0] @ basis.T) - args[1][:, 0] @ basis.T
+    assert np.all(value <= objective.min(axis=1) + 1e-12)
