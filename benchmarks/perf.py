@@ -30,8 +30,9 @@ import time
 import tracemalloc
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
-from blurmap import PSFBank, identify, simulate
+from blurmap import PSFBank, engine, identify, simulate
 from blurmap.cache import DecompositionCache
 from blurmap.engine import CHEBYSHEV_DEGREE
 from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE, edge_map
@@ -75,10 +76,12 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
     """Seconds of the bare operations of the method's shapes, on random data, for K PSFs.
 
     ``projections``: ``(P, N) @ (N, N - 1)``; ``grid``: the alpha-grid products
-    ``Z^2 @ W``. Beyond these two, any exact implementation must also square the
-    projections (``squares``) and read them once more for the refinement's coefficients
-    (``brackets``: one product with 12 columns, as if grouping the patches by bracket were
-    free); these are timed in passes of ``PASS_ROWS`` patches, as identify runs them.
+    ``Z^2 @ W``. Beyond these two, an exact implementation in numpy must also square the
+    projections (``squares``), read them once more for the refinement's coefficients
+    (``brackets``: one product with 12 columns) after gathering the patches of each bracket
+    (``grouping``: one copy of the squares in another order), and evaluate the Chebyshev
+    series of S and of its derivatives at least twice per patch and PSF (``newton``: two
+    Newton steps); all are timed in passes of ``PASS_ROWS`` patches, as identify runs them.
     """
     rng = np.random.default_rng(0)
     rows = max(1, min(chunk, n_patches))
@@ -90,6 +93,9 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
     bracket = rng.random((n_pixels - 1, CHEBYSHEV_DEGREE))
     z = rng.random((min(PASS_ROWS, rows), n_pixels - 1))
     squares = z * z
+    shuffled = rng.permutation(len(squares))
+    series = rng.random((rows, 6, CHEBYSHEV_DEGREE))
+    x = rng.uniform(-1, 1, rows)
 
     def repeated(operation, size):
         def run():
@@ -106,8 +112,19 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
         "grid": repeated(lambda n: squares[:n] @ weights, len(squares)),
         "squares": repeated(lambda n: np.square(z[:n]), len(z)),
         "brackets": repeated(lambda n: squares[:n] @ bracket, len(squares)),
+        "grouping": repeated(lambda n: squares[shuffled[:n]], len(squares)),
+        "newton": repeated(lambda n: [engine._evaluate(series[:n], x[:n]) for _ in range(2)],
+                           rows),
     }
     return {name: best_time(run)[0] for name, run in operations.items()}
+
+
+def patch_copies(image, bmap):
+    """The estimated patches of ``bmap`` copied out of ``image`` and centred, as identify
+    does once per chunk."""
+    windows = sliding_window_view(image, bmap.patch)[::bmap.step[0], ::bmap.step[1]]
+    block = windows[bmap.estimated].reshape(int(bmap.estimated.sum()), -1)
+    return block - block.mean(axis=1, keepdims=True)
 
 
 def interleaved_times(run, bare, repeat):
@@ -145,6 +162,7 @@ def run_case(case, shape, images, quick):
         warm_s, warm, bare = interleaved_times(
             lambda: identify(image, bank, cache=cache, **settings),
             lambda: {**bare_products(projected, n_pixels, len(bank), np.float64, 4096),
+                     "copies": best_time(lambda: patch_copies(image, cold))[0],
                      "canny": best_time(lambda: edge_map(image))[0]},
             repeat)
         proj_s, grid_s = bare["projections"], bare["grid"]
@@ -207,21 +225,26 @@ def report(results):
             + profile(results))
 
 
+FLOOR_PARTS = {"projections": "projections", "grid": "grid", "squares": "squares",
+               "brackets": "brackets", "grouping": "grouping", "newton": "Newton (2 steps)",
+               "copies": "patch copies", "canny": "Canny"}
+
+
 def floor(results):
     """The bare work of an exact implementation in numpy, against identify."""
-    header = ["case", "projections", "grid", "squares", "brackets", "Canny",
-              "floor", "floor / (proj. + grid)", "identify / floor"]
+    header = ["case", *FLOOR_PARTS.values(), "floor", "floor / (proj. + grid)",
+              "identify / floor"]
     rows = []
     for r in results:
         b = r["bare"]
-        total = sum(b[name] for name in ("projections", "grid", "squares", "brackets", "canny"))
-        rows.append([r["case"]] + [f"{b[name]:.3f} s" for name in (
-            "projections", "grid", "squares", "brackets", "canny")] + [
+        total = sum(b[name] for name in FLOOR_PARTS)
+        rows.append([r["case"]] + [f"{b[name]:.3f} s" for name in FLOOR_PARTS] + [
             f"{total:.3f} s", f"{total / (b['projections'] + b['grid']):.2f}",
             f"{r['warm_s'] / total:.2f}"])
     return ("The floor of an exact implementation in numpy (bare operations of the same "
-            "shapes, measured beside identify; Canny: scikit-image's, in bands on every "
-            "core, as identify runs it):\n\n" + markdown_table(header, rows))
+            "shapes, measured beside identify: products on the BLAS threads, the rest on one "
+            "core; Canny: scikit-image's, in bands on every core, as identify runs it):\n\n"
+            + markdown_table(header, rows))
 
 
 def profile(results):
