@@ -7,7 +7,7 @@ from skimage import data, feature
 from blurmap import BlurMap, PSFBank, identify, simulate, thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
 from blurmap.datasets import levin_coded_aperture
-from blurmap.identify import as_float_image, edge_map, patch_grid
+from blurmap.identify import as_float_image, count_in_patches, edge_map, patch_grid
 from blurmap.simulation import accuracy
 
 RNG = np.random.default_rng(0)
@@ -202,6 +202,16 @@ def test_coded_aperture_depth_bias_is_under_a_decimetre():
         assert bmap.estimated.sum() >= 20
         bias.append(np.mean(bmap.value[bmap.estimated]) - depth)
     assert np.mean(np.abs(bias)) < 0.1
+
+
+@pytest.mark.parametrize(("shape", "patch", "step"), [
+    ((37, 53), (5, 7), (3, 2)), ((40, 60), (1, 9), (1, 4)), ((30, 30), (30, 30), (1, 1)),
+    ((20, 25), (4, 4), (4, 4))])
+def test_edge_counts_match_a_direct_sum(shape, patch, step):
+    mask = np.random.default_rng(1).random(shape) < 0.3
+    rows, cols, patch, step = patch_grid(shape, patch, step=step)
+    direct = [[mask[r:r + patch[0], c:c + patch[1]].sum() for c in cols] for r in rows]
+    np.testing.assert_array_equal(count_in_patches(mask, rows, cols, patch), direct)
 
 
 @pytest.mark.parametrize("threads", [1, 3])

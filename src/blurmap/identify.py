@@ -335,13 +335,37 @@ def edge_map(image, *, sigma=1.0, band_rows=256, threads=None):
 
 
 def count_in_patches(mask, rows, cols, patch):
-    """Number of True pixels of ``mask`` in each patch of the grid (summed-area table)."""
-    count_type = np.int32 if mask.size < 2**31 else np.int64
-    table = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=count_type)
-    table[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=count_type), axis=1)
-    r0, c0 = rows[:, None], cols[None, :]
-    r1, c1 = r0 + patch[0], c0 + patch[1]
+    """Number of True pixels of ``mask`` in each patch of the grid.
+
+    A summed-area table, kept only at the rows and columns where patches start or end: one
+    pass over the mask.
+
+    Examples
+    --------
+    >>> count_in_patches(np.ones((4, 6), bool), np.array([0, 2]), np.array([0, 3]), (2, 3))
+    array([[6, 6],
+           [6, 6]])
+    """
+    row_edges = np.union1d(rows, rows + patch[0])
+    col_edges = np.union1d(cols, cols + patch[1])
+    table = _prefix_sums_at(_prefix_sums_at(mask, row_edges, 0), col_edges, 1)
+    r0, r1 = np.searchsorted(row_edges, rows), np.searchsorted(row_edges, rows + patch[0])
+    c0, c1 = np.searchsorted(col_edges, cols), np.searchsorted(col_edges, cols + patch[1])
+    r0, r1 = r0[:, None], r1[:, None]
     return table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
+
+
+def _prefix_sums_at(values, edges, axis):
+    """Sums of ``values`` over ``[0, e)`` along ``axis``, for each of the sorted ``edges``."""
+    starts = np.union1d([0], edges)
+    starts = starts[starts < values.shape[axis]]
+    strips = np.add.reduceat(values, starts, axis=axis, dtype=np.int64)
+    sums = np.cumsum(strips, axis=axis)  # sums over [0, end of strip i)
+    ends = np.append(starts[1:], values.shape[axis])
+    zero = np.zeros_like(np.take(sums, [0], axis=axis))
+    sums = np.concatenate([zero, sums], axis=axis)  # index 0: the empty sum
+    where = np.where(edges == 0, 0, np.searchsorted(ends, edges) + 1)
+    return np.take(sums, where, axis=axis)
 
 
 def default_min_edges(patch):
