@@ -427,7 +427,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, texture="canny", me
     alpha_per_decade : int, optional
         Points per decade of the alpha grid before refinement.
     refine_alpha : bool, optional
-        Refine the grid minimum by a safeguarded Newton search in ``log alpha`` (to 1e-9).
+        Refine the grid minimum by Newton steps in ``log alpha`` on a Chebyshev expansion of
+        log GL (exact to about 1e-9), safeguarded by bisection.
     mode_tol : float, optional
         Modes whose ``g_i`` is at most ``mode_tol * alpha_range[0]`` are not projected: over
         the searched range their weight is 1 to within ``mode_tol``, and log GL changes by
