@@ -9,8 +9,9 @@ default threads, and the machine.
 
 Beside them, the floor of an exact implementation in numpy: the bare products plus what no
 such implementation can skip, each timed bare on the same shapes (squaring the projections,
-one more 12-column product over them for the refinement's coefficients, and the Canny test
-as identify runs it).
+grouping them by alpha bracket and one more 12-column product over them for the
+refinement's coefficients, two Newton steps per patch and PSF, copying the patches out of
+the image, and the Canny test as identify runs it).
 
 Cases (scenes: a mosaic of scikit-image's natural images, blurred by the bank in vertical
 stripes, noise 0.01):
@@ -72,7 +73,7 @@ def make_image(case, shape, bank, cache_of_images):
     return blurred
 
 
-def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
+def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk, names=None):
     """Seconds of the bare operations of the method's shapes, on random data, for K PSFs.
 
     ``projections``: ``(P, N) @ (N, N - 1)``; ``grid``: the alpha-grid products
@@ -82,6 +83,7 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
     (``grouping``: one copy of the squares in another order), and evaluate the Chebyshev
     series of S and of its derivatives at least twice per patch and PSF (``newton``: two
     Newton steps); all are timed in passes of ``PASS_ROWS`` patches, as identify runs them.
+    ``names`` picks some of them (default all).
     """
     rng = np.random.default_rng(0)
     rows = max(1, min(chunk, n_patches))
@@ -116,7 +118,8 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk):
         "newton": repeated(lambda n: [engine._evaluate(series[:n], x[:n]) for _ in range(2)],
                            rows),
     }
-    return {name: best_time(run)[0] for name, run in operations.items()}
+    return {name: best_time(run)[0] for name, run in operations.items()
+            if names is None or name in names}
 
 
 def patch_copies(image, bmap):
@@ -176,7 +179,8 @@ def run_case(case, shape, images, quick):
                 routes[route] = best_time(lambda r=route: identify(
                     image, bank, cache=cache, projection=r, **settings), repeat)[0]
         peak, _ = peak_memory(lambda: identify(image, bank, cache=cache, **settings))
-    proj32_s = bare_products(projected, n_pixels, len(bank), np.float32, 4096)["projections"]
+    proj32_s = bare_products(projected, n_pixels, len(bank), np.float32, 4096,
+                             names=("projections",))["projections"]
     est = warm.estimated
     agreement = float(np.mean(single.label[est] == warm.label[est])) if est.any() else np.nan
     both = np.isfinite(single.cost) & np.isfinite(warm.cost)

@@ -92,7 +92,8 @@ def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected
     chunk_size : int
         Patches per chunk.
     n_jobs : int or None
-        Chunks scored in parallel threads, the BLAS threads shared among them.
+        Threads sharing the PSFs of each chunk, the BLAS threads shared among them; None:
+        :func:`auto_jobs`.
     progress : bool
 
     Returns
