@@ -254,15 +254,15 @@ def test_scoring_in_passes_gives_the_scores_of_one_batch():
 
 
 def test_two_newton_steps_reach_the_safeguarded_search_minimum():
-    from blurmap import engine
+    from blurmap.engine import alpha_search as engine
 
     dec, patches = psf_and_patches(5, (4, 4), (9, 9), (0.01, 0.5))
     scorer = Scorer(dec.g, LOG_ALPHA)
     z2 = (patches @ dec.basis) ** 2
-    stage = scorer.first_pass(z2)
+    grid_pass = scorer.first_pass(z2)
     tables = scorer._chebyshev_tables()
-    best = stage["best"]
-    args = (stage["coef"], tables.den_series[best], tables.fine_scale[best])
+    best = grid_pass.best
+    args = (grid_pass.coef, tables.den_series[best], tables.fine_scale[best])
     x, value, s = engine._minimise_chebyshev(*args)
     series = np.concatenate([engine._series_with_derivatives(args[0]), args[1]], axis=1)
     start, lower, upper = engine._fine_start(

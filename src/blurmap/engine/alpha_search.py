@@ -1,43 +1,14 @@
-"""The paper's criterion: one decomposition per PSF, then scoring of a batch of patches.
+"""The alpha search: the minimum over alpha of eq. (3) for one PSF and a batch of patches.
 
-This module holds eq. (3) of Lelégard et al. in the eigen form of the project's METHOD notes,
-and nothing else: arrays in, arrays out, no I/O, no state.
-
-For a patch ``y`` of N pixels, a PSF with "valid" convolution matrix ``H`` (N x M) and the
-Laplacian ``R = D^T D`` of the first-order differences on the scene grid, let ``Q`` be an
-orthonormal basis of the complement of the constant vector and
-``G = Q^T H R^+ H^T Q = V diag(g) V^T``. With ``U = Q V``, ``z = U^T y`` and
-``w_i(alpha) = alpha / (alpha + g_i)``, the generalized likelihood of eq. (3) is
-
-    log GL(alpha) = log(sum_i w_i z_i^2) - mean_i log w_i,        i = 1 .. N - 1,
-
-where ``sum_i w_i z_i^2 = y^T (I - B) y = S(alpha)`` and the ``w_i`` are the non-zero
-eigenvalues of ``I - B(alpha)``. The same ``g`` are the ``c_i^2 / s_i^2`` of the GSVD route
-(eq. 5-7), so both give the same numbers.
+A grid search over log alpha (one matrix product per batch), then a refinement between the
+neighbours of the best grid point on Chebyshev expansions of ``S`` and ``mean log w``.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import fft, linalg
 
-METHODS = ("exact", "fourier")
-
-
-@dataclass(frozen=True)
-class Decomposition:
-    """What eq. (3) needs of one PSF for one patch shape.
-
-    Attributes
-    ----------
-    g : ndarray, shape (N - 1,)
-        Generalized eigenvalues ``c_i^2 / s_i^2``, ascending, clipped at 0.
-    basis : ndarray, shape (N, N - 1)
-        Orthonormal ``U``, orthogonal to the constant patch; ``z = y @ basis``.
-    """
-
-    g: np.ndarray
-    basis: np.ndarray
+from .criterion import log_gl, log_weights
 
 
 @dataclass(frozen=True)
@@ -60,201 +31,6 @@ class PatchScores:
     log_alpha: np.ndarray
     residual: np.ndarray
     at_edge: np.ndarray
-
-
-def prior_axes(patch_shape):
-    """Axes along which the prior penalises first-order differences.
-
-    Both axes for a 2-D patch; along the patch only for a 1-row or 1-column patch.
-
-    Examples
-    --------
-    >>> prior_axes((25, 25)), prior_axes((1, 45)), prior_axes((45, 1))
-    ((0, 1), (1,), (0,))
-    """
-    n1, n2 = patch_shape
-    if n1 == 1:
-        return (1,)
-    if n2 == 1:
-        return (0,)
-    return (0, 1)
-
-
-def valid_convolution_matrix(psf, patch_shape):
-    """Matrix ``H`` (N x M) of the "valid" convolution of the scene grid by ``psf``.
-
-    The scene grid is ``(n1 + p1 - 1) x (n2 + p2 - 1)``; rows and columns are in
-    lexicographic (C) order, so ``H @ x.ravel()`` equals
-    ``scipy.signal.convolve2d(x, psf, mode="valid").ravel()``.
-
-    Examples
-    --------
-    >>> valid_convolution_matrix(np.array([[0.25, 0.75]]), (1, 2))
-    array([[0.75, 0.25, 0.  ],
-           [0.  , 0.75, 0.25]])
-    """
-    n1, n2 = patch_shape
-    p1, p2 = psf.shape
-    m2 = n2 + p2 - 1
-    flipped = psf[::-1, ::-1]
-    rows = np.arange(n1 * n2)
-    row_of, col_of = np.divmod(rows, n2)
-    matrix = np.zeros((n1 * n2, (n1 + p1 - 1) * m2))
-    for a in range(p1):
-        for b in range(p2):
-            matrix[rows, (row_of + a) * m2 + col_of + b] += flipped[a, b]
-    return matrix
-
-
-def _laplacian_eigenvalues(grid_shape, axes, periodic):
-    """Eigenvalues of the grid Laplacian in its DCT-II (Neumann) or DFT (periodic) basis."""
-    eig = np.zeros(grid_shape)
-    for axis in axes:
-        m = grid_shape[axis]
-        k = np.arange(m)
-        step = 2 * np.pi * k / m if periodic else np.pi * k / m
-        shape = [1, 1]
-        shape[axis] = m
-        eig = eig + (2.0 - 2.0 * np.cos(step)).reshape(shape)
-    return eig
-
-
-def _pseudo_inverse(eigenvalues, axes):
-    """``1 / lambda`` off the null space (all frequencies 0 along the prior axes), else 0."""
-    null = np.ones(eigenvalues.shape, dtype=bool)
-    for axis in axes:
-        index = np.arange(eigenvalues.shape[axis])
-        shape = [1, 1]
-        shape[axis] = -1
-        null = null & (index.reshape(shape) == 0)
-    inverse = np.zeros_like(eigenvalues)
-    inverse[~null] = 1.0 / eigenvalues[~null]
-    return inverse
-
-
-def _exact_prior_covariance(psf, patch_shape):
-    """``H R^+ H^T`` (N x N) under the valid model: R^+ costs one DCT per unit vector."""
-    axes = prior_axes(patch_shape)
-    grid_shape = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
-    adjoint = valid_convolution_matrix(psf, patch_shape).reshape(-1, *grid_shape)
-    spectra = fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes])
-    spectra = spectra.reshape(len(adjoint), -1)
-    weights = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, False), axes).ravel()
-    return (spectra * weights) @ spectra.T
-
-
-def _wrap_onto(psf, shape):
-    """The PSF summed modulo ``shape``: its circulant action on a periodic patch."""
-    wrapped = np.zeros(shape)
-    rows, cols = np.indices(psf.shape)
-    np.add.at(wrapped, (rows % shape[0], cols % shape[1]), psf)
-    return wrapped
-
-
-def _periodic_prior_covariance(psf, patch_shape):
-    """``H R^+ H^T`` (N x N) under the circulant model of the patch (paper's Fourier route)."""
-    axes = prior_axes(patch_shape)
-    transfer = np.abs(fft.fft2(_wrap_onto(psf, patch_shape))) ** 2
-    weights = _pseudo_inverse(_laplacian_eigenvalues(patch_shape, axes, True), axes)
-    kernel = fft.ifft2(transfer * weights).real
-    rows, cols = np.divmod(np.arange(patch_shape[0] * patch_shape[1]), patch_shape[1])
-    return kernel[(rows[None, :] - rows[:, None]) % patch_shape[0],
-                  (cols[None, :] - cols[:, None]) % patch_shape[1]]
-
-
-def _householder_vector(n):
-    """``u`` with ``P = I - 2 u u^T / (u^T u)`` sending e_0 to the unit constant vector."""
-    u = np.full(n, -1.0 / np.sqrt(n))
-    u[0] += 1.0
-    return u, 2.0 / (u @ u)
-
-
-def _deflate_constant(covariance):
-    """``Q^T C Q`` for the Householder basis ``Q = P[:, 1:]`` of the complement of ``1``.
-
-    The constant direction is removed exactly, never searched for among eigenvectors: for
-    smooth PSFs many eigenvalues are close to 0 and their eigenvectors mix with it. ``P C P``
-    is formed by rank-one updates, O(N^2).
-    """
-    u, beta = _householder_vector(len(covariance))
-    v = beta * (covariance @ u)
-    v -= (0.5 * beta * (u @ v)) * u
-    reflected = covariance - np.outer(u, v) - np.outer(v, u)
-    return reflected[1:, 1:]
-
-
-def _complement_times(vectors):
-    """``Q @ vectors`` for ``Q = P[:, 1:]``, without forming ``Q``."""
-    u, beta = _householder_vector(len(vectors) + 1)
-    padded = np.vstack([np.zeros((1, vectors.shape[1])), vectors])
-    return padded - np.outer(u, beta * (u[1:] @ vectors))
-
-
-def decompose(psf, patch_shape, *, method="exact"):
-    """Decompose one PSF for one patch shape: the off-line step of the paper (sec. 2.3).
-
-    Parameters
-    ----------
-    psf : ndarray, shape (p1, p2)
-        The PSF, of any size (it may be larger than the patch).
-    patch_shape : tuple of int
-        ``(n1, n2)``, with ``n1 * n2 >= 2``.
-    method : {"exact", "fourier"}, optional
-        "exact": valid convolution, the prior on the whole enlarged scene grid, no
-        boundary assumption (the paper's GSVD route). "fourier": the same criterion under a
-        periodic (circulant) model of the patch, as the paper's comparison.
-
-    Returns
-    -------
-    Decomposition
-        ``g`` and ``basis`` such that ``z = y @ basis`` and ``w = alpha / (alpha + g)``.
-
-    Examples
-    --------
-    >>> d = decompose(np.ones((1, 3)) / 3, (1, 8))
-    >>> d.basis.shape, bool(np.allclose(d.basis.sum(axis=0), 0))
-    ((8, 7), True)
-    """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    psf = np.asarray(psf, dtype=np.float64)
-    if method == "exact":
-        covariance = _exact_prior_covariance(psf, patch_shape)
-    else:
-        covariance = _periodic_prior_covariance(psf, patch_shape)
-    g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
-                             check_finite=False, driver="evd")
-    return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))
-
-
-def log_weights(g, log_alpha):
-    """``log w_i(alpha) = -log(1 + g_i / alpha)``, shape ``g.shape + log_alpha.shape``."""
-    return -np.log1p(np.multiply.outer(g, np.exp(-np.asarray(log_alpha))))
-
-
-def log_gl_grid(z2, g, log_alpha):
-    """Eq. (3) for a batch of patches on a common grid of alpha.
-
-    Parameters
-    ----------
-    z2 : ndarray, shape (P, N - 1)
-        Squared projections ``(y @ basis) ** 2``.
-    g : ndarray, shape (N - 1,)
-    log_alpha : ndarray, shape (A,)
-
-    Returns
-    -------
-    log_gl, residual : ndarray, shape (P, A)
-        ``log GL`` and ``S(alpha)``.
-    """
-    logw = log_weights(g, log_alpha)
-    residual = z2 @ np.exp(logw)
-    return _log_gl(residual, logw.mean(axis=0)), residual
-
-
-def _log_gl(residual, mean_log_w):
-    return np.log(np.maximum(residual, np.finfo(np.float64).tiny)) - mean_log_w
-
 
 # w_i(t) is analytic up to pi away from the real axis: on a bracket of two grid steps of half
 # a decade, Chebyshev series converge like 5.6^-degree, so 12 terms give ~1e-9 relative on S
@@ -343,6 +119,10 @@ class Scorer:
         Callers that project patches in passes small enough to stay in the CPU's cache call
         this on each pass, then :meth:`finish` once on the list (same arguments as
         :meth:`score`); ``z2`` is not needed after this returns.
+
+        Returns
+        -------
+        GridPass
         """
         dropped_energy = None
         if self.dropped:
@@ -355,28 +135,28 @@ class Scorer:
         best = np.argmin(residual * self.grid_scale, axis=1)  # log GL is monotone in this
         residual = residual[np.arange(len(best)), best]
         last = len(self.grid) - 1
-        stage = {"cost": _log_gl(residual, self.mean_log_w[best]),
-                 "log_alpha": self.grid[best], "residual": residual,
-                 "at_edge": (best == 0) | (best == last), "best": best}
+        coef = None
         if refine and len(self.grid) > 2 and len(best):
-            stage["coef"] = self._bracket_coefficients(z2, best, dropped_energy)
-        return stage
+            coef = self._bracket_coefficients(z2, best, dropped_energy)
+        return GridPass(cost=log_gl(residual, self.mean_log_w[best]),
+                        log_alpha=self.grid[best], residual=residual,
+                        at_edge=(best == 0) | (best == last), best=best, coef=coef)
 
-    def finish(self, stages, *, refine=True):
+    def finish(self, passes, *, refine=True):
         """:class:`PatchScores` from the :meth:`first_pass` results of consecutive passes."""
-        joined = {key: np.concatenate([stage[key] for stage in stages]) for key in stages[0]}
-        cost, log_alpha, residual = joined["cost"], joined["log_alpha"], joined["residual"]
-        if refine and "coef" in joined:
-            best = joined["best"]
+        joined = GridPass.concatenate(passes)
+        cost, log_alpha, residual = joined.cost, joined.log_alpha, joined.residual
+        if refine and joined.coef is not None:
+            best = joined.best
             tables = self._chebyshev_tables()
-            x, value, s0 = _minimise_chebyshev(joined["coef"], tables.den_series[best],
+            x, value, s0 = _minimise_chebyshev(joined.coef, tables.den_series[best],
                                                tables.fine_scale[best])
             better = value < cost
             cost = np.where(better, value, cost)
             log_alpha = np.where(better, self.centre[best] + self.half[best] * x, log_alpha)
             residual = np.where(better, s0, residual)
         return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual,
-                           at_edge=joined["at_edge"])
+                           at_edge=joined.at_edge)
 
     def _bracket_coefficients(self, z2, best, dropped_energy):
         """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``."""
@@ -394,6 +174,42 @@ class Scorer:
         if dropped_energy is not None:
             coef[:, 0] += dropped_energy  # w = 1 on the dropped modes: a constant series
         return coef
+
+
+@dataclass(frozen=True)
+class GridPass:
+    """The grid search's result on one block of patches, and what its refinement needs.
+
+    Attributes
+    ----------
+    cost, log_alpha, residual : ndarray, shape (P,)
+        log GL, log alpha and ``S`` at the best grid point.
+    at_edge : ndarray of bool, shape (P,)
+        The best grid point is an end of the grid.
+    best : ndarray of int, shape (P,)
+        Index of the best grid point.
+    coef : ndarray, shape (P, CHEBYSHEV_DEGREE), or None
+        Chebyshev coefficients of ``S`` on the bracket around ``best``; None without
+        refinement.
+    """
+
+    cost: np.ndarray
+    log_alpha: np.ndarray
+    residual: np.ndarray
+    at_edge: np.ndarray
+    best: np.ndarray
+    coef: np.ndarray | None
+
+    @classmethod
+    def concatenate(cls, passes):
+        """One :class:`GridPass` for consecutive blocks."""
+        if len(passes) == 1:
+            return passes[0]
+        fields = {name: np.concatenate([getattr(p, name) for p in passes])
+                  for name in ("cost", "log_alpha", "residual", "at_edge", "best")}
+        coef = (None if passes[0].coef is None
+                else np.concatenate([p.coef for p in passes]))
+        return cls(**fields, coef=coef)
 
 
 @dataclass(frozen=True)
@@ -528,7 +344,7 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     if len(slow):
         x[slow], s[slow], den[slow] = _safeguarded_search(series[slow], x0[slow], lo[slow],
                                                           hi[slow], newton_stop=newton_stop)
-    return x, _log_gl(s, den), s
+    return x, log_gl(s, den), s
 
 
 def _safeguarded_search(series, xa, lo, hi, *, newton_stop, xtol=1e-9, max_iter=40):
@@ -583,6 +399,7 @@ def score_patches(z2, g, log_alpha_grid, *, refine=True):
 
     Examples
     --------
+    >>> from blurmap.engine import decompose
     >>> rng = np.random.default_rng(0)
     >>> d = decompose(np.ones((1, 3)) / 3, (1, 20))
     >>> z2 = (rng.normal(size=(4, 20)) @ d.basis) ** 2
@@ -591,63 +408,3 @@ def score_patches(z2, g, log_alpha_grid, *, refine=True):
     ((4,), True)
     """
     return Scorer(g, log_alpha_grid).score(z2, refine=refine)
-
-
-def basis_spectra(basis, patch_shape, fft_shape):
-    """FFTs of the basis vectors as correlation kernels, for :func:`project_windows`.
-
-    Returns
-    -------
-    BasisSpectra
-    """
-    n1, n2 = patch_shape
-    kernels = basis.T.reshape(-1, n1, n2)[:, ::-1, ::-1]  # correlation = flipped convolution
-    return BasisSpectra(fft.rfft2(kernels, s=fft_shape, axes=(1, 2)), tuple(fft_shape))
-
-
-@dataclass(frozen=True)
-class BasisSpectra:
-    """Spectra (n, F1, F2 // 2 + 1) of the basis vectors on an FFT grid ``shape``."""
-
-    spectra: np.ndarray
-    shape: tuple
-
-
-def project_windows(region, spectra, patch_shape, *, workers=None):
-    """``z`` of every patch position of ``region`` at step 1, by FFT correlation.
-
-    Equivalent to stacking every ``patch_shape`` window of ``region`` (row-major positions)
-    and multiplying by the basis, at a cost that grows with the region's area times ``log``
-    of it instead of the patch's N pixels per position.
-
-    Parameters
-    ----------
-    region : ndarray, shape (r1, r2)
-        At most ``spectra.shape`` in each axis.
-    spectra : BasisSpectra
-        From :func:`basis_spectra`.
-    patch_shape : tuple of int
-    workers : int, optional
-        Threads for scipy.fft.
-
-    Returns
-    -------
-    ndarray, shape ((r1 - n1 + 1) * (r2 - n2 + 1), n)
-
-    Examples
-    --------
-    >>> from numpy.lib.stride_tricks import sliding_window_view
-    >>> rng = np.random.default_rng(0)
-    >>> region, basis = rng.random((9, 12)), rng.random((6, 4))
-    >>> direct = sliding_window_view(region, (2, 3)).reshape(-1, 6) @ basis
-    >>> fast = project_windows(region, basis_spectra(basis, (2, 3), (9, 12)), (2, 3))
-    >>> bool(np.allclose(fast, direct))
-    True
-    """
-    n1, n2 = patch_shape
-    out1, out2 = region.shape[0] - n1 + 1, region.shape[1] - n2 + 1
-    spectrum = fft.rfft2(region, s=spectra.shape, workers=workers)
-    full = fft.irfft2(spectra.spectra * spectrum, s=spectra.shape, axes=(1, 2),
-                      workers=workers)
-    valid = full[:, n1 - 1:n1 - 1 + out1, n2 - 1:n2 - 1 + out2]
-    return valid.reshape(len(valid), -1).T

@@ -1,0 +1,25 @@
+"""The paper's method as arrays in, arrays out: no I/O, no state, one module per concern.
+
+- :mod:`.decomposition`: the off-line step, one decomposition ``(g, U)`` per PSF and patch
+  shape (the exact valid model, or the periodic one of the paper's comparison);
+- :mod:`.criterion`: eq. (3), ``log GL(alpha) = log(sum w_i z_i^2) - mean log w_i`` with
+  ``w_i = alpha / (alpha + g_i)`` and ``z = U^T y``, and nothing else;
+- :mod:`.alpha_search`: its minimum over alpha for a batch of patches (eq. 4 for a fixed PSF);
+- :mod:`.projection`: ``z`` of every patch position by FFT correlation, for dense grids.
+"""
+
+from .alpha_search import CHEBYSHEV_DEGREE, GridPass, PatchScores, Scorer, score_patches
+from .criterion import log_gl, log_gl_grid, log_weights
+from .decomposition import (
+    METHODS,
+    Decomposition,
+    decompose,
+    prior_axes,
+    valid_convolution_matrix,
+)
+from .projection import BasisSpectra, basis_spectra, project_windows
+
+__all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "GridPass",
+           "PatchScores", "Scorer", "basis_spectra", "decompose", "log_gl", "log_gl_grid",
+           "log_weights", "prior_axes", "project_windows", "score_patches",
+           "valid_convolution_matrix"]

@@ -1,0 +1,195 @@
+"""The off-line step (paper sec. 2.3): one decomposition per PSF and patch shape.
+
+For a patch of N pixels, a PSF with "valid" convolution matrix ``H`` (N x M) and the Laplacian
+``R = D^T D`` of the first-order differences on the scene grid, let ``Q`` be an orthonormal
+basis of the complement of the constant vector and ``G = Q^T H R^+ H^T Q = V diag(g) V^T``.
+:func:`decompose` returns ``g`` and ``U = Q V``: everything eq. (3) needs of the PSF.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import fft, linalg
+
+METHODS = ("exact", "fourier")
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """What eq. (3) needs of one PSF for one patch shape.
+
+    Attributes
+    ----------
+    g : ndarray, shape (N - 1,)
+        Generalized eigenvalues ``c_i^2 / s_i^2``, ascending, clipped at 0.
+    basis : ndarray, shape (N, N - 1)
+        Orthonormal ``U``, orthogonal to the constant patch; ``z = y @ basis``.
+    """
+
+    g: np.ndarray
+    basis: np.ndarray
+
+
+def prior_axes(patch_shape):
+    """Axes along which the prior penalises first-order differences.
+
+    Both axes for a 2-D patch; along the patch only for a 1-row or 1-column patch.
+
+    Examples
+    --------
+    >>> prior_axes((25, 25)), prior_axes((1, 45)), prior_axes((45, 1))
+    ((0, 1), (1,), (0,))
+    """
+    n1, n2 = patch_shape
+    if n1 == 1:
+        return (1,)
+    if n2 == 1:
+        return (0,)
+    return (0, 1)
+
+
+def valid_convolution_matrix(psf, patch_shape):
+    """Matrix ``H`` (N x M) of the "valid" convolution of the scene grid by ``psf``.
+
+    The scene grid is ``(n1 + p1 - 1) x (n2 + p2 - 1)``; rows and columns are in
+    lexicographic (C) order, so ``H @ x.ravel()`` equals
+    ``scipy.signal.convolve2d(x, psf, mode="valid").ravel()``.
+
+    Examples
+    --------
+    >>> valid_convolution_matrix(np.array([[0.25, 0.75]]), (1, 2))
+    array([[0.75, 0.25, 0.  ],
+           [0.  , 0.75, 0.25]])
+    """
+    n1, n2 = patch_shape
+    p1, p2 = psf.shape
+    m2 = n2 + p2 - 1
+    flipped = psf[::-1, ::-1]
+    rows = np.arange(n1 * n2)
+    row_of, col_of = np.divmod(rows, n2)
+    matrix = np.zeros((n1 * n2, (n1 + p1 - 1) * m2))
+    for a in range(p1):
+        for b in range(p2):
+            matrix[rows, (row_of + a) * m2 + col_of + b] += flipped[a, b]
+    return matrix
+
+
+def _laplacian_eigenvalues(grid_shape, axes, periodic):
+    """Eigenvalues of the grid Laplacian in its DCT-II (Neumann) or DFT (periodic) basis."""
+    eig = np.zeros(grid_shape)
+    for axis in axes:
+        m = grid_shape[axis]
+        k = np.arange(m)
+        step = 2 * np.pi * k / m if periodic else np.pi * k / m
+        shape = [1, 1]
+        shape[axis] = m
+        eig = eig + (2.0 - 2.0 * np.cos(step)).reshape(shape)
+    return eig
+
+
+def _pseudo_inverse(eigenvalues, axes):
+    """``1 / lambda`` off the null space (all frequencies 0 along the prior axes), else 0."""
+    null = np.ones(eigenvalues.shape, dtype=bool)
+    for axis in axes:
+        index = np.arange(eigenvalues.shape[axis])
+        shape = [1, 1]
+        shape[axis] = -1
+        null = null & (index.reshape(shape) == 0)
+    inverse = np.zeros_like(eigenvalues)
+    inverse[~null] = 1.0 / eigenvalues[~null]
+    return inverse
+
+
+def _exact_prior_covariance(psf, patch_shape):
+    """``H R^+ H^T`` (N x N) under the valid model: R^+ costs one DCT per unit vector."""
+    axes = prior_axes(patch_shape)
+    grid_shape = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
+    adjoint = valid_convolution_matrix(psf, patch_shape).reshape(-1, *grid_shape)
+    spectra = fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes])
+    spectra = spectra.reshape(len(adjoint), -1)
+    weights = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, False), axes).ravel()
+    return (spectra * weights) @ spectra.T
+
+
+def _wrap_onto(psf, shape):
+    """The PSF summed modulo ``shape``: its circulant action on a periodic patch."""
+    wrapped = np.zeros(shape)
+    rows, cols = np.indices(psf.shape)
+    np.add.at(wrapped, (rows % shape[0], cols % shape[1]), psf)
+    return wrapped
+
+
+def _periodic_prior_covariance(psf, patch_shape):
+    """``H R^+ H^T`` (N x N) under the circulant model of the patch (paper's Fourier route)."""
+    axes = prior_axes(patch_shape)
+    transfer = np.abs(fft.fft2(_wrap_onto(psf, patch_shape))) ** 2
+    weights = _pseudo_inverse(_laplacian_eigenvalues(patch_shape, axes, True), axes)
+    kernel = fft.ifft2(transfer * weights).real
+    rows, cols = np.divmod(np.arange(patch_shape[0] * patch_shape[1]), patch_shape[1])
+    return kernel[(rows[None, :] - rows[:, None]) % patch_shape[0],
+                  (cols[None, :] - cols[:, None]) % patch_shape[1]]
+
+
+def _householder_vector(n):
+    """``u`` with ``P = I - 2 u u^T / (u^T u)`` sending e_0 to the unit constant vector."""
+    u = np.full(n, -1.0 / np.sqrt(n))
+    u[0] += 1.0
+    return u, 2.0 / (u @ u)
+
+
+def _deflate_constant(covariance):
+    """``Q^T C Q`` for the Householder basis ``Q = P[:, 1:]`` of the complement of ``1``.
+
+    The constant direction is removed exactly, never searched for among eigenvectors: for
+    smooth PSFs many eigenvalues are close to 0 and their eigenvectors mix with it. ``P C P``
+    is formed by rank-one updates, O(N^2).
+    """
+    u, beta = _householder_vector(len(covariance))
+    v = beta * (covariance @ u)
+    v -= (0.5 * beta * (u @ v)) * u
+    reflected = covariance - np.outer(u, v) - np.outer(v, u)
+    return reflected[1:, 1:]
+
+
+def _complement_times(vectors):
+    """``Q @ vectors`` for ``Q = P[:, 1:]``, without forming ``Q``."""
+    u, beta = _householder_vector(len(vectors) + 1)
+    padded = np.vstack([np.zeros((1, vectors.shape[1])), vectors])
+    return padded - np.outer(u, beta * (u[1:] @ vectors))
+
+
+def decompose(psf, patch_shape, *, method="exact"):
+    """Decompose one PSF for one patch shape: the off-line step of the paper (sec. 2.3).
+
+    Parameters
+    ----------
+    psf : ndarray, shape (p1, p2)
+        The PSF, of any size (it may be larger than the patch).
+    patch_shape : tuple of int
+        ``(n1, n2)``, with ``n1 * n2 >= 2``.
+    method : {"exact", "fourier"}, optional
+        "exact": valid convolution, the prior on the whole enlarged scene grid, no
+        boundary assumption (the paper's GSVD route). "fourier": the same criterion under a
+        periodic (circulant) model of the patch, as the paper's comparison.
+
+    Returns
+    -------
+    Decomposition
+        ``g`` and ``basis`` such that ``z = y @ basis`` and ``w = alpha / (alpha + g)``.
+
+    Examples
+    --------
+    >>> d = decompose(np.ones((1, 3)) / 3, (1, 8))
+    >>> d.basis.shape, bool(np.allclose(d.basis.sum(axis=0), 0))
+    ((8, 7), True)
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    psf = np.asarray(psf, dtype=np.float64)
+    if method == "exact":
+        covariance = _exact_prior_covariance(psf, patch_shape)
+    else:
+        covariance = _periodic_prior_covariance(psf, patch_shape)
+    g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
+                             check_finite=False, driver="evd")
+    return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))
