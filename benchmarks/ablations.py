@@ -48,7 +48,7 @@ def score(image, truth, bank, cache, *, patch, half_step=False, **options):
     """Share correct, mean absolute error (bank unit) and count over patches in one region."""
     step = tuple(max(1, n // 2) for n in patch) if half_step else None
     bmap = identify(image, bank, patch=patch, step=step, cache=cache, **options)
-    grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+    grid = patch_truth(truth, bmap.grid)
     compared = (grid >= 0) & bmap.estimated
     if not compared.any():
         return np.nan, np.nan, 0
@@ -68,7 +68,8 @@ def ablation_rows(name, spec, cache, quick):
                                       noise=noise, seed=0)
         variants.append((f"noise {noise:g}", noisy, noisy_truth, {"patch": patch}))
     variants += [("Canny rejection on", image, truth, {"patch": patch}),
-                 ("Canny rejection off", image, truth, {"patch": patch, "texture": None}),
+                 ("Canny rejection off", image, truth,
+                  {"patch": patch, "mask": np.ones(image.shape, bool)}),
                  ("alpha: grid only", image, truth, {"patch": patch, "refine_alpha": False}),
                  ("alpha: grid + refined", image, truth, {"patch": patch})]
     rows = []

@@ -53,13 +53,13 @@ def scene_image(name, scale):
 
 
 def identify_both(blurred, bank):
-    return {method: identify(blurred, bank, patch=PATCH, step=STEP, texture="canny",
+    return {method: identify(blurred, bank, patch=PATCH, step=STEP,
                              method=method) for method in METHODS}
 
 
 def per_length_counts(bmap, truth, n_labels):
     """(correct, compared) per true label over the estimated patches inside one band."""
-    grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+    grid = patch_truth(truth, bmap.grid)
     compared = (grid >= 0) & bmap.estimated
     true, found = grid[compared], bmap.label[compared]
     total = np.bincount(true, minlength=n_labels)

@@ -9,8 +9,8 @@ Fig. 2: a stripe image, depth increasing from left to right, whose scene is whit
 noise (upper half, clipped to [0, 1]) over a natural image (lower half). Depth maps from the
 periodic (Fourier) model of the paper's comparison and from the exact model; share of correct
 labels and mean |depth error| for each, over the patches inside one stripe, all of them
-(``texture=None``: blurred white noise has few Canny edges, so the paper's texture test would
-drop most of the noise half) and the Canny-textured ones.
+(a ``mask`` of every patch: blurred white noise has few Canny edges, so the paper's texture
+test would drop most of the noise half) and the Canny-textured ones.
 
 Fig. 3: natural scenes (scikit-image), each blurred uniformly by every PSF; mean and standard
 deviation of the estimated depth over the textured patches (Canny test) against the true
@@ -87,7 +87,7 @@ def square_scene(name, side):
 
 def stripe_scores(bmap, truth, depths, use):
     """Share of correct labels and mean |depth error| (m) over the patches in ``use``."""
-    true = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+    true = patch_truth(truth, bmap.grid)
     compared = use & (true >= 0) & bmap.estimated
     err = np.abs(depths[bmap.label[compared]] - depths[true[compared]])
     return {"correct": float(np.mean(bmap.label[compared] == true[compared])),
@@ -102,7 +102,7 @@ def run_fig2(bank, settings):
     maps, rows = {}, []
     for method in METHODS:
         every = identify(image, bank, patch=PATCH, step=settings["step2"], method=method,
-                         texture=None)
+                         mask=np.ones(image.shape, bool))
         textured = identify(image, bank, patch=PATCH, step=settings["step2"],
                             method=method).estimated
         maps[method] = every

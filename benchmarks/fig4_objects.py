@@ -238,8 +238,8 @@ def run_seed(scene, labels, bank, settings, seed):
     """Simulate with one noise seed, identify, and score each region."""
     blurred, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
     bmap = identify(blurred, bank, patch=settings["patch"], step=settings["step"],
-                    texture="canny", method="exact")
-    grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+                    method="exact")
+    grid = patch_truth(truth, bmap.grid)
     regions = [region_report(bmap, grid, region, bank) for region in (BACKGROUND, *OBJECTS)]
     return blurred, truth, bmap, regions
 

@@ -33,11 +33,12 @@ import tracemalloc
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from blurmap import PSFBank, engine, identify, simulate
+from blurmap import PSFBank, identify, simulate
 from blurmap.cache import DecompositionCache
-from blurmap.engine import CHEBYSHEV_DEGREE
-from blurmap.identify import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE, edge_map
-from blurmap.scoring import PASS_ROWS, auto_jobs
+from blurmap.engine import CHEBYSHEV_DEGREE, alpha_search
+from blurmap.execution import Execution
+from blurmap.scoring import DEFAULT_ALPHA_PER_DECADE, DEFAULT_ALPHA_RANGE, PASS_ROWS
+from blurmap.texture import edge_map
 from common import (
     benchmark_parser,
     best_time,
@@ -115,7 +116,7 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk, names=None):
         "squares": repeated(lambda n: np.square(z[:n]), len(z)),
         "brackets": repeated(lambda n: squares[:n] @ bracket, len(squares)),
         "grouping": repeated(lambda n: squares[shuffled[:n]], len(squares)),
-        "newton": repeated(lambda n: [engine._evaluate(series[:n], x[:n]) for _ in range(2)],
+        "newton": repeated(lambda n: [alpha_search._evaluate(series[:n], x[:n]) for _ in range(2)],
                            rows),
     }
     return {name: best_time(run)[0] for name, run in operations.items()
@@ -172,7 +173,7 @@ def run_case(case, shape, images, quick):
         single_s, single = best_time(
             lambda: identify(image, bank, cache=cache, dtype="float32", **settings), repeat)
         one_thread_s = best_time(
-            lambda: identify(image, bank, cache=cache, n_jobs=1, **settings), repeat)[0]
+            lambda: identify(image, bank, cache=cache, workers=1, **settings), repeat)[0]
         routes = {}
         if spec["step"] == (1, 1):
             for route in ("gemm", "fft"):
@@ -197,7 +198,8 @@ def run_case(case, shape, images, quick):
         "float32_s": single_s, "float32_speedup": warm_s / single_s,
         "float32_bare_speedup": proj_s / proj32_s, "float32_agreement": agreement,
         "float32_cost_change": cost_change,
-        "one_thread_s": one_thread_s, "bare": bare, "threads": auto_jobs(spec["patch"]),
+        "one_thread_s": one_thread_s, "bare": bare,
+        "threads": Execution().workers_for(spec["patch"]),
         "route": warm.timings["projection"], "routes": routes,
         "stages": warm.timings,
     }
@@ -206,7 +208,7 @@ def run_case(case, shape, images, quick):
 def report(results):
     header = ["case", "image", "patch", "step", "K", "patches (projected)", "warm identify",
               "bare GEMM (proj. + grid)", "ratio (to proj. + grid)", "cold", "peak memory",
-              "float32 (speed-up, labels equal, largest change of log GL)", "n_jobs=1"]
+              "float32 (speed-up, labels equal, largest change of log GL)", "workers=1"]
     rows = []
     for r in results:
         rows.append([

@@ -2,7 +2,7 @@
 
 The method costs about ``K P N^2`` multiply-adds (P patches of N pixels, K PSFs): its time
 should grow linearly in P and in K. Warm decomposition cache, 25 x 25 patches, step 12, every
-patch scored (``texture=None``, so P is the whole grid), scene: a mosaic of scikit-image's
+patch scored (a mask of every patch, so P is the whole grid), scene: a mosaic of scikit-image's
 natural images, noise 0.01. Sizes: images of 1 to 16 times 250 x 400 pixels with K = 8; and
 K = 2 .. 16 box PSFs on a 500 x 800 image. A straight line fitted to each series gives the
 fixed cost, the time per patch and per PSF, and the largest departure from linearity.
@@ -27,9 +27,10 @@ BASE_SHAPE = (250, 400)
 
 
 def timed_identify(image, bank, cache, repeat):
-    identify(image, bank, patch=PATCH, step=STEP, texture=None, cache=cache)  # warm the cache
+    every = np.ones(image.shape, bool)
+    identify(image, bank, patch=PATCH, step=STEP, mask=every, cache=cache)  # warm the cache
     seconds, bmap = best_time(lambda: identify(image, bank, patch=PATCH, step=STEP,
-                                               texture=None, cache=cache), repeat)
+                                               mask=every, cache=cache), repeat)
     return seconds, bmap.label.size
 
 

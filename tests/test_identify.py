@@ -1,13 +1,16 @@
-"""identify: image checks, patch grid, texture test, result fields, files, paper checks."""
+"""identify: the whole job, its checks before any work, the old arguments, the paper's checks."""
+
+import sys
+import warnings
 
 import numpy as np
 import pytest
-from skimage import data, feature
+from skimage import data
 
-from blurmap import BlurMap, PSFBank, identify, simulate, thin_lens_blur_diameter
+from blurmap import PSFBank, identify, simulate, texture_mask, thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
 from blurmap.datasets import levin_coded_aperture
-from blurmap.identify import as_float_image, count_in_patches, edge_map, patch_grid
+from blurmap.grid import PatchGrid
 from blurmap.simulation import accuracy
 
 RNG = np.random.default_rng(0)
@@ -21,58 +24,49 @@ def small(**kwargs):
     return identify(TEXTURE, BANK, **kwargs)
 
 
-# -- inputs ---------------------------------------------------------------------------------
-
-@pytest.mark.parametrize(("image", "message"), [
-    (np.full((10, 10), np.nan), "NaN or infinite"),
-    (np.where(np.eye(10) > 0, np.inf, 0.5), "NaN or infinite"),
-    (np.zeros((0, 10)), "empty"),
-    (np.full((10, 10), 0.3), "constant"),
-    (np.zeros((4, 4, 4, 4)), "2-D"),
-])
-def test_bad_image_is_rejected(image, message):
-    with pytest.raises(ValueError, match=message):
-        identify(image, BANK, patch=(1, 4), cache=False)
+def every_patch():
+    return np.ones(TEXTURE.shape, dtype=bool)
 
 
-@pytest.mark.parametrize("image", ["camera.png", [[1, 2], [3, 4]], np.ones((4, 4), dtype=bool)])
-def test_image_of_wrong_type_is_a_type_error(image):
-    with pytest.raises(TypeError):
-        identify(image, BANK, patch=(1, 2), cache=False)
-
-
-def test_integer_images_are_scaled_as_scikit_image_does():
-    img8 = (TEXTURE * 255).astype(np.uint8)
-    assert as_float_image(img8).max() <= 1.0
-    np.testing.assert_allclose(as_float_image(img8), img8 / 255.0)
-    img16 = (TEXTURE * 65535).astype(np.uint16)
-    np.testing.assert_allclose(as_float_image(img16), img16 / 65535.0)
-
-
-def test_colour_is_converted_to_luminance():
-    rgb = np.stack([TEXTURE, TEXTURE * 0.5, TEXTURE * 0.2], axis=0)
-    grey = as_float_image(rgb, channel_axis=0)
-    np.testing.assert_allclose(grey, 0.2125 * TEXTURE + 0.7154 * 0.5 * TEXTURE
-                               + 0.0721 * 0.2 * TEXTURE)
-    bmap = identify(rgb, BANK, patch=(1, 20), channel_axis=0, cache=False)
-    assert bmap.image_shape == (40, 60)
-
+# -- options are checked before any work ------------------------------------------------------
 
 @pytest.mark.parametrize(("kwargs", "error", "message"), [
     ({"patch": (50, 10)}, ValueError, "larger than the image"),
-    ({"patch": (1, 1)}, ValueError, "smaller than 2 pixels"),
-    ({"patch": (1, 0)}, ValueError, "smaller than 2 pixels"),
     ({"patch": (1, 20), "step": 0}, ValueError, "step must be at least 1"),
-    ({"patch": (1, 20), "overlap": 1.0}, ValueError, r"overlap must be in \[0, 1\)"),
-    ({"patch": (1, 20), "overlap": -0.1}, ValueError, r"overlap must be in \[0, 1\)"),
-    ({"patch": (1, 20), "step": 2, "overlap": 0.5}, ValueError, "not both"),
     ({"patch": "big"}, TypeError, "patch must be"),
-    ({"patch": (1, 20), "method": "gsvd"}, ValueError, "method must be"),
+    ({"patch": (1, 20), "method": "gsvd"}, ValueError, "method must be one of"),
+    ({"patch": (1, 20), "dtype": "float16"}, ValueError, "dtype must be one of"),
+    ({"patch": (1, 20), "projection": "magic"}, ValueError, "projection must be one of"),
+    ({"patch": (1, 20), "projection": "fft", "step": 2}, ValueError, "needs a dense grid"),
+    ({"patch": (1, 20), "workers": 0}, ValueError, "workers must be at least 1"),
+    ({"patch": (1, 20), "workers": 1.5}, TypeError, "workers must be an int"),
+    ({"patch": (1, 20), "chunk_size": 0}, ValueError, "chunk_size must be at least 1"),
+    ({"patch": (1, 20), "mode_tol": 1.0}, ValueError, r"mode_tol must be in \[0, 1\)"),
+    ({"patch": (1, 20), "mode_tol": np.nan}, ValueError, "mode_tol must be in"),
+    ({"patch": (1, 20), "alpha_range": (1.0, 0.1)}, ValueError, "alpha_range must be"),
+    ({"patch": (1, 20), "alpha_range": 3}, TypeError, "alpha_range must be a pair"),
+    ({"patch": (1, 20), "alpha_per_decade": 0}, ValueError, "alpha_per_decade must be"),
+    ({"patch": (1, 20), "refine_alpha": "yes"}, TypeError, "refine_alpha must be a bool"),
+    ({"patch": (1, 20), "score_all": 1}, TypeError, "score_all must be a bool"),
+    ({"patch": (1, 20), "progress": "no"}, TypeError, "progress must be a bool"),
+    ({"patch": (1, 20), "mask": np.ones((3, 3), bool)}, ValueError, "neither the grid"),
+    ({"patch": (1, 20), "mask": np.ones((40, 60))}, TypeError, "mask must be boolean"),
+    ({"patch": (1, 20), "cache": 3}, TypeError, "cache must be"),
+    ({"patch": (1, 20), "min_edges": -5}, ValueError, "min_edges must be at least 0"),
+    ({"patch": (1, 20), "min_edges": 0.5}, TypeError, "min_edges must be an int"),
     ({"patch": (1, 20), "texture": "sobel"}, ValueError, "texture must be"),
 ])
-def test_bad_options_are_rejected(kwargs, error, message):
-    with pytest.raises(error, match=message):
-        identify(TEXTURE, BANK, cache=False, **kwargs)
+def test_bad_options_are_rejected_before_any_work(kwargs, error, message, monkeypatch):
+    def no_work(*args, **kwargs):
+        raise AssertionError("work started before the options were checked")
+
+    pipeline = sys.modules["blurmap.identify"]  # the module, which the function hides
+    monkeypatch.setattr(pipeline, "edge_mask", no_work)
+    monkeypatch.setattr(pipeline, "score_checked", no_work)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        with pytest.raises(error, match=message):
+            identify(TEXTURE, BANK, **{"cache": False, **kwargs})
 
 
 def test_bad_bank_is_rejected():
@@ -82,94 +76,101 @@ def test_bad_bank_is_rejected():
         identify(TEXTURE, "blob:1-3", patch=(1, 20), cache=False)
 
 
-# -- grid -----------------------------------------------------------------------------------
-
-def test_grid_starts_at_zero_and_stops_while_the_patch_fits():
-    rows, cols, patch, step = patch_grid((40, 60), (25, 25), step=(12, 7))
-    assert rows.tolist() == [0, 12] and cols.tolist() == [0, 7, 14, 21, 28, 35]
-    assert patch_grid((40, 60), (1, 20), overlap=0.3)[3] == (1, 14)
-    assert patch_grid((40, 60), 10)[3] == (10, 10)
-
+# -- the result -------------------------------------------------------------------------------
 
 def test_result_fields_have_grid_shapes():
     bmap = small(step=(1, 10))
     grid = (40, 5)
-    for name in ("label", "value", "alpha", "noise_sigma", "confidence", "textured"):
+    assert bmap.grid == PatchGrid.for_image(TEXTURE.shape, (1, 20), step=(1, 10))
+    for name in ("label", "value", "alpha", "noise_sigma", "confidence", "mask",
+                 "alpha_at_edge"):
         assert getattr(bmap, name).shape == grid
-    assert bmap.cost.shape == (3, *grid)
+    for name in ("cost", "log_alpha", "residual"):
+        assert getattr(bmap, name).shape == (3, *grid)
     est = bmap.estimated
     assert np.all(np.isnan(bmap.value[~est])) and np.all(bmap.label[~est] == -1)
     np.testing.assert_array_equal(bmap.value[est], BANK.values[bmap.label[est]])
-    assert np.all((bmap.confidence[est] > 0) & (bmap.confidence[est] <= 1))
+    label = bmap.label[est]
+    np.testing.assert_allclose(bmap.alpha[est], np.exp(bmap.log_alpha[label, est]))
 
 
-def test_label_is_the_argmin_of_cost_and_confidence_its_posterior():
-    bmap = small(texture=None)
-    np.testing.assert_array_equal(bmap.label, np.argmin(bmap.cost, axis=0))
-    dof = 19
-    weights = np.exp(-0.5 * dof * (bmap.cost - bmap.cost.min(axis=0)))
-    np.testing.assert_allclose(bmap.confidence, 1 / weights.sum(axis=0))
+def test_a_patch_mask_chooses_the_patches_to_estimate():
+    grid = PatchGrid.for_image(TEXTURE.shape, (1, 20))
+    chosen = np.zeros(grid.shape, dtype=bool)
+    chosen[::3, 1] = True
+    bmap = small(mask=chosen)
+    np.testing.assert_array_equal(bmap.estimated, chosen)
+    assert np.all(np.isnan(bmap.cost[:, ~chosen]))
 
 
-def test_chunking_does_not_change_results():
-    whole = small(texture=None, step=(3, 5))
-    pieces = small(texture=None, step=(3, 5), chunk_size=7)
-    np.testing.assert_allclose(whole.cost, pieces.cost, rtol=1e-12)  # BLAS blocking only
-    ordered = np.sort(whole.cost, axis=0)
-    clear = ordered[1] - ordered[0] > 1e-9  # a tie at rounding level may go either way
-    np.testing.assert_array_equal(whole.label[clear], pieces.label[clear])
+def test_a_pixel_mask_keeps_the_patches_that_lie_inside_it():
+    pixels = np.ones(TEXTURE.shape, dtype=bool)
+    pixels[:, 25] = False  # a dead column: the patches over it are left out
+    bmap = small(mask=pixels)
+    assert np.all(bmap.estimated[:, 0]) and np.all(bmap.estimated[:, 2])
+    assert not bmap.estimated[:, 1].any()
+
+
+def test_the_default_mask_is_the_texture_test():
+    image = np.full((40, 60), 0.5)
+    image[20:, :] = TEXTURE[20:, :]
+    bmap = identify(image, BANK, patch=(5, 5), cache=False)
+    np.testing.assert_array_equal(bmap.mask, texture_mask(image, bmap.grid))
+    assert not bmap.estimated[:3].any() and bmap.estimated[5:].mean() > 0.9
 
 
 def test_flat_patches_are_never_estimated():
     image = TEXTURE.copy()
     image[:10] = 0.5
-    bmap = identify(image, BANK, patch=(1, 20), texture=None, cache=False)
+    bmap = identify(image, BANK, patch=(1, 20), mask=np.ones(image.shape, bool), cache=False)
     assert np.all(bmap.label[:10] == -1) and np.all(bmap.label[10:] >= 0)
+    assert not bmap.scores.scored[:10].any()
 
 
-def test_texture_test_rejects_textureless_patches():
+def test_patches_outside_the_mask_are_scored_only_with_score_all():
     image = np.full((40, 60), 0.5)
     image[20:, :] = TEXTURE[20:, :]
-    bmap = identify(image, BANK, patch=(5, 5), cache=False)
-    assert not bmap.textured[:3].any()
-    assert bmap.textured[5:].mean() > 0.9
-    with_none = identify(image + 1e-3 * TEXTURE, BANK, patch=(5, 5), texture=None, cache=False)
-    assert with_none.estimated.all()
+    image[:20] += 0.01 * np.sin(np.arange(60) / 7.0)  # smooth, not flat: fails Canny only
+    default = identify(image, BANK, patch=(5, 5), cache=False)
+    rejected = ~default.mask
+    assert rejected.any() and np.all(np.isnan(default.cost[:, rejected]))
+    scored = identify(image, BANK, patch=(5, 5), cache=False, score_all=True)
+    assert np.all(np.isfinite(scored.cost[:, rejected]))
+    np.testing.assert_array_equal(scored.label, default.label)
+    np.testing.assert_array_equal(scored.cost[:, ~rejected], default.cost[:, ~rejected])
 
 
-def test_to_pixels_maps_each_pixel_to_its_nearest_patch():
-    bmap = small(texture=None, step=(1, 20))
-    pixels = bmap.to_pixels("label")
-    assert pixels.shape == (40, 60)
-    np.testing.assert_array_equal(pixels[:, 0:20], np.repeat(bmap.label[:, :1], 20, axis=1))
-    np.testing.assert_array_equal(pixels[:, 40:60], np.repeat(bmap.label[:, 2:3], 20, axis=1))
-    gaps = identify(TEXTURE, BANK, patch=(1, 20), step=(1, 25), texture=None, cache=False)
-    assert np.all(np.isnan(gaps.to_pixels()[:, 20:25]))
+# -- the old arguments still work, with a warning naming the new form -----------------------
+
+def half_textured():
+    image = np.full((40, 60), 0.5)
+    image[15:, :] = TEXTURE[15:, :]
+    return image
 
 
-def test_save_and_load_round_trip(tmp_path):
-    bmap = small()
-    bmap.save(tmp_path / "m.npz")
-    back = BlurMap.load(tmp_path / "m.npz")
-    for name in ("label", "value", "alpha", "noise_sigma", "cost", "confidence", "rows",
-                 "cols", "textured", "alpha_at_edge"):
-        np.testing.assert_array_equal(getattr(back, name), getattr(bmap, name))
-    assert back.patch == bmap.patch and back.step == bmap.step and back.bank == bmap.bank
-    with np.load(tmp_path / "m.npz", allow_pickle=True) as data:
-        assert {"label", "value", "alpha", "noise_sigma", "cost", "confidence", "rows",
-                "cols", "patch", "step"} <= set(data.files)
+@pytest.mark.parametrize(("old", "new", "names"), [
+    ({"texture": None}, lambda grid: {"mask": np.ones((40, 60), bool)}, "mask=np.ones"),
+    ({"min_edges": 3},
+     lambda grid: {"mask": texture_mask(half_textured(), grid, min_edges=3)}, "texture_mask"),
+    ({"canny_sigma": 2.0},
+     lambda grid: {"mask": texture_mask(half_textured(), grid, sigma=2.0)}, "texture_mask"),
+    ({"score_rejected": True}, lambda grid: {"score_all": True}, "use score_all"),
+    ({"n_jobs": 2}, lambda grid: {"workers": 2}, "use workers"),
+])
+def test_deprecated_arguments_do_what_they_did(old, new, names):
+    image = half_textured()
+    grid = PatchGrid.for_image(image.shape, (5, 5))
+    with pytest.warns(DeprecationWarning, match=names):
+        before = identify(image, BANK, patch=(5, 5), cache=False, **old)
+    after = identify(image, BANK, patch=(5, 5), cache=False, **new(grid))
+    assert before == after
+    if "n_jobs" not in old:  # the option does something: the result is not the default's
+        assert before != identify(image, BANK, patch=(5, 5), cache=False)
 
 
-def test_loading_a_file_that_is_not_a_blurmap(tmp_path):
-    np.savez(tmp_path / "x.npz", a=np.ones(2))
-    with pytest.raises(ValueError, match="not a blurmap file"):
-        BlurMap.load(tmp_path / "x.npz")
-
-
-def test_grid_only_search_is_never_better_than_refined():
-    refined = small(texture=None)
-    coarse = small(texture=None, refine_alpha=False)
-    assert np.all(refined.cost <= coarse.cost + 1e-12)
+def test_mask_and_the_old_texture_arguments_do_not_mix():
+    with pytest.raises(ValueError, match="not both"):
+        small(mask=every_patch(), min_edges=2)
 
 
 # -- the paper's simulations ("done when" of the core issue) --------------------------------
@@ -183,11 +184,14 @@ def test_exact_beats_periodic_on_1d_motion_like_fig_1():
     periodic = accuracy(identify(blurred, bank, patch=(1, 45), method="fourier", cache=cache),
                         truth)
     assert exact["patches"] > 500
-    assert exact["correct"] > periodic["correct"] + 0.1
-    assert exact["within_one"] > periodic["within_one"] + 0.1
+    # over 50 noise seeds: exact 0.49..0.55 correct, 0.73..0.79 within one; the margins
+    # over the periodic model 0.21..0.28 and 0.25..0.31
+    assert exact["correct"] > 0.45 and exact["within_one"] > 0.65
+    assert exact["correct"] > periodic["correct"] + 0.15
+    assert exact["within_one"] > periodic["within_one"] + 0.15
 
 
-def test_coded_aperture_depth_bias_is_under_a_decimetre():
+def test_coded_aperture_depth_bias_is_under_8_cm():
     _, aperture = levin_coded_aperture()
     depths = np.round(np.arange(2.4, 3.81, 0.1), 2)
     diameters = thin_lens_blur_diameter(depths, focal_length=0.035, f_number=3.2,
@@ -201,26 +205,8 @@ def test_coded_aperture_depth_bias_is_under_a_decimetre():
         bmap = identify(blurred, bank, patch=21, cache=cache)
         assert bmap.estimated.sum() >= 20
         bias.append(np.mean(bmap.value[bmap.estimated]) - depth)
-    assert np.mean(np.abs(bias)) < 0.1
-
-
-@pytest.mark.parametrize(("shape", "patch", "step"), [
-    ((37, 53), (5, 7), (3, 2)), ((40, 60), (1, 9), (1, 4)), ((30, 30), (30, 30), (1, 1)),
-    ((20, 25), (4, 4), (4, 4))])
-def test_edge_counts_match_a_direct_sum(shape, patch, step):
-    mask = np.random.default_rng(1).random(shape) < 0.3
-    rows, cols, patch, step = patch_grid(shape, patch, step=step)
-    direct = [[mask[r:r + patch[0], c:c + patch[1]].sum() for c in cols] for r in rows]
-    np.testing.assert_array_equal(count_in_patches(mask, rows, cols, patch), direct)
-
-
-@pytest.mark.parametrize("threads", [1, 3])
-def test_banded_edges_match_a_single_pass(threads):
-    scene = data.camera() / 255.0
-    whole = feature.canny(scene.astype(np.float32), sigma=1.0, mode="nearest")
-    banded = edge_map(scene, band_rows=100, threads=threads)
-    assert np.mean(whole != banded) < 1e-3
-    assert np.array_equal(banded, edge_map(scene, band_rows=100, threads=1))
+    # 0.049..0.063 m over 20 noise seeds; a wrong model (periodic, random labels) 0.36..0.41
+    assert np.mean(np.abs(bias)) < 0.08
 
 
 @pytest.mark.parametrize("noise", [1e-4, 1e-3, 1e-2, 1e-1])
@@ -231,81 +217,7 @@ def test_alpha_range_holds_the_optimum_and_noise_is_recovered(noise):
     bmap = identify(blurred, bank, patch=25, step=12, cache=False)
     est = bmap.estimated
     assert est.sum() >= 40
-    assert np.mean(bmap.alpha_at_edge[est]) < 0.2
-    assert np.nanmedian(bmap.noise_sigma) == pytest.approx(noise, rel=0.2)
-
-
-# -- speed options give the same answers -------------------------------------------------------
-
-def test_rejected_patches_are_not_scored_unless_asked():
-    image = np.full((40, 60), 0.5)
-    image[20:, :] = TEXTURE[20:, :]
-    image[:20] += 0.01 * np.sin(np.arange(60) / 7.0)  # smooth, not flat: fails Canny only
-    default = identify(image, BANK, patch=(5, 5), cache=False)
-    rejected = ~default.textured
-    assert rejected.any() and np.all(np.isnan(default.cost[:, rejected]))
-    scored = identify(image, BANK, patch=(5, 5), cache=False, score_rejected=True)
-    assert np.all(np.isfinite(scored.cost[:, rejected]))
-    np.testing.assert_array_equal(scored.label, default.label)
-
-
-def test_fft_projection_matches_gemm_on_a_dense_grid():
-    gemm = identify(TEXTURE, BANK, patch=(6, 6), step=1, projection="gemm", cache=False,
-                    texture=None, chunk_size=300)
-    fft = identify(TEXTURE, BANK, patch=(6, 6), step=1, projection="fft", cache=False,
-                   texture=None, chunk_size=300)
-    assert fft.timings["projection"] == "fft"
-    np.testing.assert_allclose(fft.cost, gemm.cost, atol=1e-9)
-    auto = identify(TEXTURE, BANK, patch=(6, 6), step=1, cache=False, texture=None)
-    assert auto.timings["projection"] in ("gemm", "fft")
-    np.testing.assert_allclose(auto.cost, gemm.cost, atol=1e-9)
-
-
-def test_threads_give_the_same_scores():
-    one = small(texture=None, step=(2, 5), chunk_size=16)
-    two = small(texture=None, step=(2, 5), chunk_size=16, n_jobs=2)
-    np.testing.assert_allclose(two.cost, one.cost, rtol=1e-12)
-
-
-def test_float32_projections_agree_with_float64():
-    blurred, _ = simulate(data.camera()[200:400, 100:300] / 255.0, BANK, layout="cols",
-                          noise=0.01, seed=0)
-    double = identify(blurred, BANK, patch=15, step=8, cache=False)
-    single = identify(blurred, BANK, patch=15, step=8, cache=False, dtype="float32")
-    est = double.estimated
-    assert np.mean(single.label[est] == double.label[est]) > 0.97
-    np.testing.assert_allclose(single.cost[:, est], double.cost[:, est], atol=1e-3)
-
-
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"dtype": "float16"}, "dtype must be"),
-    ({"projection": "magic"}, "projection must be"),
-    ({"projection": "fft", "step": 2}, "needs a dense grid"),
-    ({"n_jobs": 0}, "n_jobs must be"),
-])
-def test_bad_speed_options_are_rejected(kwargs, message):
-    with pytest.raises(ValueError, match=message):
-        small(**kwargs)
-
-
-@pytest.mark.parametrize("projection", ["gemm", "fft"])
-def test_skipping_negligible_modes_keeps_costs_within_the_tolerance(projection):
-    bank = PSFBank.gaussian([1.5, 2.5, 3.5])
-    blurred, _ = simulate(data.camera()[250:330, 150:240] / 255.0, bank, layout="cols",
-                          noise=0.01, seed=2)
-    options = {"patch": 15, "step": 1 if projection == "fft" else 5, "cache": False,
-               "alpha_range": (1e-6, 1e4), "projection": projection}
-    exact = identify(blurred, bank, mode_tol=0.0, **options)
-    fast = identify(blurred, bank, mode_tol=1e-6, **options)
-    assert fast.timings["modes_projected"] < 0.8 * exact.timings["modes_projected"]
-    est = exact.estimated
-    assert np.nanmax(np.abs(fast.cost[:, est] - exact.cost[:, est])) <= 1e-6
-
-
-def test_timings_break_the_scoring_into_projections_and_alpha_search():
-    image = np.random.default_rng(3).random((60, 80))
-    bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(9, 9), cache=False)
-    t = bmap.timings
-    assert t["projection_s"] > 0 and t["search_s"] > 0 and t["texture_s"] > 0
-    assert t["projection_s"] + t["search_s"] <= t["score_s"]
-    assert t["texture_s"] + t["decompose_s"] + t["score_s"] <= t["total_s"]
+    assert np.mean(bmap.alpha_at_edge[est]) < 0.15
+    # over 20 seeds per level the median is 0.96..1.03 of the truth (the scene is not the
+    # prior's); a wrong bank reads 1.06..2.5 below noise 0.1
+    assert np.nanmedian(bmap.noise_sigma) == pytest.approx(noise, rel=0.05)

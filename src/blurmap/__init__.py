@@ -1,8 +1,12 @@
 """blurmap: which blur affects each part of a photograph.
 
 Per-patch choice of the best PSF of a candidate bank by the generalized likelihood of
-Lelégard et al., "Single image local blur identification" (ICIP 2012), computed exactly with
-no periodic boundary assumption.
+Trouvé, Champagnat, Le Besnerais and Idier, "Single image local blur identification" (IEEE
+ICIP 2011), computed exactly with no periodic boundary assumption.
+
+The pipeline, one module a step: image -> :class:`PatchGrid` -> :func:`texture_mask` ->
+:func:`score_grid` (per-PSF scores) -> :func:`select` -> :class:`BlurMap`; :func:`identify`
+runs it all.
 
 Examples
 --------
@@ -10,7 +14,7 @@ Examples
 >>> from blurmap import PSFBank, identify
 >>> bank = PSFBank.motion([1, 2, 3])
 >>> image = np.random.default_rng(0).random((32, 64))
->>> identify(image, bank, patch=(1, 32), texture=None, cache=False).label.shape
+>>> identify(image, bank, patch=(1, 32), cache=False).label.shape
 (32, 2)
 """
 
@@ -18,8 +22,15 @@ __version__ = "0.1.0"
 
 from .bank import PSFBank, thin_lens_blur_diameter
 from .cache import DecompositionCache
-from .identify import BlurMap, identify
+from .execution import Execution
+from .grid import PatchGrid
+from .identify import identify
+from .maps import BlurMap
+from .scoring import AlphaSearch, GridScores, score_grid
+from .selection import select
 from .simulation import simulate
+from .texture import texture_mask
 
-__all__ = ["BlurMap", "DecompositionCache", "PSFBank", "identify", "simulate",
-           "thin_lens_blur_diameter", "__version__"]
+__all__ = ["AlphaSearch", "BlurMap", "DecompositionCache", "Execution", "GridScores",
+           "PSFBank", "PatchGrid", "identify", "score_grid", "select", "simulate",
+           "texture_mask", "thin_lens_blur_diameter", "__version__"]

@@ -232,6 +232,9 @@ class PSFBank:
         A short name for the bank.
     descriptions : sequence of str, optional
         A label per PSF for plots (e.g. ``"box 3 px @ 90"``).
+    families : sequence of str, optional
+        The family of each PSF (e.g. ``"motion @ 90 deg"``): PSFs of one family differ by
+        their value only, so their values order them. Default: one family, the bank's name.
 
     Examples
     --------
@@ -240,9 +243,12 @@ class PSFBank:
     (5, [1.0, 2.0, 3.0, 2.0, 3.0], 'px')
     >>> bank[4].shape
     (3, 1)
+    >>> bank.families
+    ('motion @ 0 deg', 'motion @ 0 deg', 'motion @ 0 deg', 'motion @ 90 deg', 'motion @ 90 deg')
     """
 
-    def __init__(self, psfs, values=None, *, unit="", name="", descriptions=None):
+    def __init__(self, psfs, values=None, *, unit="", name="", descriptions=None,
+                 families=None):
         if isinstance(psfs, np.ndarray) and psfs.dtype != object and psfs.ndim == 2:
             psfs = [psfs]
         psfs = list(psfs)
@@ -267,11 +273,40 @@ class PSFBank:
         if len(descriptions) != len(psfs):
             raise ValueError("descriptions must have one entry per PSF")
         self.descriptions = tuple(str(d) for d in descriptions)
+        if families is None:
+            families = [self.name or "psf"] * len(psfs)
+        if len(families) != len(psfs):
+            raise ValueError("families must have one entry per PSF")
+        self.families = tuple(str(f) for f in families)
 
     @property
     def psfs(self):
         """Tuple of the K normalised PSFs (read-only arrays)."""
         return self._psfs
+
+    def family_ranks(self):
+        """Family index and rank by value within the family, of each PSF.
+
+        Returns
+        -------
+        family, rank : ndarray of int, shape (K,)
+            PSFs ``i`` and ``j`` are neighbours in their family when
+            ``family[i] == family[j]`` and ``abs(rank[i] - rank[j]) == 1``.
+
+        Examples
+        --------
+        >>> bank = PSFBank.motion([3, 1, 2]) + PSFBank.motion([2], angle=90)
+        >>> [a.tolist() for a in bank.family_ranks()]
+        [[0, 0, 0, 1], [2, 0, 1, 0]]
+        """
+        names = list(dict.fromkeys(self.families))
+        family = np.array([names.index(f) for f in self.families])
+        rank = np.empty(len(self), dtype=int)
+        for f in range(len(names)):
+            members = np.flatnonzero(family == f)
+            rank[members[np.argsort(self.values[members], kind="stable")]] = np.arange(
+                len(members))
+        return family, rank
 
     def __len__(self):
         return len(self._psfs)
@@ -295,7 +330,8 @@ class PSFBank:
         name = " + ".join(n for n in (self.name, other.name) if n)
         return PSFBank(self.psfs + other.psfs, np.concatenate([self.values, other.values]),
                        unit=self.unit, name=name,
-                       descriptions=self.descriptions + other.descriptions)
+                       descriptions=self.descriptions + other.descriptions,
+                       families=self.families + other.families)
 
     def __eq__(self, other):
         if not isinstance(other, PSFBank):
@@ -339,9 +375,10 @@ class PSFBank:
         lengths = _positive_values(lengths, "motion lengths")
         if not np.isfinite(angle):
             raise ValueError(f"angle must be finite, got {angle!r}")
+        name = f"motion @ {angle:g} deg"
         return cls([motion_psf(length, angle) for length in lengths], lengths, unit="px",
-                   name=f"motion @ {angle:g} deg",
-                   descriptions=[f"box {v:g} px @ {angle:g}" for v in lengths])
+                   name=name, descriptions=[f"box {v:g} px @ {angle:g}" for v in lengths],
+                   families=[name] * len(lengths))
 
     @classmethod
     def gaussian(cls, sigmas, *, truncate=4.0):
@@ -354,7 +391,8 @@ class PSFBank:
         """
         sigmas = _positive_values(sigmas, "Gaussian sigmas")
         return cls([gaussian_psf(s, truncate=truncate) for s in sigmas], sigmas, unit="px",
-                   name="gaussian", descriptions=[f"gaussian {s:g} px" for s in sigmas])
+                   name="gaussian", descriptions=[f"gaussian {s:g} px" for s in sigmas],
+                   families=["gaussian"] * len(sigmas))
 
     @classmethod
     def disk(cls, radii):
@@ -367,7 +405,7 @@ class PSFBank:
         """
         radii = _positive_values(radii, "disk radii")
         return cls([disk_psf(r) for r in radii], radii, unit="px", name="disk",
-                   descriptions=[f"disk {r:g} px" for r in radii])
+                   descriptions=[f"disk {r:g} px" for r in radii], families=["disk"] * len(radii))
 
     @classmethod
     def coded_aperture(cls, mask, diameters, size=None, values=None, unit=""):
@@ -448,15 +486,18 @@ class PSFBank:
         """
         from . import io
 
-        io.write_bank_npz(path, self.psfs, self.values, self.unit, self.name,
-                          self.descriptions)
+        io.write_npz(path, **io.bank_arrays(self))
 
     @classmethod
-    def load(cls, path, *, key=None):
+    def load(cls, path, *, key=None, allow_pickle=False):
         """Read a bank from ``.npz``, a multi-page TIFF stack or a MATLAB ``.mat`` file.
 
         A ``.mat`` file may hold a cell array of 2-D kernels or an ``h x w x K`` array;
         ``key`` names the variable when there are several.
+
+        ``allow_pickle=True`` reads ``.npz`` banks of mixed PSF sizes written by blurmap
+        0.1, which stored them as pickled objects. It is unsafe: unpickling runs whatever
+        code the file names, so use it only on files you made yourself.
 
         Examples
         --------
@@ -466,8 +507,7 @@ class PSFBank:
         """
         from . import io
 
-        psfs, values, unit, name, descriptions = io.read_bank(path, key=key)
-        return cls(psfs, values, unit=unit, name=name, descriptions=descriptions)
+        return cls(**io.read_bank(path, key=key, allow_pickle=allow_pickle))
 
 
 _NUMBER = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"

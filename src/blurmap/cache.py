@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import platformdirs
-from threadpoolctl import threadpool_limits
 
 from . import engine, io
-from .threads import blas_threads
+from .execution import blas_limit, blas_threads
 
 FORMAT_VERSION = 1
 
@@ -100,8 +99,7 @@ class DecompositionCache:
                    if k not in self._memory and not (self.disk and self.path(k).exists())]
         workers = min(len(missing), blas_threads())
         if workers > 1:
-            with threadpool_limits(limits=1, user_api="blas"), \
-                    ThreadPoolExecutor(max_workers=workers) as pool:
+            with blas_limit(1), ThreadPoolExecutor(max_workers=workers) as pool:
                 list(pool.map(lambda p: self.get(p, patch_shape, method), missing))
         return [self.get(p, patch_shape, method) for p in psfs]
 

@@ -12,8 +12,11 @@ import numpy as np
 
 from . import __version__, io, plot
 from .bank import PSFBank
-from .identify import default_min_edges, identify
+from .checks import as_float_image
+from .grid import PatchGrid
+from .identify import identify
 from .simulation import LAYOUTS, accuracy, simulate
+from .texture import default_min_edges, texture_mask
 
 SPEC_HELP = ("a bank file (.npz, .tif, .mat) or a spec: FAMILY:RANGE[@ANGLE] joined by '+', "
              "FAMILY in box, gaussian, disk; RANGE a, a,b,c or a-b[:step]; "
@@ -89,8 +92,6 @@ def _parser():
 
 
 def _load_grey(path_or_name):
-    from .identify import as_float_image
-
     if path_or_name in SKIMAGE_SCENES and not Path(path_or_name).exists():
         from skimage import data
 
@@ -138,10 +139,13 @@ def _cmd_identify(args):
     started = time.perf_counter()
     bank = PSFBank.from_spec(args.bank)
     image = _load_grey(args.image)
-    bmap = identify(image, bank, patch=args.patch, step=args.step, overlap=args.overlap,
-                    texture=None if args.texture == "none" else "canny",
-                    method=args.method, min_edges=args.min_edges,
-                    cache=not args.no_cache, progress=not args.quiet)
+    grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
+    if args.texture == "none":
+        mask = np.ones(grid.shape, dtype=bool)
+    else:
+        mask = texture_mask(image, grid, min_edges=args.min_edges)
+    bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
+                    method=args.method, cache=not args.no_cache, progress=not args.quiet)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None

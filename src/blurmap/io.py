@@ -113,54 +113,101 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def load_npz(path):
-    """Read a ``.npz`` into a dict; object arrays (banks of mixed sizes) are allowed."""
+def load_npz(path, *, allow_pickle=False):
+    """Read a ``.npz`` into a dict of arrays.
+
+    Parameters
+    ----------
+    path : path-like
+    allow_pickle : bool, optional
+        Also read object arrays (pickles). Unsafe: unpickling runs whatever code the file
+        names, so only for files you made yourself; blurmap writes none.
+
+    Raises
+    ------
+    ValueError
+        Missing, damaged or not a ``.npz``, or pickled objects without ``allow_pickle``.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"cannot read {str(path)!r}: no such file")
     try:
-        with open(path, "rb") as handle, np.load(handle, allow_pickle=True) as data:
+        with open(path, "rb") as handle, np.load(handle, allow_pickle=allow_pickle) as data:
+            if not hasattr(data, "files"):
+                raise ValueError("not a .npz archive")
             return {key: data[key] for key in data.files}
-    except Exception as err:
+    except ValueError as err:
+        if "allow_pickle" in str(err):
+            raise ValueError(f"cannot read {str(path)!r}: it holds pickled objects, which "
+                             f"can run code; pass allow_pickle=True only for a file you "
+                             f"trust (e.g. one written by blurmap 0.1)") from None
         raise ValueError(f"cannot read {str(path)!r}: {err}") from None
+    except Exception as err:  # zipfile and numpy raise many types; the user needs one line
+        raise ValueError(f"cannot read {str(path)!r}: {type(err).__name__}: {err}") from None
 
 
 # -- bank files -------------------------------------------------------------------------------
 
-def write_bank_npz(path, psfs, values, unit, name, descriptions):
-    """Write a bank: ``psfs`` (K, h, w) when sizes agree, else an object array of 2-D arrays."""
-    if len({p.shape for p in psfs}) == 1:
-        stacked = np.stack(psfs)
+def bank_arrays(bank, prefix=""):
+    """A bank as plain arrays: the PSFs zero-padded to (K, h, w) with their (K, 2) shapes.
+
+    No object arrays, so the file is read back without unpickling anything.
+    """
+    shapes = np.array([p.shape for p in bank.psfs], dtype=np.int64)
+    padded = np.zeros((len(bank), *shapes.max(axis=0)))
+    for k, psf in enumerate(bank.psfs):
+        padded[k, :psf.shape[0], :psf.shape[1]] = psf
+    arrays = {"psfs": padded, "shapes": shapes, "values": np.asarray(bank.values),
+              "unit": np.str_(bank.unit), "name": np.str_(bank.name),
+              "descriptions": np.array(bank.descriptions, dtype=str),
+              "families": np.array(bank.families, dtype=str)}
+    return {prefix + key: value for key, value in arrays.items()}
+
+
+def bank_fields(data, prefix="", *, default_name=""):
+    """The keyword arguments of :class:`blurmap.PSFBank` from :func:`bank_arrays`' arrays.
+
+    Also reads banks without ``shapes``: a (K, h, w) or (h, w) array, or (written by blurmap
+    0.1, and read only with ``allow_pickle=True``) an object array of 2-D arrays.
+    """
+    def get(key, default=None):
+        return data.get(prefix + key, default)
+
+    psfs, shapes = get("psfs"), get("shapes")
+    if psfs is None:
+        raise KeyError(prefix + "psfs")
+    if shapes is not None:
+        shapes = np.asarray(shapes)
+        if (shapes.ndim != 2 or shapes.shape != (len(psfs), 2) or psfs.ndim != 3
+                or np.any(shapes < 1) or np.any(shapes > psfs.shape[1:])):
+            raise ValueError(f"{prefix}shapes {shapes.shape} do not fit {prefix}psfs "
+                             f"{psfs.shape}")
+        psfs = [psfs[k, :h, :w] for k, (h, w) in enumerate(shapes)]
+    elif psfs.dtype == object or psfs.ndim == 3:
+        psfs = list(psfs)
     else:
-        stacked = np.empty(len(psfs), dtype=object)
-        stacked[:] = [np.asarray(p) for p in psfs]
-    write_npz(path, psfs=stacked, values=np.asarray(values), unit=np.str_(unit),
-              name=np.str_(name), descriptions=np.array(descriptions, dtype=str))
+        psfs = [psfs]
+    listed = {name: (None if get(name) is None else [str(v) for v in np.atleast_1d(get(name))])
+              for name in ("descriptions", "families")}
+    return {"psfs": psfs, "values": get("values"), "unit": str(get("unit", "")),
+            "name": str(get("name", default_name)), **listed}
 
 
-def read_bank(path, *, key=None):
-    """Read a bank file; returns ``(psfs, values, unit, name, descriptions)``."""
+def read_bank(path, *, key=None, allow_pickle=False):
+    """Read a bank file; returns the keyword arguments of :class:`blurmap.PSFBank`."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        return _read_bank_npz(path)
+        data = load_npz(path, allow_pickle=allow_pickle)
+        try:
+            return bank_fields(data, default_name=path.stem)
+        except KeyError:
+            raise ValueError(f"bank file {str(path)!r} has no 'psfs' array") from None
     if suffix in (".tif", ".tiff"):
         return _read_bank_tiff(path)
     if suffix == ".mat":
         return _read_bank_mat(path, key)
     raise ValueError(f"unsupported bank file {str(path)!r}: use .npz, .tif/.tiff or .mat")
-
-
-def _read_bank_npz(path):
-    data = load_npz(path)
-    if "psfs" not in data:
-        raise ValueError(f"bank file {str(path)!r} has no 'psfs' array")
-    psfs = data["psfs"]
-    psfs = list(psfs) if psfs.dtype == object or psfs.ndim == 3 else [psfs]
-    values = data.get("values")
-    descriptions = data.get("descriptions")
-    return (psfs, values, str(data.get("unit", "")), str(data.get("name", path.stem)),
-            None if descriptions is None else descriptions.tolist())
 
 
 def _read_bank_tiff(path):
@@ -175,7 +222,7 @@ def _read_bank_tiff(path):
     if stack.ndim != 3:
         raise ValueError(f"TIFF bank {str(path)!r} must be a stack of 2-D pages, got shape "
                          f"{stack.shape}")
-    return list(stack), None, "", path.stem, None
+    return {"psfs": list(stack), "name": path.stem}
 
 
 def _read_bank_mat(path, key):
@@ -193,7 +240,7 @@ def _read_bank_mat(path, key):
     for name in names:
         kernels = _kernels_from_matlab(data[name])
         if kernels is not None:
-            return kernels, None, "", name, None
+            return {"psfs": kernels, "name": name}
     raise ValueError(f"{str(path)!r} holds no cell array or 3-D array of kernels "
                      f"(variables: {names})")
 

@@ -1,7 +1,5 @@
 """Pictures of banks and blur maps (matplotlib, no global pyplot state)."""
 
-import re
-
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -16,15 +14,10 @@ NOT_ESTIMATED_GREY = (0.6, 0.6, 0.6, 1.0)
 FAMILY_RAMPS = ("Greens", "Blues", "Oranges", "Purples", "Reds", "YlOrBr")
 
 
-def _family(description):
-    """A PSF's family: its description without its first number ("box # px @ 90")."""
-    return re.sub(r"[-+]?(\d+\.?\d*|\.\d+)(e[-+]?\d+)?", "#", description, count=1)
-
-
 def _family_colours(bank):
     """Colours along each family's ramp by value, or None when the bank is not made of a few
     families of several PSFs each."""
-    families = [_family(d) for d in bank.descriptions]
+    families = bank.families
     names = list(dict.fromkeys(families))
     if not 1 < len(names) <= len(FAMILY_RAMPS) or len(names) == len(bank):
         return None

@@ -1,161 +1,325 @@
-"""Scoring every patch of a grid against every PSF: chunks, projections, threads.
+"""Scoring: eq. (3) minimised over alpha for every patch of a grid and every PSF of a bank.
+
+The result, :class:`GridScores`, holds per PSF and patch the cost, log alpha, residual ``S``
+and alpha-edge flag, with its grid: what selecting a label, regularising a map or deblurring
+needs. Nothing is chosen here.
 
 The projections ``z = y @ U_k`` are the whole cost of the method. They are computed chunk by
-chunk (memory stays flat in the image size), only for the patches that will be estimated
-unless asked otherwise, by one of two routes:
+chunk (memory stays flat in the image size), only for the patches of the mask, by one of two
+routes:
 
 - ``"gemm"``: the patches of a chunk are copied into a (P, N) block and multiplied by each
   basis, one matrix product per PSF;
 - ``"fft"``: for a dense grid (step 1), every patch position of a band of the image is
   projected at once by FFT correlation with the N - 1 basis vectors.
 
-``"auto"`` uses GEMM for grids with a step above 1; on a dense grid it times both routes on
-the first band and keeps the faster one for the rest.
+``"auto"`` picks the route from the shapes with the cost model of :func:`projection_costs`,
+so the same call always takes the same route.
 """
 
 import collections
 import functools
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft
-from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from . import engine
-from .threads import blas_threads
+from .cache import resolve_cache
+from .checks import check_count, check_real
+from .execution import Execution, blas_limit, blas_threads
+from .grid import PatchGrid
 
-PROJECTIONS = ("auto", "gemm", "fft")
-DTYPES = ("float64", "float32")
+DEFAULT_ALPHA_RANGE = (1e-12, 1e4)
+DEFAULT_ALPHA_PER_DECADE = 2
 # Patches projected and squared per pass: their z (PASS_ROWS x N floats) stays in the CPU's
 # cache while the alpha search reads it, instead of going through memory several times.
 PASS_ROWS = 1024
-# From this many pixels per patch, the projections (which release the GIL) outweigh the
-# alpha search's small numpy operations (which mostly hold it): threads then keep every core
-# busy during the search, where BLAS alone leaves all but one idle
-THREADS_FROM_PIXELS = 256
+# Time of one flop of the FFT route (an inverse real FFT per basis vector and tile, with the
+# product of spectra) in flops of the GEMM route: 18 to 44 on an Intel Xeon with OpenBLAS
+# over dense grids of patches 15 x 15 to 55 x 55 on a 170 x 170 image, 36 from 35 x 35 up,
+# where the choice matters; the FFT route then wins from patches of about 55 x 55.
+FFT_FLOP_COST = 36.0
 
 
-class GridScores:
-    """Per PSF and patch: cost, log alpha, residual S and the alpha-edge flag (K, rows, cols).
-
-    Patches that were not scored hold NaN (``at_edge`` False); ``flat`` marks the scored
-    patches whose pixels are all equal (to rounding), which get NaN too: they carry no
-    likelihood at all (``S = 0`` for every PSF).
-    """
-
-    def __init__(self, n_psfs, grid_shape):
-        shape = (n_psfs, *grid_shape)
-        self.cost = np.full(shape, np.nan)
-        self.log_alpha = np.full(shape, np.nan)
-        self.residual = np.full(shape, np.nan)
-        self.at_edge = np.zeros(shape, dtype=bool)
-        self.flat = np.zeros(grid_shape, dtype=bool)
-        self.seconds = {"projection": [], "search": []}  # per call; lists are thread-safe
-
-    def stage_seconds(self):
-        """Seconds spent in the projections and in the alpha search (summed over threads)."""
-        return {f"{stage}_s": float(sum(times)) for stage, times in self.seconds.items()}
-
-    def store(self, k, r0, r1, selected, scores, flat):
-        for name in ("cost", "log_alpha", "residual", "at_edge"):
-            values = getattr(scores, name)
-            if name != "at_edge":
-                values = np.where(flat, np.nan, values)
-            target = getattr(self, name)[k, r0:r1]
-            target[selected] = values
-        self.flat[r0:r1][selected] = flat
-
-
-def score_grid(image, rows, cols, patch, step, decompositions, scorers, selected, *,
-               refine=True, dtype="float64", projection="auto", chunk_size=4096, n_jobs=None,
-               progress=False):
-    """Score the ``selected`` patches of the grid against every decomposition.
+@dataclass(frozen=True)
+class AlphaSearch:
+    """How alpha is searched, checked when made.
 
     Parameters
     ----------
-    image : ndarray, 2-D float64
-    rows, cols : ndarray of int
-        Top-left corners of the grid.
-    patch, step : tuple of int
-    decompositions : list of engine.Decomposition
-    scorers : list of engine.Scorer
-        One per decomposition, on the common alpha grid.
-    selected : ndarray of bool, shape (rows, cols)
-        Patches to score.
-    refine : bool
-    dtype : {"float64", "float32"}
-        Type of the projections; the alpha search is always float64.
-    projection : {"auto", "gemm", "fft"}
-    chunk_size : int
-        Patches per chunk.
-    n_jobs : int or None
-        Threads sharing the PSFs of each chunk, the BLAS threads shared among them; None:
-        :func:`auto_jobs`.
-    progress : bool
+    alpha_range : (float, float), optional
+        Range searched; default 1e-12 .. 1e4, wide enough for noise levels from 1e-4 to
+        1e-1 on [0, 1] images. Optima on its ends are flagged.
+    per_decade : int, optional
+        Points per decade of the grid before refinement.
+    refine : bool, optional
+        Refine the grid minimum on Chebyshev expansions of log GL (exact to about 1e-9).
+    mode_tol : float, optional
+        Modes whose ``g_i`` is at most ``mode_tol * alpha_range[0]`` are not projected:
+        log GL changes by at most ``mode_tol``. 0 projects every mode.
+
+    Examples
+    --------
+    >>> AlphaSearch().log_grid.shape
+    (33,)
+    """
+
+    alpha_range: tuple = DEFAULT_ALPHA_RANGE
+    per_decade: int = DEFAULT_ALPHA_PER_DECADE
+    refine: bool = True
+    mode_tol: float = 1e-7
+
+    def __post_init__(self):
+        try:
+            low, high = (float(a) for a in self.alpha_range)
+        except (TypeError, ValueError):
+            raise TypeError(f"alpha_range must be a pair of numbers, got "
+                            f"{self.alpha_range!r}") from None
+        if not (0 < low < high and np.isfinite(high)):
+            raise ValueError(f"alpha_range must be 0 < low < high, got {self.alpha_range}")
+        object.__setattr__(self, "alpha_range", (low, high))
+        check_count(self.per_decade, "alpha_per_decade", minimum=1)
+        check_real(self.mode_tol, "mode_tol", low=0.0, high=1.0, high_open=True)
+        if not isinstance(self.refine, (bool, np.bool_)):
+            raise TypeError(f"refine_alpha must be a bool, got {self.refine!r}")
+
+    @property
+    def log_grid(self):
+        """Natural logs of the grid of alpha, increasing."""
+        low, high = self.alpha_range
+        count = int(np.ceil(np.log10(high / low) * self.per_decade)) + 1
+        return np.linspace(np.log(low), np.log(high), count)
+
+
+@dataclass(eq=False)
+class GridScores:
+    """Per PSF and patch of a grid: the minimum over alpha of eq. (3) and where it is.
+
+    Attributes
+    ----------
+    grid : PatchGrid
+    cost : ndarray, shape (K, rows, cols)
+        ``min over alpha of log GL``; NaN where the patch was not scored.
+    log_alpha : ndarray, shape (K, rows, cols)
+        Natural log of the minimising alpha; NaN where not scored.
+    residual : ndarray, shape (K, rows, cols)
+        ``S(alpha) = y^T (I - B) y`` at the minimiser; NaN where not scored.
+    at_edge : ndarray of bool, shape (K, rows, cols)
+        The minimum sat on an end of the alpha range (False where not scored).
+    scored : ndarray of bool, shape (rows, cols)
+        Patches with scores: those of the mask whose pixels are not all equal (a flat patch
+        has ``S = 0`` for every PSF: no likelihood at all).
+    method : str
+        "exact" or "fourier".
+    log_alpha_grid : ndarray
+        The grid of the search.
+    timings : dict
+        ``decompose_s``, ``projection_s`` and ``search_s`` (the last two summed over
+        threads), ``projection`` (the route), ``modes_projected``, ``modes_total``.
+    """
+
+    grid: PatchGrid
+    cost: np.ndarray
+    log_alpha: np.ndarray
+    residual: np.ndarray
+    at_edge: np.ndarray
+    scored: np.ndarray
+    method: str = "exact"
+    log_alpha_grid: np.ndarray = field(default_factory=lambda: AlphaSearch().log_grid)
+    timings: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, grid, n_psfs, **kwargs):
+        """Scores with nothing scored yet."""
+        shape = (n_psfs, *grid.shape)
+        return cls(grid=grid, cost=np.full(shape, np.nan), log_alpha=np.full(shape, np.nan),
+                   residual=np.full(shape, np.nan), at_edge=np.zeros(shape, dtype=bool),
+                   scored=np.zeros(grid.shape, dtype=bool), **kwargs)
+
+    def _store(self, k, rows, selected, scores, flat):
+        """Scores of PSF k for the ``selected`` patches of grid rows ``rows``."""
+        for name in ("cost", "log_alpha", "residual"):
+            target = getattr(self, name)[k, rows]
+            target[selected] = np.where(flat, np.nan, getattr(scores, name))
+        self.at_edge[k, rows][selected] = scores.at_edge & ~flat
+        self.scored[rows][selected] = ~flat
+
+
+def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, execution=None,
+               cache=True):
+    """Eq. (3) minimised over alpha, for every patch of ``grid`` in ``mask`` and every PSF.
+
+    Parameters
+    ----------
+    image : array_like, 2-D
+        See :func:`blurmap.checks.as_float_image`.
+    bank : PSFBank
+    grid : PatchGrid
+    mask : ndarray of bool, grid shape, optional
+        Patches to score; default all.
+    method : {"exact", "fourier"}, optional
+    search : AlphaSearch, optional
+    execution : Execution, optional
+    cache : bool, path or DecompositionCache, optional
 
     Returns
     -------
-    GridScores, str
-        The scores and the projection route used.
+    GridScores
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> image = np.random.default_rng(0).random((8, 40))
+    >>> scores = score_grid(image, PSFBank.motion([1, 2, 3]),
+    ...                     PatchGrid.for_image(image.shape, (1, 20)), cache=False)
+    >>> scores.cost.shape, bool(scores.scored.all())
+    ((3, 8, 2), True)
     """
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
-    if projection not in PROJECTIONS:
-        raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
-    if n_jobs is None:
-        n_jobs = auto_jobs(patch)
-    if not isinstance(n_jobs, (int, np.integer)) or n_jobs < 1:
-        raise ValueError(f"n_jobs must be a positive int, got {n_jobs!r}")
-    dense = step == (1, 1)
-    if projection == "fft" and not dense:
+    from .bank import PSFBank
+    from .checks import as_float_image, check_choice
+
+    image = as_float_image(image)
+    if not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    if not isinstance(grid, PatchGrid) or grid.image_shape != image.shape:
+        raise ValueError("grid must be a PatchGrid of the image's shape")
+    check_choice(method, "method", engine.METHODS)
+    mask = check_patch_mask(mask, grid)
+    execution = execution or Execution()
+    check_route(execution.projection, grid)
+    return score_checked(image, bank, grid, mask, method=method, search=search or AlphaSearch(),
+                         execution=execution, cache=resolve_cache(cache))
+
+
+def check_patch_mask(mask, grid):
+    """A boolean grid of patches from a patch or pixel mask (None: every patch).
+
+    A pixel mask (image shape) selects the patches whose every pixel is True.
+    """
+    if mask is None:
+        return np.ones(grid.shape, dtype=bool)
+    mask = np.asarray(mask)
+    if mask.dtype != bool:
+        raise TypeError(f"mask must be boolean, got dtype {mask.dtype}")
+    if mask.shape == grid.shape:
+        return mask
+    if mask.shape == grid.image_shape:
+        return grid.patches_inside(mask)
+    raise ValueError(f"mask of shape {mask.shape} is neither the grid {grid.shape} nor the "
+                     f"image {grid.image_shape}")
+
+
+def check_route(projection, grid):
+    if projection == "fft" and not grid.dense:
         raise ValueError("projection='fft' needs a dense grid (step 1)")
-    route = "gemm" if projection == "auto" and not dense else projection
-    out = GridScores(len(decompositions), (len(rows), len(cols)))
-    bases = [np.ascontiguousarray(d.basis[:, s.dropped:], dtype=dtype)
-             for d, s in zip(decompositions, scorers, strict=True)]
-    rows_per_chunk = max(1, chunk_size // len(cols))
-    chunks = [(r0, min(r0 + rows_per_chunk, len(rows)))
-              for r0 in range(0, len(rows), rows_per_chunk)]
-    chunks = [c for c in chunks if selected[c[0]:c[1]].any()]
-    bar = tqdm(total=len(chunks), disable=None if progress else True, unit="chunk",
-               desc="blurmap")
-    context = _Context(image, rows, cols, patch, step, bases, scorers, selected, refine, dtype)
+
+
+def score_checked(image, bank, grid, mask, *, method, search, execution, cache):
+    """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache)."""
+    started = time.perf_counter()
+    decompositions = cache.get_many(bank.psfs, grid.patch, method)
+    scorers = [cache.scorer(psf, grid.patch, method, search.log_grid, mode_tol=search.mode_tol)
+               for psf in bank]
+    decompose_s = time.perf_counter() - started
+    out = GridScores.empty(grid, len(bank), method=method, log_alpha_grid=search.log_grid)
+    context = _Context(image, grid, decompositions, scorers, mask, search.refine,
+                       execution.dtype)
+    tiles = [t for t in grid.tiles(max(1, execution.chunk_size // len(grid.cols)))
+             if mask[t.grid].any()]
+    route = execution.projection
     if route == "auto":
-        route = context.faster_route(chunks) if chunks else "gemm"
+        route = choose_route(grid, int(mask.sum()), context.modes(), len(tiles))
+    bar = tqdm(total=len(tiles), disable=None if execution.progress else True, unit="chunk",
+               desc="blurmap")
     if route == "fft":
-        per_job = blas_threads()
-        for k in range(len(bases)):  # one PSF's spectra at a time: memory stays bounded
-            spectra = context.basis_spectra(k, chunks)
-            for chunk in chunks:
-                context.fft_chunk(k, spectra, chunk, out, workers=per_job)
-            bar.update(len(chunks) / len(bases))
-    elif n_jobs == 1:
-        for chunk in chunks:
-            for task in context.gemm_work(chunk, out):
+        _fft_route(context, tiles, out, bar)
+    elif execution.workers_for(grid.patch) == 1:
+        for tile in tiles:
+            for task in context.gemm_work(tile, out):
                 task()
             bar.update(1)
     else:
-        _gemm_in_threads(context, chunks, out, n_jobs, bar)
+        _gemm_in_threads(context, tiles, out, execution.workers_for(grid.patch), bar)
     bar.close()
-    return out, route
+    out.timings.update(
+        decompose_s=decompose_s, **context.stage_seconds(), projection=route,
+        modes_projected=int(sum(len(s.g) for s in scorers)),
+        modes_total=int(sum(len(d.g) for d in decompositions)))
+    return out
 
 
-def _gemm_in_threads(context, chunks, out, n_jobs, bar):
-    """The PSFs of each chunk in ``n_jobs`` threads, the BLAS threads shared among them.
+# -- the choice of route --------------------------------------------------------------------
 
-    The next chunk's patches are copied while the threads score the current one, and its
-    tasks queue behind them, so no thread waits at the end of a chunk; at most two chunks
+def projection_costs(grid, n_selected, n_modes, n_tiles):
+    """Modelled cost of the projections of one PSF by each route, in GEMM flops.
+
+    GEMM: ``2 P N n`` for P selected patches of N pixels and n modes. FFT (dense grids
+    only): per tile, one inverse real FFT per mode on the tile's FFT grid of F pixels,
+    ``2.5 F log2 F`` flops each, weighted by :data:`FFT_FLOP_COST`; it computes every
+    position, selected or not.
+
+    Returns
+    -------
+    gemm, fft : float
+        ``fft`` is infinite on a grid that is not dense.
+
+    Examples
+    --------
+    >>> grid = PatchGrid.for_image((225, 210), 25, step=1)
+    >>> gemm, fft = projection_costs(grid, grid.size, 624, 10)
+    >>> bool(gemm < fft)
+    True
+    """
+    gemm = 2.0 * n_selected * grid.n_pixels * n_modes
+    if not grid.dense or n_tiles == 0:
+        return gemm, np.inf
+    rows_per_tile = int(np.ceil(len(grid.rows) / n_tiles))
+    f1, f2 = fft_grid_shape(grid, rows_per_tile)
+    per_transform = 2.5 * f1 * f2 * np.log2(f1 * f2)
+    return gemm, FFT_FLOP_COST * n_tiles * n_modes * per_transform
+
+
+def choose_route(grid, n_selected, n_modes, n_tiles):
+    """"fft" where :func:`projection_costs` says it is cheaper, else "gemm"."""
+    gemm, fft_cost = projection_costs(grid, n_selected, n_modes, n_tiles)
+    return "fft" if fft_cost < gemm else "gemm"
+
+
+def fft_grid_shape(grid, rows_per_tile):
+    """FFT grid of a tile of ``rows_per_tile`` grid rows over the whole width."""
+    tallest = rows_per_tile + grid.patch[0] - 1
+    width = len(grid.cols) + grid.patch[1] - 1
+    return tuple(fft.next_fast_len(s, real=True) for s in (tallest, width))
+
+
+# -- the routes -----------------------------------------------------------------------------
+
+def _fft_route(context, tiles, out, bar):
+    workers = blas_threads()
+    shape = fft_grid_shape(context.grid, max(t.grid[0].stop - t.grid[0].start for t in tiles))
+    for k in range(len(context.bases)):  # one PSF's spectra at a time: memory stays bounded
+        spectra = engine.basis_spectra(context.bases[k], context.grid.patch, shape)
+        for tile in tiles:
+            context.fft_tile(k, spectra, tile, out, workers=workers)
+        bar.update(len(tiles) / len(context.bases))
+
+
+def _gemm_in_threads(context, tiles, out, workers, bar):
+    """The PSFs of each tile in ``workers`` threads, the BLAS threads shared among them.
+
+    The next tile's patches are copied while the threads score the current one, and its
+    tasks queue behind them, so no thread waits at the end of a tile; at most two tiles
     are in memory.
     """
-    per_job = max(1, blas_threads() // n_jobs)
+    per_worker = max(1, blas_threads() // workers)
     in_flight = collections.deque()
-    with threadpool_limits(limits=per_job, user_api="blas"), \
-            ThreadPoolExecutor(max_workers=n_jobs) as pool:
-        for chunk in chunks:
-            in_flight.append([pool.submit(task) for task in context.gemm_work(chunk, out)])
+    with blas_limit(per_worker), ThreadPoolExecutor(max_workers=workers) as pool:
+        for tile in tiles:
+            in_flight.append([pool.submit(task) for task in context.gemm_work(tile, out)])
             if len(in_flight) == 2:
                 _wait(in_flight.popleft(), bar)
         while in_flight:
@@ -166,18 +330,6 @@ def _wait(futures, bar):
     for future in futures:
         future.result()  # raises what the task raised
     bar.update(1)
-
-
-def auto_jobs(patch):
-    """Default ``n_jobs``: the BLAS thread count for patches of at least
-    ``THREADS_FROM_PIXELS`` pixels, else 1.
-
-    Examples
-    --------
-    >>> auto_jobs((1, 61))
-    1
-    """
-    return blas_threads() if patch[0] * patch[1] >= THREADS_FROM_PIXELS else 1
 
 
 def _window_energy(region, patch):
@@ -196,94 +348,67 @@ def _window_energy(region, patch):
 
 
 class _Context:
-    """What every chunk needs; one method per projection route."""
+    """What every tile needs; one method per projection route."""
 
-    def __init__(self, image, rows, cols, patch, step, bases, scorers, selected, refine,
-                 dtype):
-        self.image, self.rows, self.cols = image, rows, cols
-        self.patch, self.step = patch, step
-        self.bases, self.scorers = bases, scorers
-        self.selected, self.refine, self.dtype = selected, refine, dtype
-        self.windows = sliding_window_view(image, patch)[::step[0], ::step[1]]
+    def __init__(self, image, grid, decompositions, scorers, selected, refine, dtype):
+        self.image, self.grid = image, grid
+        self.bases = [np.ascontiguousarray(d.basis[:, s.dropped:], dtype=dtype)
+                      for d, s in zip(decompositions, scorers, strict=True)]
+        self.scorers, self.selected, self.refine, self.dtype = scorers, selected, refine, dtype
+        self.windows = grid.windows(image)
         # ||y - mean||^2 = sum z^2 below this is rounding: the patch is flat
-        scale = 100 * np.finfo(dtype).eps * np.abs(image).max()
-        self.flat_energy = patch[0] * patch[1] * scale**2
-        self._spectra = {}
+        scale = 100 * np.finfo(dtype).eps * float(np.abs(image).max())
+        self.flat_energy = grid.n_pixels * scale**2
+        self.seconds = {"projection": [], "search": []}  # per call; lists are thread-safe
 
-    def _first_pass(self, k, z, energy, out):
+    def modes(self):
+        """Modes projected per PSF, the largest over the bank."""
+        return max(b.shape[1] for b in self.bases)
+
+    def stage_seconds(self):
+        """Seconds spent in the projections and in the alpha search (summed over threads)."""
+        return {f"{stage}_s": float(sum(times)) for stage, times in self.seconds.items()}
+
+    def _first_pass(self, k, z, energy):
         """The alpha search's pass over one block of projections (timed)."""
         started = time.perf_counter()
-        stage = self.scorers[k].first_pass(np.square(z, dtype=np.float64), refine=self.refine,
-                                           energy=energy)
-        out.seconds["search"].append(time.perf_counter() - started)
-        return stage
+        grid_pass = self.scorers[k].first_pass(np.square(z, dtype=np.float64),
+                                               refine=self.refine, energy=energy)
+        self.seconds["search"].append(time.perf_counter() - started)
+        return grid_pass
 
-    def _finish(self, k, stages, chunk, mask, out, energy):
-        """End the alpha search of one chunk for PSF k and store its scores (timed)."""
+    def _finish(self, k, passes, tile, mask, out, energy):
+        """End the alpha search of one tile for PSF k and store its scores (timed)."""
         started = time.perf_counter()
-        scores = self.scorers[k].finish(stages, refine=self.refine)
-        out.store(k, chunk[0], chunk[1], mask, scores, energy <= self.flat_energy)
-        out.seconds["search"].append(time.perf_counter() - started)
+        scores = self.scorers[k].finish(passes, refine=self.refine)
+        out._store(k, tile.grid[0], mask, scores, energy <= self.flat_energy)
+        self.seconds["search"].append(time.perf_counter() - started)
 
-    def _block(self, chunk):
-        r0, r1 = chunk
-        mask = self.selected[r0:r1]
-        n_pixels = self.patch[0] * self.patch[1]
-        block = self.windows[r0:r1][mask].reshape(-1, n_pixels).astype(self.dtype, copy=False)
-        return block, mask
-
-    def gemm_work(self, chunk, out):
-        """The tasks scoring one chunk, one per PSF, on the chunk's patches copied once."""
-        block, mask = self._block(chunk)
+    def gemm_work(self, tile, out):
+        """The tasks scoring one tile, one per PSF, on the tile's patches copied once."""
+        mask = self.selected[tile.grid]
+        block = self.windows[tile.grid][mask].reshape(-1, self.grid.n_pixels)
+        block = block.astype(self.dtype, copy=False)
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
-        return [functools.partial(self._gemm_psf, k, chunk, block, mask, energy, out)
+        return [functools.partial(self._gemm_psf, k, tile, block, mask, energy, out)
                 for k in range(len(self.bases))]
 
-    def _gemm_psf(self, k, chunk, block, mask, energy, out):
-        stages = []
+    def _gemm_psf(self, k, tile, block, mask, energy, out):
+        passes = []
         for lo in range(0, len(block), PASS_ROWS):
             started = time.perf_counter()
             z = block[lo:lo + PASS_ROWS] @ self.bases[k]
-            out.seconds["projection"].append(time.perf_counter() - started)
-            stages.append(self._first_pass(k, z, energy[lo:lo + PASS_ROWS], out))
-        self._finish(k, stages, chunk, mask, out, energy)
+            self.seconds["projection"].append(time.perf_counter() - started)
+            passes.append(self._first_pass(k, z, energy[lo:lo + PASS_ROWS]))
+        self._finish(k, passes, tile, mask, out, energy)
 
-    def _region(self, chunk):
-        r0, r1 = chunk
-        return self.image[self.rows[r0]:self.rows[r1 - 1] + self.patch[0],
-                          self.cols[0]:self.cols[-1] + self.patch[1]].astype(self.dtype)
-
-    def fft_shape(self, chunks):
-        tallest = max(r1 - r0 for r0, r1 in chunks) + self.patch[0] - 1
-        width = len(self.cols) + self.patch[1] - 1
-        return tuple(fft.next_fast_len(s, real=True) for s in (tallest, width))
-
-    def basis_spectra(self, k, chunks):
-        return engine.basis_spectra(self.bases[k], self.patch, self.fft_shape(chunks))
-
-    def fft_chunk(self, k, spectra, chunk, out, workers=None):
-        r0, r1 = chunk
-        mask = self.selected[r0:r1]
-        region = self._region(chunk)
+    def fft_tile(self, k, spectra, tile, out, workers=None):
+        mask = self.selected[tile.grid]
+        region = self.image[tile.image].astype(self.dtype)
         started = time.perf_counter()
-        z = engine.project_windows(region, spectra, self.patch, workers=workers)
-        z = z.reshape(r1 - r0, len(self.cols), -1)[mask]
-        out.seconds["projection"].append(time.perf_counter() - started)
-        energy = _window_energy(region, self.patch)[mask]
-        self._finish(k, [self._first_pass(k, z, energy, out)], chunk, mask, out, energy)
-
-    def faster_route(self, chunks):
-        """Time both projections of PSF 0 on the first chunk; the FFT pays its spectra once."""
-        block, _ = self._block(chunks[0])
-        started = time.perf_counter()
-        _ = block @ self.bases[0]
-        gemm = time.perf_counter() - started
-        started = time.perf_counter()
-        spectra = self.basis_spectra(0, chunks)
-        setup = time.perf_counter() - started
-        started = time.perf_counter()
-        engine.project_windows(self._region(chunks[0]), spectra, self.patch,
-                               workers=blas_threads())
-        per_chunk = time.perf_counter() - started
-        return "fft" if per_chunk + setup / len(chunks) < gemm else "gemm"
+        z = engine.project_windows(region, spectra, self.grid.patch, workers=workers)
+        z = z.reshape(*mask.shape, -1)[mask]
+        self.seconds["projection"].append(time.perf_counter() - started)
+        energy = _window_energy(region, self.grid.patch)[mask]
+        self._finish(k, [self._first_pass(k, z, energy)], tile, mask, out, energy)

@@ -6,7 +6,6 @@ model ``y = H_k x + n`` exactly, borders included.
 """
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
 from .bank import PSFBank
@@ -115,16 +114,17 @@ def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None):
     return image + noise * rng.normal(size=image.shape), labels.astype(np.int64)
 
 
-def patch_truth(truth, rows, cols, patch):
-    """The true label of each patch of a grid, -1 where the patch straddles two regions.
+def patch_truth(truth, grid):
+    """The true label of each patch of a :class:`PatchGrid`, -1 where it straddles regions.
 
     Examples
     --------
+    >>> from blurmap.grid import PatchGrid
     >>> truth = np.repeat([[0, 0, 1, 1]], 2, axis=0)
-    >>> patch_truth(truth, np.array([0]), np.array([0, 1, 2]), (2, 2)).tolist()
+    >>> patch_truth(truth, PatchGrid.for_image(truth.shape, 2, step=1)).tolist()
     [[0, -1, 1]]
     """
-    windows = sliding_window_view(np.asarray(truth), patch)[np.ix_(rows, cols)]
+    windows = grid.windows(np.asarray(truth))
     low, high = windows.min(axis=(2, 3)), windows.max(axis=(2, 3))
     return np.where(low == high, low, -1).astype(np.int64)
 
@@ -132,15 +132,30 @@ def patch_truth(truth, rows, cols, patch):
 def accuracy(bmap, truth):
     """Share of correct labels over the estimated patches that lie inside one region.
 
-    Returns a dict with ``correct`` (share of exact labels), ``within_one`` (share with
-    ``|value - true value| <= 1`` in the bank's unit), ``patches`` (how many were compared).
+    Returns
+    -------
+    dict
+        ``correct``: share of exact labels; ``within_one``: share of labels that are the
+        true PSF or one of its two neighbours by value in the same family (a motion of the
+        next length in the same direction, the next depth), see
+        :meth:`PSFBank.family_ranks`; ``patches``: how many were compared.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> bank = PSFBank.motion([1, 2, 3])
+    >>> image, truth = simulate(np.random.default_rng(0).random((20, 90)), bank,
+    ...                         layout="uniform:1", noise=0.01, seed=0)
+    >>> score = accuracy(identify(image, bank, patch=(1, 30), cache=False), truth)
+    >>> score["patches"] > 40, score["within_one"]
+    (True, 1.0)
     """
-    grid = patch_truth(truth, bmap.rows, bmap.cols, bmap.patch)
+    grid = patch_truth(truth, bmap.grid)
     compared = (grid >= 0) & bmap.estimated
     if not compared.any():
         return {"correct": float("nan"), "within_one": float("nan"), "patches": 0}
-    values = bmap.bank.values
-    err = np.abs(values[bmap.label[compared]] - values[grid[compared]])
-    return {"correct": float(np.mean(bmap.label[compared] == grid[compared])),
-            "within_one": float(np.mean(err <= 1 + 1e-9)),
+    picked, true = bmap.label[compared], grid[compared]
+    family, rank = bmap.bank.family_ranks()
+    near = (family[picked] == family[true]) & (np.abs(rank[picked] - rank[true]) <= 1)
+    return {"correct": float(np.mean(picked == true)), "within_one": float(np.mean(near)),
             "patches": int(compared.sum())}

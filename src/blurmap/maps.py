@@ -1,0 +1,256 @@
+"""The result: a :class:`BlurMap`, one PSF label per patch with what it means, and its file."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import io
+from .bank import PSFBank
+from .grid import NOT_COVERED, PatchGrid
+from .scoring import AlphaSearch, GridScores
+
+FILE_VERSION = 2
+_PATCH_FIELDS = ("label", "value", "alpha", "noise_sigma", "confidence", "alpha_at_edge",
+                 "mask")
+
+
+@dataclass(eq=False)
+class BlurMap:
+    """One PSF label per patch and what it means: the result of :func:`blurmap.identify`.
+
+    Attributes
+    ----------
+    scores : GridScores
+        Per PSF and patch: ``cost``, ``log_alpha``, ``residual``, ``at_edge``, and the
+        :class:`PatchGrid` (also reachable as ``bmap.cost``, ``bmap.grid``, ...).
+    bank : PSFBank
+        The candidate PSFs.
+    mask : ndarray of bool, shape (rows, cols)
+        Patches chosen for estimation (by default the texture test's).
+    label : ndarray of int
+        Index of the chosen PSF in ``bank``; -1 where the patch was not estimated.
+    value : ndarray of float
+        ``bank.values[label]`` (in ``bank.unit``); NaN where not estimated.
+    alpha : ndarray of float
+        The fitted ``alpha = sigma_b^2 / sigma_x^2`` of the chosen PSF; NaN where not.
+    noise_sigma : ndarray of float
+        The fitted noise standard deviation ``sqrt(S(alpha) / (N - 1))`` of the chosen
+        PSF; NaN where not estimated.
+    confidence : ndarray of float
+        Posterior probability of the chosen label under a uniform prior over the bank,
+        from the profile likelihood ``GL^(-(N-1)/2)``: ``softmax(-(N-1)/2 * cost)`` over
+        the K PSFs. NaN where not estimated.
+    alpha_at_edge : ndarray of bool
+        The optimum of the chosen PSF sat on an end of the searched alpha range. log GL has
+        finite limits at both ends: at the low end the noise is below what the patch
+        resolves (``noise_sigma`` tends to 0, the label stays valid), at the high end the
+        patch is all noise (every PSF scores alike, ``confidence`` is about 1/K).
+    timings : dict
+        Seconds per stage (``texture_s``, ``decompose_s``, ``score_s`` with its
+        ``projection_s`` and ``search_s`` summed over threads, ``total_s``), the projection
+        route and the modes projected.
+
+    Notes
+    -----
+    Two maps are equal (``==``) when their grids, banks, methods and every array are equal
+    (NaN equal to NaN); timings are not compared.
+    """
+
+    scores: GridScores
+    bank: PSFBank
+    mask: np.ndarray
+    label: np.ndarray
+    value: np.ndarray
+    alpha: np.ndarray
+    noise_sigma: np.ndarray
+    confidence: np.ndarray
+    alpha_at_edge: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+    # -- views on the scores and the grid -------------------------------------------------------
+
+    @property
+    def grid(self):
+        """The :class:`PatchGrid`."""
+        return self.scores.grid
+
+    @property
+    def cost(self):
+        """``min over alpha of log GL``, (K, rows, cols); NaN where not scored."""
+        return self.scores.cost
+
+    @property
+    def log_alpha(self):
+        """log of the minimising alpha of every PSF, (K, rows, cols); NaN where not scored."""
+        return self.scores.log_alpha
+
+    @property
+    def residual(self):
+        """``S`` at the minimum of every PSF, (K, rows, cols); NaN where not scored."""
+        return self.scores.residual
+
+    @property
+    def method(self):
+        return self.scores.method
+
+    @property
+    def rows(self):
+        return self.grid.rows
+
+    @property
+    def cols(self):
+        return self.grid.cols
+
+    @property
+    def patch(self):
+        return self.grid.patch
+
+    @property
+    def step(self):
+        return self.grid.step
+
+    @property
+    def image_shape(self):
+        return self.grid.image_shape
+
+    @property
+    def textured(self):
+        """The mask (named so when it could only come from the texture test)."""
+        return self.mask
+
+    @property
+    def estimated(self):
+        """Boolean grid of the patches that received a label."""
+        return self.label >= 0
+
+    def __eq__(self, other):
+        if not isinstance(other, BlurMap):
+            return NotImplemented
+        mine, theirs = self._arrays(), other._arrays()
+        return (self.grid == other.grid and self.bank == other.bank
+                and self.method == other.method and mine.keys() == theirs.keys()
+                and all(_same(mine[k], theirs[k]) for k in mine))
+
+    __hash__ = None
+
+    def _arrays(self):
+        arrays = {name: getattr(self, name) for name in _PATCH_FIELDS}
+        for score in ("cost", "log_alpha", "residual", "at_edge", "scored"):
+            arrays[score] = getattr(self.scores, score)
+        return arrays
+
+    def to_pixels(self, field="value", *, uncovered=None):
+        """A full-resolution map: each pixel takes the field of the patch centred nearest.
+
+        Parameters
+        ----------
+        field : str, optional
+            A field of the patch grid: ``"value"``, ``"label"``, ``"noise_sigma"``,
+            ``"confidence"``, ``"alpha"``, ``"mask"``, ``"estimated"``, ...
+        uncovered : scalar, optional
+            Value of the pixels that no patch covers (margins, gaps where the step exceeds
+            the patch). Default: ``NOT_COVERED`` (-2) for ``"label"``, False for boolean
+            fields, NaN otherwise.
+
+        Returns
+        -------
+        ndarray, image shape
+            Patches that were not estimated give NaN (-1, ``NOT_ESTIMATED``, for
+            ``"label"``); pass another ``uncovered`` to tell uncovered pixels apart in a float
+            map, or use ``bmap.grid.coverage()``.
+
+        Examples
+        --------
+        >>> from blurmap import identify
+        >>> bank = PSFBank.motion([1, 3])
+        >>> img = np.random.default_rng(0).random((8, 12))
+        >>> bmap = identify(img, bank, patch=(1, 5), cache=False)
+        >>> labels = bmap.to_pixels("label")
+        >>> labels.shape, int(labels[0, -1])
+        ((8, 12), -2)
+        """
+        grid_values = getattr(self, field, None)
+        if not isinstance(grid_values, np.ndarray) or grid_values.shape != self.grid.shape:
+            raise ValueError(f"field {field!r} is not a map of the patch grid")
+        if uncovered is None:
+            uncovered = (NOT_COVERED if field == "label" else
+                         False if grid_values.dtype == bool else np.nan)
+        return self.grid.to_pixels(grid_values, uncovered=uncovered)
+
+    # -- files ----------------------------------------------------------------------------------
+
+    def save(self, path):
+        """Write the map to ``.npz``: plain arrays only, read back without unpickling.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> from blurmap import identify
+        >>> img = np.random.default_rng(0).random((8, 20))
+        >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "map.npz"
+        >>> bmap.save(path)
+        >>> BlurMap.load(path) == bmap
+        True
+        """
+        grid = self.grid
+        io.write_npz(
+            path, **self._arrays(), rows=grid.rows, cols=grid.cols,
+            patch=np.array(grid.patch), step=np.array(grid.step),
+            image_shape=np.array(grid.image_shape), method=np.str_(self.method),
+            log_alpha_grid=self.scores.log_alpha_grid, version=np.int64(FILE_VERSION),
+            **io.bank_arrays(self.bank, prefix="bank_"))
+
+    @classmethod
+    def load(cls, path, *, allow_pickle=False):
+        """Read a map written by :meth:`save`.
+
+        ``allow_pickle=True`` also reads maps written by blurmap 0.1 with a bank of mixed
+        PSF sizes, which stored it as pickled objects. It is unsafe: unpickling runs
+        whatever code the file names, so use it only on files you made yourself.
+
+        Raises
+        ------
+        ValueError
+            Not a blurmap file, damaged, inconsistent, or pickled without ``allow_pickle``.
+        """
+        data = io.load_npz(path, allow_pickle=allow_pickle)
+        try:
+            return _from_arrays(data)
+        except KeyError as err:
+            raise ValueError(f"{str(path)!r} is not a blurmap file: no {err}") from None
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"{str(path)!r} is not a valid blurmap file: {err}") from None
+
+
+def _from_arrays(data):
+    grid = PatchGrid.for_image(tuple(int(v) for v in data["image_shape"]),
+                               tuple(int(v) for v in data["patch"]),
+                               step=tuple(int(v) for v in data["step"]))
+    bank = PSFBank(**io.bank_fields(data, prefix="bank_"))
+    cost = np.asarray(data["cost"], dtype=np.float64)
+    if cost.shape != (len(bank), *grid.shape):
+        raise ValueError(f"cost {cost.shape} does not match {len(bank)} PSFs on the grid "
+                         f"{grid.shape}")
+    missing = np.full(cost.shape, np.nan)  # files of blurmap 0.1 kept the chosen PSF's only
+    scores = GridScores(
+        grid=grid, cost=cost, log_alpha=data.get("log_alpha", missing),
+        residual=data.get("residual", missing),
+        at_edge=data.get("at_edge", np.zeros(cost.shape, dtype=bool)),
+        scored=data.get("scored", np.isfinite(cost).all(axis=0)), method=str(data["method"]),
+        log_alpha_grid=data.get("log_alpha_grid", AlphaSearch().log_grid))
+    mask = data["mask"] if "mask" in data else data["textured"]
+    fields_ = {name: data[name] for name in _PATCH_FIELDS if name != "mask"}
+    for name, values in {**fields_, "mask": mask}.items():
+        if np.shape(values) != grid.shape:
+            raise ValueError(f"{name} {np.shape(values)} is not a map of the grid {grid.shape}")
+    return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_)
+
+
+def _same(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape:
+        return False
+    if np.issubdtype(a.dtype, np.floating) or np.issubdtype(b.dtype, np.floating):
+        return bool(np.array_equal(a, b, equal_nan=True))
+    return bool(np.array_equal(a, b))

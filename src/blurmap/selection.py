@@ -1,0 +1,79 @@
+"""Selection: from the per-PSF scores to one label per patch (eq. 4), and what it means."""
+
+import numpy as np
+
+from . import engine
+from .grid import NOT_ESTIMATED
+from .maps import BlurMap
+
+
+def select(scores, bank, *, mask=None, timings=None):
+    """The PSF of least cost on each patch of ``mask``, with its alpha, noise and confidence.
+
+    Parameters
+    ----------
+    scores : GridScores
+        From :func:`blurmap.scoring.score_grid`, for the PSFs of ``bank``.
+    bank : PSFBank
+    mask : ndarray of bool, grid shape, optional
+        Patches to label; default every scored patch. Patches outside it, or not scored,
+        get ``NOT_ESTIMATED`` (-1).
+    timings : dict, optional
+        Kept in the map.
+
+    Returns
+    -------
+    BlurMap
+
+    Notes
+    -----
+    ``(k, alpha) = argmin log GL(H_k, alpha)`` (eq. 4), the minimum over alpha being the
+    scores' ``cost``. ``confidence = softmax(-(N-1)/2 * cost)`` at ``k``: the posterior
+    probability of ``k`` under a uniform prior over the bank, from the profile likelihood
+    ``GL^(-(N-1)/2)``.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> from blurmap.grid import PatchGrid
+    >>> from blurmap.scoring import score_grid
+    >>> image = np.random.default_rng(0).random((8, 40))
+    >>> bank = PSFBank.motion([1, 2])
+    >>> scores = score_grid(image, bank, PatchGrid.for_image(image.shape, (1, 20)),
+    ...                     cache=False)
+    >>> select(scores, bank).label.shape
+    (8, 2)
+    """
+    if scores.cost.shape[0] != len(bank):
+        raise ValueError(f"scores of {scores.cost.shape[0]} PSFs for a bank of {len(bank)}")
+    grid = scores.grid
+    mask = np.ones(grid.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    if mask.shape != grid.shape:
+        raise ValueError(f"mask of shape {mask.shape} is not a map of the grid {grid.shape}")
+    estimated = mask & scores.scored
+    cost = scores.cost
+    best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
+
+    def chosen(per_psf):
+        return np.take_along_axis(per_psf, best[None], axis=0)[0]
+
+    with np.errstate(invalid="ignore"):
+        confidence = 1.0 / np.exp(-0.5 * (grid.n_pixels - 1) * (cost - chosen(cost))).sum(0)
+    nan = np.full(grid.shape, np.nan)
+    return BlurMap(
+        scores=scores, bank=bank, mask=mask,
+        label=np.where(estimated, best, NOT_ESTIMATED),
+        value=np.where(estimated, bank.values[best], nan),
+        alpha=np.where(estimated, np.exp(chosen(scores.log_alpha)), nan),
+        noise_sigma=np.where(estimated, noise_sigma(chosen(scores.residual), grid.n_pixels),
+                             nan),
+        confidence=np.where(estimated, confidence, nan),
+        alpha_at_edge=estimated & chosen(scores.at_edge),
+        timings=dict(timings or {}))
+
+
+def noise_sigma(residual, n_pixels):
+    """The fitted noise standard deviation from ``S`` at the optimum."""
+    if hasattr(engine, "noise_sigma"):
+        return engine.noise_sigma(residual, n_pixels)
+    return np.sqrt(residual / n_pixels)
