@@ -115,10 +115,14 @@ def test_spec_joins_terms():
     assert len(bank) == 19 and bank[10].shape == (2, 1)
 
 
-@pytest.mark.parametrize("spec", ["blob:1-3", "box:", "box:3-1", "box:1-3:0", "gaussian:1@90",
-                                  "box:1-3@x", ""])
-def test_unknown_spec_is_rejected(spec):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize(("spec", "message"), [
+    ("blob:1-3", "unknown bank spec 'blob:1-3'"), ("box:", "unknown bank spec"),
+    ("box:3-1", "need a <= b and step > 0"), ("box:1-3:0", "need a <= b and step > 0"),
+    ("gaussian:1@90", "only applies to box"), ("box:1-3@x", "unknown bank spec"), ("box:a-b", "bad range"),
+    ("", "unknown bank spec ''"), ("box:0-3", "must be finite and positive"),
+    ("missing.npz", "no such file")])
+def test_unknown_spec_is_rejected(spec, message):
+    with pytest.raises(ValueError, match=message):
         PSFBank.from_spec(spec)
 
 
@@ -166,10 +170,21 @@ def test_mat_without_kernels_is_rejected(tmp_path):
         PSFBank.load(tmp_path / "k.mat")
 
 
-@pytest.mark.parametrize("name", ["missing.npz", "bank.txt"])
-def test_unreadable_or_unsupported_bank_file(tmp_path, name):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize(("name", "message"), [("missing.npz", "no such file"),
+                                             ("bank.txt", "unsupported bank file"),
+                                             ("missing.tif", "no such file"),
+                                             ("missing.mat", "no such file")])
+def test_unreadable_or_unsupported_bank_file(tmp_path, name, message):
+    with pytest.raises(ValueError, match=message):
         PSFBank.load(tmp_path / name)
+
+
+def test_families_follow_the_constructors_and_the_files(tmp_path):
+    bank = PSFBank.motion([1, 2]) + PSFBank.motion([2], angle=90) + PSFBank.gaussian([1])
+    assert bank.families == ("motion @ 0 deg",) * 2 + ("motion @ 90 deg", "gaussian")
+    bank.save(tmp_path / "bank.npz")
+    assert PSFBank.load(tmp_path / "bank.npz").families == bank.families
+    assert PSFBank.from_arrays(np.ones((2, 3, 3)), name="cal").families == ("cal", "cal")
 
 
 def test_damaged_bank_file_is_a_value_error(tmp_path):

@@ -70,7 +70,8 @@ def test_simulate_then_identify_recovers_layout(tmp_path, capsys):
     bmap = BlurMap.load(out / "blurmap.npz")
     left = bmap.label[:, :8][bmap.estimated[:, :8]]
     right = bmap.label[:, 12:][bmap.estimated[:, 12:]]
-    assert np.mean(left == 0) > 0.75 and np.mean(right == 1) > 0.75
+    # over 20 noise seeds: 0.80..0.84 on the left, 0.99..1.0 on the right; shuffled 0.4..0.6
+    assert np.mean(left == 0) > 0.75 and np.mean(right == 1) > 0.9
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -149,6 +150,6 @@ def test_demo_reports_accuracy_and_writes_pictures(tmp_path, capsys, monkeypatch
     code, stdout, _ = run(capsys, "demo", "--out", tmp_path / "demo", "--quiet")
     assert code == 0
     share = float(stdout.split("demo: ")[1].split(" %")[0])
-    assert share > 60
+    assert share > 65  # 68..72 over 20 noise seeds; the periodic model 41..44
     assert {"label.png", "overlay.png", "truth.png", "blurmap.npz", "summary.json"} <= {
         p.name for p in (tmp_path / "demo").iterdir()}

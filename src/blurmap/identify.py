@@ -143,7 +143,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     >>> scene = data.camera()[::4, ::4] / 255.0
     >>> blurred, truth = simulate(scene, bank, layout="uniform:2", noise=0.005, seed=0)
     >>> bmap = identify(blurred, bank, patch=(1, 45), cache=False)
-    >>> bool(np.mean(bmap.label[bmap.estimated] == 2) > 0.5)
+    >>> bool(np.mean(bmap.label[bmap.estimated] == 2) > 0.65)
     True
     """
     started = time.perf_counter()
