@@ -36,4 +36,4 @@ bench: $(VENV)/.installed-bench
 	done; rm -rf "$$BLURMAP_CACHE"; exit $$rc
 
 clean:
-	rm -rf $(VENV) demo_output .pytest_cache
+	rm -rf $(VENV) demo_output .pytest_cache .hypothesis

@@ -145,6 +145,7 @@ def test_patches_outside_the_mask_are_scored_only_with_score_all():
 def half_textured():
     image = np.full((40, 60), 0.5)
     image[15:, :] = TEXTURE[15:, :]
+    image[:15] += 0.01 * np.sin(np.arange(60) / 7.0)  # smooth, not flat: fails Canny only
     return image
 
 

@@ -43,12 +43,28 @@ def _as_psf(psf, index=None):
     return np.ascontiguousarray(psf)
 
 
+# Model PSFs are rendered from these parameters, in px: below the smallest every family is a
+# point; above the largest a PSF (and its decomposition) would not fit in memory or an image
+BLUR_BOUNDS = {"motion lengths": (1e-3, 1000.0), "Gaussian sigmas": (1e-3, 100.0),
+               "disk radii": (0.01, 100.0), "blur diameters": (1e-3, 1000.0)}
+# PSFs one bank spec may make
+MOST_PSFS = 2000
+
+
 def _positive_values(values, what):
-    values = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    values = np.atleast_1d(np.asarray(values))
+    if values.dtype == object or not np.issubdtype(values.dtype, np.number) \
+            or np.iscomplexobj(values):
+        raise TypeError(f"{what} must be real numbers, got dtype {values.dtype}")
+    values = values.astype(np.float64)
     if values.ndim != 1 or values.size == 0:
         raise ValueError(f"{what} must be a non-empty 1-D sequence of numbers")
     if not np.all(np.isfinite(values)) or np.any(values <= 0):
-        raise ValueError(f"{what} must be finite and positive, got {values.tolist()}")
+        raise ValueError(f"{what} must be finite and positive, got {values.tolist()[:5]}")
+    smallest, largest = BLUR_BOUNDS.get(what, (0.0, np.inf))
+    if np.any(values < smallest) or np.any(values > largest):
+        raise ValueError(f"{what} must be in [{smallest:g}, {largest:g}] px, got "
+                         f"{values.min():g} .. {values.max():g}")
     return values
 
 
@@ -259,7 +275,11 @@ class PSFBank:
             p.flags.writeable = False
         if values is None:
             values = np.arange(len(psfs), dtype=np.float64)
-        values = np.asarray(values, dtype=np.float64).ravel()
+        values = np.asarray(values)
+        if values.dtype == object or not np.issubdtype(values.dtype, np.number) \
+                or np.iscomplexobj(values):
+            raise TypeError(f"values must be real numbers, got dtype {values.dtype}")
+        values = values.astype(np.float64).ravel()
         if values.shape != (len(psfs),):
             raise ValueError(f"values has {values.size} entries for {len(psfs)} PSFs")
         if not np.all(np.isfinite(values)):
@@ -463,7 +483,9 @@ class PSFBank:
         text = str(spec).strip()
         if text.lower().endswith(BANK_SUFFIXES):
             return cls.load(text)
-        terms = [_parse_term(term.strip()) for term in text.split("+")]
+        terms = [_parse_term(term.strip()) for term in re.split(r"(?<![eE])\+", text)]
+        if sum(len(t) for t in terms) > MOST_PSFS:
+            raise ValueError(f"bank spec {text!r} makes more than {MOST_PSFS} PSFs")
         bank = terms[0]
         for term in terms[1:]:
             bank = bank + term
@@ -518,7 +540,10 @@ _FAMILIES = {"box": "motion", "motion": "motion", "gaussian": "gaussian", "disk"
 def _parse_range(text, term):
     text = text.strip()
     if re.fullmatch(rf"{_NUMBER}(,{_NUMBER})*", text):
-        return [float(v) for v in text.split(",")]
+        values = [float(v) for v in text.split(",")]
+        if len(values) > MOST_PSFS:
+            raise ValueError(f"bank spec {term!r} lists more than {MOST_PSFS} PSFs")
+        return values
     match = re.fullmatch(rf"(?P<a>{_NUMBER})-(?P<b>{_NUMBER})(?::(?P<step>{_NUMBER}))?", text)
     if not match:
         raise ValueError(f"bad range {text!r} in bank spec {term!r} (use a, a,b,c or a-b[:step])")
@@ -526,6 +551,10 @@ def _parse_range(text, term):
     step = float(match["step"]) if match["step"] else 1.0
     if step <= 0 or b < a:
         raise ValueError(f"bad range {text!r} in bank spec {term!r}: need a <= b and step > 0")
+    count = (b - a) / step + 1
+    if count > MOST_PSFS:
+        raise ValueError(f"range {text!r} in bank spec {term!r} makes {count:.3g} PSFs, more "
+                         f"than {MOST_PSFS}")
     count = int(np.floor((b - a) / step + 1e-9)) + 1
     return np.round(a + step * np.arange(count), 10).tolist()
 

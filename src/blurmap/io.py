@@ -65,7 +65,12 @@ def read_image(path):
         if suffix in (".tif", ".tiff"):
             return tifffile.imread(path)
         if suffix == ".npy":
-            return np.load(path, allow_pickle=False)
+            with open(path, "rb") as handle:
+                image = np.load(handle, allow_pickle=False)
+                if not isinstance(image, np.ndarray):  # a .npz archive under another name
+                    image.close()
+                    raise ValueError("not a .npy array")
+                return image
         content = path.read_bytes()  # imageio leaks its handle on files it cannot decode
         with warnings.catch_warnings():  # and its plugins warn while they try one
             warnings.simplefilter("ignore")

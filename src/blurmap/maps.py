@@ -224,27 +224,48 @@ class BlurMap:
 
 
 def _from_arrays(data):
-    grid = PatchGrid.for_image(tuple(int(v) for v in data["image_shape"]),
-                               tuple(int(v) for v in data["patch"]),
-                               step=tuple(int(v) for v in data["step"]))
+    image_shape, patch, step = (_pair_of_counts(data, key) for key in
+                                ("image_shape", "patch", "step"))
     bank = PSFBank(**io.bank_fields(data, prefix="bank_"))
-    cost = np.asarray(data["cost"], dtype=np.float64)
-    if cost.shape != (len(bank), *grid.shape):
-        raise ValueError(f"cost {cost.shape} does not match {len(bank)} PSFs on the grid "
-                         f"{grid.shape}")
+    cost = _real(data, "cost")
+    # the grid's shape from arithmetic first: a damaged image_shape must not allocate
+    expected = (len(bank), *((n - p) // s + 1 for n, p, s in zip(image_shape, patch, step,
+                                                                  strict=True)))
+    if cost.shape != expected or min(expected) < 1:
+        raise ValueError(f"cost {cost.shape} does not match {len(bank)} PSFs on the grid of "
+                         f"{patch} patches, step {step}, over {image_shape}")
+    grid = PatchGrid.for_image(image_shape, patch, step=step)
     missing = np.full(cost.shape, np.nan)  # files of blurmap 0.1 kept the chosen PSF's only
     scores = GridScores(
-        grid=grid, cost=cost, log_alpha=data.get("log_alpha", missing),
-        residual=data.get("residual", missing),
+        grid=grid, cost=cost, log_alpha=_real(data, "log_alpha", missing),
+        residual=_real(data, "residual", missing),
         at_edge=data.get("at_edge", np.zeros(cost.shape, dtype=bool)),
         scored=data.get("scored", np.isfinite(cost).all(axis=0)), method=str(data["method"]),
         log_alpha_grid=data.get("log_alpha_grid", AlphaSearch().log_grid))
     mask = data["mask"] if "mask" in data else data["textured"]
-    fields_ = {name: data[name] for name in _PATCH_FIELDS if name != "mask"}
+    fields_ = {name: _real(data, name) for name in _PATCH_FIELDS if name != "mask"}
+    fields_["label"] = fields_["label"].astype(np.int64)
     for name, values in {**fields_, "mask": mask}.items():
         if np.shape(values) != grid.shape:
             raise ValueError(f"{name} {np.shape(values)} is not a map of the grid {grid.shape}")
     return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_)
+
+
+def _pair_of_counts(data, key):
+    values = np.asarray(data[key])
+    if values.shape != (2,) or values.dtype.kind not in "iu" or np.any(values < 1):
+        raise ValueError(f"{key} must be two positive integers, got {values.tolist()!r:.60}")
+    return tuple(int(v) for v in values)
+
+
+def _real(data, key, default=None):
+    """``data[key]`` (or ``default``) if it is a real-valued (or boolean) array."""
+    if key not in data and default is not None:
+        return default
+    values = np.asarray(data[key])
+    if values.dtype.kind not in "biuf":
+        raise ValueError(f"{key} must be real numbers, got dtype {values.dtype}")
+    return values
 
 
 def _same(a, b):

@@ -24,12 +24,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import fft
+from scipy import fft, ndimage
 from tqdm.auto import tqdm
 
 from . import engine
+from .bank import PSFBank
 from .cache import resolve_cache
-from .checks import check_count, check_real
+from .checks import as_float_image, check_choice, check_count, check_real
 from .execution import Execution, blas_limit, blas_threads
 from .grid import PatchGrid
 
@@ -140,13 +141,12 @@ class GridScores:
                    residual=np.full(shape, np.nan), at_edge=np.zeros(shape, dtype=bool),
                    scored=np.zeros(grid.shape, dtype=bool), **kwargs)
 
-    def _store(self, k, rows, selected, scores, flat):
+    def _store(self, k, rows, selected, scores):
         """Scores of PSF k for the ``selected`` patches of grid rows ``rows``."""
         for name in ("cost", "log_alpha", "residual"):
-            target = getattr(self, name)[k, rows]
-            target[selected] = np.where(flat, np.nan, getattr(scores, name))
-        self.at_edge[k, rows][selected] = scores.at_edge & ~flat
-        self.scored[rows][selected] = ~flat
+            getattr(self, name)[k, rows][selected] = getattr(scores, name)
+        self.at_edge[k, rows][selected] = scores.at_edge
+        self.scored[rows][selected] = True
 
 
 def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, execution=None,
@@ -179,9 +179,6 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, exe
     >>> scores.cost.shape, bool(scores.scored.all())
     ((3, 8, 2), True)
     """
-    from .bank import PSFBank
-    from .checks import as_float_image, check_choice
-
     image = as_float_image(image)
     if not isinstance(bank, PSFBank):
         raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
@@ -301,10 +298,12 @@ def fft_grid_shape(grid, rows_per_tile):
 def _fft_route(context, tiles, out, bar):
     workers = blas_threads()
     shape = fft_grid_shape(context.grid, max(t.grid[0].stop - t.grid[0].start for t in tiles))
+    inputs = [context.fft_inputs(tile) for tile in tiles]  # (mask, energy): once per tile
     for k in range(len(context.bases)):  # one PSF's spectra at a time: memory stays bounded
         spectra = engine.basis_spectra(context.bases[k], context.grid.patch, shape)
-        for tile in tiles:
-            context.fft_tile(k, spectra, tile, out, workers=workers)
+        for tile, (mask, energy) in zip(tiles, inputs, strict=True):
+            if mask.any():
+                context.fft_tile(k, spectra, tile, mask, energy, out, workers=workers)
         bar.update(len(tiles) / len(context.bases))
 
 
@@ -332,6 +331,14 @@ def _wait(futures, bar):
     bar.update(1)
 
 
+def _window_extremes(region, patch, extreme_filter):
+    """The maximum (or minimum) of every ``patch`` window of ``region`` (separable, exact)."""
+    n1, n2 = patch
+    out1, out2 = region.shape[0] - n1 + 1, region.shape[1] - n2 + 1
+    filtered = extreme_filter(region, size=patch, mode="nearest")
+    return filtered[n1 // 2:n1 // 2 + out1, n2 // 2:n2 // 2 + out2]
+
+
 def _window_energy(region, patch):
     """``||y - mean(y)||^2`` of every ``patch`` window of ``region`` (summed-area tables)."""
     region = region.astype(np.float64)
@@ -356,9 +363,9 @@ class _Context:
                       for d, s in zip(decompositions, scorers, strict=True)]
         self.scorers, self.selected, self.refine, self.dtype = scorers, selected, refine, dtype
         self.windows = grid.windows(image)
-        # ||y - mean||^2 = sum z^2 below this is rounding: the patch is flat
-        scale = 100 * np.finfo(dtype).eps * float(np.abs(image).max())
-        self.flat_energy = grid.n_pixels * scale**2
+        # a patch whose pixels spread over no more than rounding is flat: S = 0 for every
+        # PSF, no likelihood at all; it is left out before the search
+        self.flat_spread = 100 * np.finfo(dtype).eps * float(np.abs(image).max())
         self.seconds = {"projection": [], "search": []}  # per call; lists are thread-safe
 
     def modes(self):
@@ -377,18 +384,24 @@ class _Context:
         self.seconds["search"].append(time.perf_counter() - started)
         return grid_pass
 
-    def _finish(self, k, passes, tile, mask, out, energy):
+    def _finish(self, k, passes, tile, mask, out):
         """End the alpha search of one tile for PSF k and store its scores (timed)."""
         started = time.perf_counter()
         scores = self.scorers[k].finish(passes, refine=self.refine)
-        out._store(k, tile.grid[0], mask, scores, energy <= self.flat_energy)
+        out._store(k, tile.grid[0], mask, scores)
         self.seconds["search"].append(time.perf_counter() - started)
 
     def gemm_work(self, tile, out):
         """The tasks scoring one tile, one per PSF, on the tile's patches copied once."""
-        mask = self.selected[tile.grid]
+        mask = self.selected[tile.grid].copy()
         block = self.windows[tile.grid][mask].reshape(-1, self.grid.n_pixels)
         block = block.astype(self.dtype, copy=False)
+        textured = np.ptp(block, axis=1) > self.flat_spread
+        if not textured.all():
+            mask[mask] = textured
+            block = block[textured]
+        if not len(block):
+            return []
         centred = block - block.mean(axis=1, keepdims=True, dtype=np.float64)
         energy = np.einsum("ij,ij->i", centred, centred, dtype=np.float64)
         return [functools.partial(self._gemm_psf, k, tile, block, mask, energy, out)
@@ -401,14 +414,21 @@ class _Context:
             z = block[lo:lo + PASS_ROWS] @ self.bases[k]
             self.seconds["projection"].append(time.perf_counter() - started)
             passes.append(self._first_pass(k, z, energy[lo:lo + PASS_ROWS]))
-        self._finish(k, passes, tile, mask, out, energy)
+        self._finish(k, passes, tile, mask, out)
 
-    def fft_tile(self, k, spectra, tile, out, workers=None):
-        mask = self.selected[tile.grid]
+    def fft_inputs(self, tile):
+        """The tile's patches to score (the selected ones that are not flat) and their
+        ``||y - mean||^2``."""
+        region = self.image[tile.image]
+        spread = _window_extremes(region, self.grid.patch, ndimage.maximum_filter) - \
+            _window_extremes(region, self.grid.patch, ndimage.minimum_filter)
+        mask = self.selected[tile.grid] & (spread > self.flat_spread)
+        return mask, _window_energy(region, self.grid.patch)[mask]
+
+    def fft_tile(self, k, spectra, tile, mask, energy, out, workers=None):
         region = self.image[tile.image].astype(self.dtype)
         started = time.perf_counter()
         z = engine.project_windows(region, spectra, self.grid.patch, workers=workers)
         z = z.reshape(*mask.shape, -1)[mask]
         self.seconds["projection"].append(time.perf_counter() - started)
-        energy = _window_energy(region, self.grid.patch)[mask]
-        self._finish(k, [self._first_pass(k, z, energy)], tile, mask, out, energy)
+        self._finish(k, [self._first_pass(k, z, energy)], tile, mask, out)

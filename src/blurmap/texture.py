@@ -22,6 +22,8 @@ LOW_THRESHOLD, HIGH_THRESHOLD = 0.1, 0.2
 # compress it), on at most this many pixels taken on a regular lattice
 RANGE_PERCENTILES = (0.5, 99.5)
 RANGE_SAMPLES = 1 << 20
+# Grey levels per dynamic range seen by Canny (see _levels)
+LEVELS = float(1 << 20)
 
 
 def dynamic_range(image):
@@ -47,7 +49,9 @@ def edge_map(image, *, sigma=1.0, band_rows=256, workers=None):
     """Canny edges with thresholds relative to the image's dynamic range.
 
     The thresholds are ``(0.1, 0.2) * (high - low)`` for the range of
-    :func:`dynamic_range` (scikit-image's defaults on an image spanning [0, 1]). The borders
+    :func:`dynamic_range` (scikit-image's defaults on an image spanning [0, 1]); Canny sees
+    the image on a grid of 2^20 levels of that range, so the edges are exactly those of
+    ``a * image + b``. The borders
     are replicated, as MATLAB's ``edge`` does (and scikit-image then skips the two extra
     smoothing passes of its default zero padding).
 
@@ -80,16 +84,14 @@ def edge_map(image, *, sigma=1.0, band_rows=256, workers=None):
     True
     """
     low, high = dynamic_range(image)
-    thresholds = {"low_threshold": LOW_THRESHOLD * (high - low),
-                  "high_threshold": HIGH_THRESHOLD * (high - low)}
+    thresholds = {"low_threshold": LOW_THRESHOLD * LEVELS,
+                  "high_threshold": HIGH_THRESHOLD * LEVELS}
     margin = int(np.ceil(8 * sigma)) + 8
     band_rows = max(int(band_rows), 8 * margin)
 
     def canny(rows):
-        # float32 halves the time; the offset is removed first so that no precision is lost
-        band = image[rows]
-        band = np.subtract(band, low, out=np.empty(band.shape, np.float32), casting="same_kind")
-        return feature.canny(band, sigma=sigma, mode="nearest", **thresholds)
+        return feature.canny(_levels(image[rows], low, high), sigma=sigma, mode="nearest",
+                             **thresholds)
 
     if image.shape[0] <= band_rows + 2 * margin:
         return canny(slice(None))
@@ -103,6 +105,17 @@ def edge_map(image, *, sigma=1.0, band_rows=256, workers=None):
     with ThreadPoolExecutor(max_workers=workers or blas_threads()) as pool:
         list(pool.map(one_band, range(0, image.shape[0], band_rows)))
     return edges
+
+
+def _levels(band, low, high):
+    """The band on a grid of ``LEVELS`` steps per dynamic range, as float32 integers.
+
+    Far finer than any sensor, and exact in float32, so Canny (twice as fast in float32)
+    sees the same numbers for ``a * image + b``: even exact ties of its non-maximum
+    suppression (steps on pixel edges) then break the same way.
+    """
+    scaled = (band - low) * (LEVELS / (high - low))
+    return np.rint(scaled, out=np.empty(band.shape, np.float32), casting="same_kind")
 
 
 def default_min_edges(patch):
