@@ -21,7 +21,7 @@ LOW_THRESHOLD, HIGH_THRESHOLD = 0.1, 0.2
 # The dynamic range: between these percentiles (a few hot pixels or highlights do not
 # compress it), on at most this many pixels taken on a regular lattice
 RANGE_PERCENTILES = (0.5, 99.5)
-RANGE_SAMPLES = 1 << 20
+RANGE_SAMPLES = 1 << 16
 # Grey levels per dynamic range seen by Canny (see _levels)
 LEVELS = float(1 << 20)
 
@@ -29,7 +29,7 @@ LEVELS = float(1 << 20)
 def dynamic_range(image):
     """``(low, high)``: the image's 0.5th and 99.5th percentiles (``min, max`` if equal).
 
-    Measured on a regular lattice of at most about a million pixels, so it depends on the
+    Measured on a regular lattice of at most about 65 000 pixels, so it depends on the
     image only and costs little on large ones.
 
     Examples
@@ -114,8 +114,9 @@ def _levels(band, low, high):
     sees the same numbers for ``a * image + b``: even exact ties of its non-maximum
     suppression (steps on pixel edges) then break the same way.
     """
-    scaled = (band - low) * (LEVELS / (high - low))
-    return np.rint(scaled, out=np.empty(band.shape, np.float32), casting="same_kind")
+    levels = np.multiply(band - low, LEVELS / (high - low),
+                         out=np.empty(band.shape, np.float32), casting="same_kind")
+    return np.rint(levels, out=levels)
 
 
 def default_min_edges(patch):
