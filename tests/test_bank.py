@@ -118,7 +118,8 @@ def test_spec_joins_terms():
 @pytest.mark.parametrize(("spec", "message"), [
     ("blob:1-3", "unknown bank spec 'blob:1-3'"), ("box:", "unknown bank spec"),
     ("box:3-1", "need a <= b and step > 0"), ("box:1-3:0", "need a <= b and step > 0"),
-    ("gaussian:1@90", "only applies to box"), ("box:1-3@x", "unknown bank spec"), ("box:a-b", "bad range"),
+    ("gaussian:1@90", "only applies to box"), ("box:1-3@x", "unknown bank spec"),
+    ("box:a-b", "bad range"),
     ("", "unknown bank spec ''"), ("box:0-3", "must be finite and positive"),
     ("missing.npz", "no such file")])
 def test_unknown_spec_is_rejected(spec, message):
