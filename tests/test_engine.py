@@ -2,9 +2,18 @@
 
 import numpy as np
 import pytest
-from scipy import optimize, signal
+import skimage.data
+from scipy import fft, optimize, signal
 
-from blurmap.engine import Scorer, decompose, log_gl_grid, prior_axes, score_patches
+from blurmap.engine import (
+    Scorer,
+    curvature_bounds,
+    decompose,
+    log_gl_grid,
+    noise_sigma,
+    prior_axes,
+    score_patches,
+)
 
 LOG_ALPHA = np.log(np.logspace(-12, 4, 33))  # the default grid of identify
 
@@ -81,6 +90,28 @@ def dense_min_over_alpha(y, psf, patch_shape, periodic=False):
     return res.fun
 
 
+FINE = np.linspace(LOG_ALPHA[0], LOG_ALPHA[-1], 3201)  # 100 points per grid cell
+
+
+def fine_scan_minimum(z2, g, log_alpha=FINE, basins=3):
+    """min over alpha of eq. (3) per row, independently of the search: the fine scan, then a
+    bounded 1-D refinement around each of the lowest ``basins`` local minima of the scan."""
+    scan, _ = log_gl_grid(z2, g, log_alpha)
+    out = scan.min(axis=1)
+    step = log_alpha[1] - log_alpha[0]
+    for row, values in enumerate(scan):
+        inner = (values[1:-1] <= values[:-2]) & (values[1:-1] <= values[2:])
+        minima = np.r_[0, np.flatnonzero(inner) + 1, len(values) - 1]
+        for j in minima[np.argsort(values[minima])][:basins]:
+            lo = max(log_alpha[j] - step, log_alpha[0])
+            hi = min(log_alpha[j] + step, log_alpha[-1])
+            res = optimize.minimize_scalar(
+                lambda t, r=row: log_gl_grid(z2[r:r + 1], g, np.array([t]))[0][0, 0],
+                bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
+            out[row] = min(out[row], res.fun)
+    return out
+
+
 def random_patch(rng, psf, patch_shape, noise, *, relative=False):
     """A random texture, blurred (valid) and noised (relative: noise in units of its std)."""
     grid = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
@@ -88,6 +119,28 @@ def random_patch(rng, psf, patch_shape, noise, *, relative=False):
     y = signal.convolve2d(scene, psf, mode="valid")
     sigma = noise * y.std() if relative else noise
     return (y + sigma * rng.normal(size=y.shape)).ravel()
+
+
+def prior_scenes(rng, count, grid_shape, axes, sigma_x):
+    """Scenes drawn from the prior itself: white first-order differences of std ``sigma_x``
+    along ``axes`` (the Laplacian's DCT-II eigenbasis), and a mean of 0.5."""
+    eig = np.zeros(grid_shape)
+    for axis in axes:
+        k = np.arange(grid_shape[axis])
+        shape = [1, 1]
+        shape[axis] = -1
+        eig = eig + (2 - 2 * np.cos(np.pi * k / grid_shape[axis])).reshape(shape)
+    eig[0, 0] = np.inf  # the free mean
+    coef = sigma_x * rng.normal(size=(count,) + grid_shape) / np.sqrt(eig)
+    return 0.5 + fft.idctn(coef, axes=(1, 2), norm="ortho")
+
+
+def model_patches(rng, count, psf, patch_shape, sigma_x, sigma):
+    """Patches that follow the model exactly: prior scene, valid blur, white noise."""
+    grid = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
+    scenes = prior_scenes(rng, count, grid, prior_axes(patch_shape), sigma_x)
+    blurred = signal.fftconvolve(scenes, psf[None], mode="valid", axes=(1, 2))
+    return blurred.reshape(count, -1) + sigma * rng.normal(size=(count, blurred[0].size))
 
 
 CASES = [
@@ -134,15 +187,15 @@ def test_min_over_alpha_matches_dense_formula(psf_shape, patch_shape, method):
         assert abs(scores.cost[i] - dense) < 1e-6
 
 
-def test_grid_minimum_is_not_below_refined_minimum():
+def test_refined_minimum_is_the_fine_scan_minimum_and_below_the_grid():
     rng = np.random.default_rng(3)
     psf = np.ones((1, 4)) / 4
     dec = decompose(psf, (1, 30))
-    z2 = (rng.normal(size=(50, 30)) @ dec.basis) ** 2
+    z2 = (model_patches(rng, 50, psf, (1, 30), 0.05, 0.01) @ dec.basis) ** 2
     refined = score_patches(z2, dec.g, LOG_ALPHA).cost
     grid_only = score_patches(z2, dec.g, LOG_ALPHA, refine=False).cost
-    assert np.all(refined <= grid_only + 1e-12)
-    assert np.any(refined < grid_only - 1e-6)
+    np.testing.assert_allclose(refined, fine_scan_minimum(z2, dec.g), rtol=0, atol=1e-8)
+    assert np.mean(refined < grid_only - 1e-4) > 0.5  # the refinement is not idle
 
 
 def test_basis_is_orthonormal_and_orthogonal_to_constant():
@@ -153,22 +206,45 @@ def test_basis_is_orthonormal_and_orthogonal_to_constant():
     assert np.all(dec.g >= 0)
 
 
-def test_noise_level_is_recovered_from_residual():
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noise_sigma_is_the_profile_likelihood_estimate(seed):
+    # In the N - 1 dimensions the patch lives in, E[S] = (N - 1) sigma^2 at the true alpha,
+    # and S(alpha_hat) keeps that mean (simulated: 43.9 to 44.0 +- 0.08 at N = 45). Dividing
+    # by N instead would be 1.1 % low in sigma: the tolerance is well inside that.
+    rng = np.random.default_rng(seed)
+    psf = np.ones((1, 5)) / 5
+    sigma, n_pixels = 0.01, 45
+    patches = model_patches(rng, 20000, psf, (1, n_pixels), 0.05, sigma)
+    dec = decompose(psf, (1, n_pixels))
+    scores = score_patches((patches @ dec.basis) ** 2, dec.g, LOG_ALPHA)
+    assert scores.at_edge.mean() < 0.01
+    rms = np.sqrt(np.mean(noise_sigma(scores.residual, n_pixels) ** 2))
+    assert abs(rms / sigma - 1) < 0.005
+    with_n = np.sqrt(np.mean(scores.residual / n_pixels))
+    assert with_n / sigma - 1 < -0.006  # the wrong divisor fails the same check
+
+
+def test_noise_level_is_recovered_from_residual_on_2d_patches():
     rng = np.random.default_rng(11)
     psf = np.ones((3, 3)) / 9
-    sigma = 0.02
-    patches = np.array([random_patch(rng, psf, (15, 15), sigma) for _ in range(40)])
-    dec = decompose(psf, (15, 15))
+    sigma, patch = 0.02, (15, 15)
+    patches = model_patches(rng, 400, psf, patch, 0.05, sigma)
+    dec = decompose(psf, patch)
     scores = score_patches((patches @ dec.basis) ** 2, dec.g, LOG_ALPHA)
-    estimate = np.sqrt(np.median(scores.residual) / 225)
-    assert 0.7 * sigma < estimate < 1.3 * sigma
+    rms = np.sqrt(np.mean(noise_sigma(scores.residual, patch[0] * patch[1]) ** 2))
+    assert abs(rms / sigma - 1) < 0.01  # 4 standard errors
+
+
+def test_noise_sigma_needs_two_pixels():
+    with pytest.raises(ValueError, match="at least 2 pixels"):
+        noise_sigma(1.0, 1)
 
 
 def test_true_psf_has_lowest_cost_among_lengths():
     rng = np.random.default_rng(5)
     patch = (1, 45)
     truth = np.ones((1, 5)) / 5
-    scenes = 0.5 + np.cumsum(0.05 * rng.normal(size=(30, 49)), axis=1)  # the prior's own model
+    scenes = 0.5 + np.cumsum(0.05 * rng.normal(size=(300, 49)), axis=1)  # the prior's own model
     patches = np.array([np.convolve(x, truth[0], mode="valid") for x in scenes])
     patches += 0.005 * rng.normal(size=patches.shape)
     costs = []
@@ -176,7 +252,9 @@ def test_true_psf_has_lowest_cost_among_lengths():
         dec = decompose(np.ones((1, length)) / length, patch)
         costs.append(score_patches((patches @ dec.basis) ** 2, dec.g, LOG_ALPHA).cost)
     picked = np.argmin(np.array(costs), axis=0) + 1
-    assert np.mean(picked == 5) > 0.6  # the paper reports 65 % at noise 0.01
+    # over seeds 0..29: 73 % exact (std 2.4 %, least 69 %), 87 % within one length (std 1.8 %,
+    # least 83 %); the paper reports 65 % exact at noise 0.01
+    assert np.mean(picked == 5) > 0.63
     assert np.mean(np.abs(picked - 5) <= 1) > 0.8
 
 
@@ -276,3 +354,205 @@ def test_two_newton_steps_reach_the_safeguarded_search_minimum():
     basis = np.polynomial.chebyshev.chebvander(fine, args[0].shape[1] - 1)
     objective = np.log(args[0] @ basis.T) - args[1][:, 0] @ basis.T
     assert np.all(value <= objective.min(axis=1) + 1e-12)
+
+
+# Two hand-made patches (eigenvalues g, squared projections z2) whose log GL has two basins
+# about two grid cells apart, the lower one away from the best grid point (found by a random
+# search over few-mode patches, then rounded). The search of the best grid point's bracket
+# alone stops 3.5e-3 and 2.6e-3 above the minimum.
+TWO_BASINS = {
+    # another grid local minimum, three points from the best one, holds the minimum
+    "other grid minimum": ([1e-4, 4e-3, 5e-3, 30.0], [1.6e-3, 0.04, 6e-4, 15.0]),
+    # the grid falls steadily to its best point: no grid local minimum shows the basin
+    # between the two points before its bracket
+    "no grid minimum": ([1e-4, 1.6e-4, 0.04, 0.8, 60.0], [0.016, 0.02, 2e-3, 0.1, 0.3]),
+}
+
+
+@pytest.mark.parametrize("case", TWO_BASINS)
+def test_search_reaches_the_lower_of_two_basins(case):
+    g, z2 = np.array(TWO_BASINS[case][0]), np.array(TWO_BASINS[case][1])[None]
+    grid_values, _ = log_gl_grid(z2, g, LOG_ALPHA)
+    best = int(np.argmin(grid_values[0]))
+    scan, _ = log_gl_grid(z2, g, FINE)
+    in_bracket = (FINE >= LOG_ALPHA[best - 1]) & (FINE <= LOG_ALPHA[best + 1])
+    minimum = fine_scan_minimum(z2, g)[0]
+    assert scan[0, in_bracket].min() - minimum > 2e-3  # what refining that bracket gives
+    cells_away = abs(FINE[np.argmin(scan[0])] - LOG_ALPHA[best]) / (LOG_ALPHA[1] - LOG_ALPHA[0])
+    assert 1.5 < cells_away < 3
+    if case == "no grid minimum":
+        inner = grid_values[0, 1:-1]
+        assert np.sum((inner <= grid_values[0, :-2]) & (inner <= grid_values[0, 2:])) == 1
+
+    scores = score_patches(z2, g, LOG_ALPHA)
+    assert abs(scores.cost[0] - minimum) < 1e-8
+    at_alpha, residual = log_gl_grid(z2, g, scores.log_alpha)
+    np.testing.assert_allclose(scores.cost, at_alpha[0], atol=1e-9)
+    np.testing.assert_allclose(scores.residual, residual[0], rtol=1e-8)
+    assert not scores.at_edge[0]
+
+
+def natural_and_random_patches():
+    """(g, z2) sets: rows of the camera image blurred by a 3-px box, noised, and scored
+    against box lengths 6 to 10; and heavy-tailed random z2 on random few-mode g, where
+    log GL often has several basins. Refining the best grid point's bracket alone leaves 6
+    of the 4950 natural pairs and 5 of the 4000 random ones 1e-4 to 2e-2 above the scan."""
+    rng = np.random.default_rng(0)
+    rows = skimage.data.camera()[360:450] / 255.0
+    blurred = signal.convolve2d(rows, np.ones((1, 3)) / 3, mode="valid")
+    patches = blurred[:, : 45 * (blurred.shape[1] // 45)].reshape(-1, 45)
+    patches = patches + 0.01 * rng.normal(size=patches.shape)
+    for length in range(6, 11):
+        dec = decompose(np.ones((1, length)) / length, (1, 45))
+        yield dec.g, (patches @ dec.basis) ** 2
+    for n_modes in (6, 12):
+        yield (np.sort(10.0 ** rng.uniform(-5, 3, n_modes)),
+               10.0 ** rng.uniform(-5, 2, (2000, n_modes)))
+
+
+def test_no_fine_scan_point_is_below_the_returned_cost():
+    for g, z2 in natural_and_random_patches():
+        cost = score_patches(z2, g, LOG_ALPHA).cost
+        scan, _ = log_gl_grid(z2, g, FINE)
+        assert np.max(cost - scan.min(axis=1)) < 1e-9
+
+
+def test_few_rows_get_other_brackets():
+    # the search stays cheap: of camera rows blurred by a 3-px box against 10 box lengths
+    # (7040 pairs), 8 % are looked at again in finish and 1.8 % get other brackets refined
+    rng = np.random.default_rng(0)
+    rows = skimage.data.camera()[::8] / 255.0
+    blurred = signal.convolve2d(rows, np.ones((1, 3)) / 3, mode="valid")
+    patches = blurred[:, : 45 * (blurred.shape[1] // 45)].reshape(-1, 45)
+    patches = patches + 0.01 * rng.normal(size=patches.shape)
+    marked = refined = 0
+    for length in range(1, 11):
+        dec = decompose(np.ones((1, length)) / length, (1, 45))
+        scorer = Scorer(dec.g, LOG_ALPHA)
+        grid_pass = scorer.first_pass((patches @ dec.basis) ** 2)
+        if grid_pass.suspects is not None:
+            marked += len(grid_pass.suspects.rows)
+            others = scorer._others_to_refine(grid_pass.suspects, grid_pass.best)
+            refined += 0 if others is None else len(np.unique(others[0]))
+    pairs = 10 * len(patches)
+    assert 0.005 * pairs < refined <= marked < 0.2 * pairs
+    assert refined < 0.05 * pairs
+
+
+def second_derivative(z2, g, t, step=1e-3):
+    values = [log_gl_grid(z2, g, t + d)[0] for d in (-step, 0.0, step)]
+    return (values[0] - 2 * values[1] + values[2]) / step**2
+
+
+def test_curvature_bounds_hold_and_are_reached():
+    rng = np.random.default_rng(6)
+    g = np.sort(10.0 ** rng.uniform(-5, 3, 8))
+    t = np.linspace(-25.0, 10.0, 141)
+    upper, lower = curvature_bounds(g, t)
+    z2 = 10.0 ** rng.uniform(-5, 2, (300, len(g)))
+    curvature = second_derivative(z2, g, t)
+    assert np.all(curvature <= upper + 1e-6) and np.all(curvature >= lower - 1e-6)
+    # reached: the upper bound by two modes, the least and the largest g, in the right mix;
+    # the lower one by the single mode of largest w u
+    t0 = np.log(np.sqrt(g[0] * g[-1]))
+    u = 1 / (1 + np.exp(t0) / g)
+    w = 1 - u
+    a, b = u[0], u[-1]
+    share = (np.clip(a + b - 0.5, a, b) - a) / (b - a)  # of the largest-g mode in p
+    extreme = np.zeros((2, len(g)))
+    extreme[0, 0], extreme[0, -1] = (1 - share) / w[0], share / w[-1]
+    extreme[1, np.argmax(w * u)] = 1.0
+    reached = second_derivative(extreme, g, np.array([t0]))[:, 0]
+    bounds = curvature_bounds(g, np.array([t0]))
+    np.testing.assert_allclose(reached, [bounds[0][0], bounds[1][0]], atol=1e-6)
+
+
+def test_probe_columns_are_the_slopes_and_grid_steps_they_name():
+    # The columns after the Chebyshev coefficients in the best bracket's product: S times the
+    # slope of log GL away from the bracket's centre (central differences) at grid points on
+    # both sides, steps of GL from one to the next; 0 where the grid point does not exist.
+    # With a dropped mode (g = 0) that the patch has energy on.
+    from blurmap.engine.alpha_search import _PROBE_COLUMNS
+
+    rng = np.random.default_rng(13)
+    g = np.r_[0.0, np.sort(10.0 ** rng.uniform(-4, 3, 10))]
+    z2 = 10.0 ** rng.uniform(-3, 1, (4, len(g)))
+    scorer = Scorer(g, LOG_ALPHA, mode_tol=1e-3)
+    assert scorer.dropped == 1
+    log_gl_values, residual = log_gl_grid(z2, g, LOG_ALPHA)
+    step = 1e-6
+    for j in (0, 1, 2, 3, 16, 29, 30, 31, 32):
+        probes = scorer._bracket_coefficients(z2[:, 1:], np.full(len(z2), j), z2[:, 0],
+                                              probes=True)[:, -len(_PROBE_COLUMNS):]
+        expected = np.zeros_like(probes)
+        for column, (kind, side, d) in enumerate(_PROBE_COLUMNS):
+            k = j + side * d
+            if not 0 <= k <= 32:
+                continue
+            if kind == "step":
+                expected[:, column] = np.exp(log_gl_values[:, k]) - np.exp(
+                    log_gl_values[:, k - side])
+                continue
+            ends, _ = log_gl_grid(z2, g, LOG_ALPHA[k] + np.array([-step, step]))
+            expected[:, column] = side * residual[:, k] * (ends[:, 1] - ends[:, 0]) / (2 * step)
+        np.testing.assert_allclose(probes, expected, rtol=1e-5, atol=1e-12)
+
+
+def test_basin_margins_bound_the_curvature_over_each_cell():
+    # the Scorer's tables, from Chebyshev series, against curvature_bounds on a fine scan
+    rng = np.random.default_rng(14)
+    g = np.sort(10.0 ** rng.uniform(-6, 3, 30))
+    basins = Scorer(g, LOG_ALPHA)._basin_tables()
+    steps = np.diff(LOG_ALPHA)
+    t = LOG_ALPHA[:-1, None] + steps[:, None] * np.linspace(0, 1, 201)
+    upper, lower = (b.reshape(t.shape) for b in curvature_bounds(g, t.ravel()))
+    dip = np.maximum(upper.max(axis=1), 0) * steps**2 / 8
+    dip = np.maximum(np.r_[dip[0], dip], np.r_[dip, dip[-1]])  # over the cells of each point
+    margin = -np.log(basins.floor)
+    assert np.all(margin >= dip) and np.all(margin <= 1.02 * dip + 1e-12)
+    steepening = np.maximum(-lower.min(axis=1), 0)
+    np.testing.assert_allclose(basins.steepening, steepening, rtol=1e-3, atol=1e-9)
+
+
+def test_scoring_in_passes_keeps_the_other_brackets():
+    g, two_basins = (np.array(v) for v in TWO_BASINS["other grid minimum"])
+    rng = np.random.default_rng(12)
+    z2 = 10.0 ** rng.uniform(-5, 2, (20, len(g)))
+    z2[[3, 9, 10, 19]] = two_basins * [[1.0], [2.0], [0.5], [3.0]]
+    scorer = Scorer(g, LOG_ALPHA)
+    whole = scorer.score(z2)
+    passes = [scorer.first_pass(z2[lo:lo + 4]) for lo in range(0, len(z2), 4)]
+    assert sum(p.suspects is not None for p in passes) >= 3
+    joined = scorer.finish(passes)
+    for field in ("cost", "log_alpha", "residual", "at_edge"):
+        np.testing.assert_allclose(getattr(joined, field), getattr(whole, field), rtol=1e-12)
+    one_by_one = [scorer.score(z2[i:i + 1]).cost[0] for i in range(len(z2))]
+    np.testing.assert_allclose(whole.cost, one_by_one, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(whole.cost[[3, 9, 10, 19]], fine_scan_minimum(
+        z2[[3, 9, 10, 19]], g), atol=1e-8)
+
+
+def test_plateaus_add_no_brackets():
+    # Nearly noise-free patches: log GL flattens toward alpha = 0 until rounding leaves
+    # spurious grid minima on a range reaching 1e-30, none of which may cost a bracket.
+    rng = np.random.default_rng(2)
+    psf = np.ones((1, 3)) / 3
+    dec = decompose(psf, (8, 8))
+    scenes = 0.5 + np.cumsum(np.cumsum(0.05 * rng.normal(size=(200, 8, 10)), 1), 2)
+    patches = np.array([signal.convolve2d(x, psf, mode="valid").ravel() for x in scenes])
+    z2 = (patches @ dec.basis) ** 2
+    grid = np.log(np.logspace(-30, 4, 69))
+    values, _ = log_gl_grid(z2, dec.g, grid)
+    inner = values[:, 1:-1]
+    spurious = np.sum((inner < values[:, :-2]) & (inner < values[:, 2:]), axis=1)
+    assert np.mean(spurious >= 2) > 0.5
+    scorer = Scorer(dec.g, grid)
+    grid_pass = scorer.first_pass(z2)
+    assert scorer._others_to_refine(grid_pass.suspects, grid_pass.best) is None
+
+
+def test_dropping_modes_needs_the_energy():
+    scorer = Scorer(np.array([1e-20, 1.0, 2.0]), LOG_ALPHA, mode_tol=1e-6)
+    assert scorer.dropped == 1
+    with pytest.raises(ValueError, match="energy is needed"):
+        scorer.first_pass(np.ones((2, 2)))

@@ -3,13 +3,21 @@
 - :mod:`.decomposition`: the off-line step, one decomposition ``(g, U)`` per PSF and patch
   shape (the exact valid model, or the periodic one of the paper's comparison);
 - :mod:`.criterion`: eq. (3), ``log GL(alpha) = log(sum w_i z_i^2) - mean log w_i`` with
-  ``w_i = alpha / (alpha + g_i)`` and ``z = U^T y``, and nothing else;
+  ``w_i = alpha / (alpha + g_i)`` and ``z = U^T y``, and the noise level it implies;
 - :mod:`.alpha_search`: its minimum over alpha for a batch of patches (eq. 4 for a fixed PSF);
 - :mod:`.projection`: ``z`` of every patch position by FFT correlation, for dense grids.
 """
 
-from .alpha_search import CHEBYSHEV_DEGREE, GridPass, PatchScores, Scorer, score_patches
-from .criterion import log_gl, log_gl_grid, log_weights
+from .alpha_search import (
+    CHEBYSHEV_DEGREE,
+    GridPass,
+    PatchScores,
+    Scorer,
+    Suspects,
+    curvature_bounds,
+    score_patches,
+)
+from .criterion import log_gl, log_gl_grid, log_weights, noise_sigma
 from .decomposition import (
     METHODS,
     Decomposition,
@@ -20,6 +28,6 @@ from .decomposition import (
 from .projection import BasisSpectra, basis_spectra, project_windows
 
 __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "GridPass",
-           "PatchScores", "Scorer", "basis_spectra", "decompose", "log_gl", "log_gl_grid",
-           "log_weights", "prior_axes", "project_windows", "score_patches",
-           "valid_convolution_matrix"]
+           "PatchScores", "Scorer", "Suspects", "basis_spectra", "curvature_bounds",
+           "decompose", "log_gl", "log_gl_grid", "log_weights", "noise_sigma", "prior_axes",
+           "project_windows", "score_patches", "valid_convolution_matrix"]

@@ -1,12 +1,16 @@
 """The alpha search: the minimum over alpha of eq. (3) for one PSF and a batch of patches.
 
-A grid search over log alpha (one matrix product per batch), then a refinement between the
-neighbours of the best grid point on Chebyshev expansions of ``S`` and ``mean log w``.
+A grid search over log alpha (one matrix product per batch), then a refinement on Chebyshev
+expansions of ``S`` and ``mean log w``: between the neighbours of the best grid point, and
+between those of the few other grid points whose bracket could hold a lower minimum (log GL
+can have several basins a grid cell or two apart).
 """
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import special
 
 from .criterion import log_gl, log_weights
 
@@ -24,7 +28,8 @@ class PatchScores:
     residual : ndarray, shape (P,)
         ``S(alpha) = y^T (I - B) y`` at the minimiser.
     at_edge : ndarray of bool, shape (P,)
-        The minimum over the grid sat on its first or last point.
+        The grid point whose bracket holds the minimum (the best grid point without
+        refinement) is the first or last one.
     """
 
     cost: np.ndarray
@@ -35,6 +40,13 @@ class PatchScores:
 # w_i(t) is analytic up to pi away from the real axis: on a bracket of two grid steps of half
 # a decade, Chebyshev series converge like 5.6^-degree, so 12 terms give ~1e-9 relative on S
 CHEBYSHEV_DEGREE = 12
+# Another bracket is refined only where it could hold a log GL more than this below the best
+# grid point's: what is left out costs at most this, well inside the search's 1e-6
+BASIN_TOL = 1e-7
+# Points per grid cell at which the patch-independent bounds are sampled
+CELL_SAMPLES = 33
+# Up to this many other brackets in a chunk, their coefficients come from one gathered product
+FEW_BRACKETS = 64
 
 
 def _chebyshev_nodes_and_transform(degree):
@@ -46,14 +58,99 @@ def _chebyshev_nodes_and_transform(degree):
     return nodes, transform
 
 
+def curvature_bounds(g, log_alpha, *, null_modes=False):
+    """Bounds, over every patch, on the second derivative of log GL in ``t = log alpha``.
+
+    With ``u_i = 1 - w_i`` and ``p_i = w_i z_i^2 / S`` (a distribution over the modes),
+    ``d log S / dt = E_p[u]`` and ``d mean log w / dt = mean(u)``, so
+
+        (log GL)'' = Var_p(u) - E_p[w u] + mean(w u) = E_p[2 u^2 - u] - E_p[u]^2 + mean(w u).
+
+    Over all ``p``, the points ``(E_p[u], E_p[2 u^2 - u])`` fill the convex hull of the
+    ``(u_i, 2 u_i^2 - u_i)``, which lie on a convex parabola: the hull's upper side is the
+    chord between the least and the largest ``u``, and the supremum is the maximum of that
+    chord minus ``x^2``. The expression is concave in ``p``, so its infimum is at a single
+    mode: ``min_i (u_i^2 - u_i) = -max_i u_i w_i``. Both bounds are reached.
+
+    Parameters
+    ----------
+    g : ndarray, shape (n,)
+        Eigenvalues of the modes (all of them: the bounds hold for any patch).
+    log_alpha : ndarray, shape (T,)
+    null_modes : bool, optional
+        Some modes have ``w = 1`` exactly (``u = 0``), like the modes a :class:`Scorer`
+        drops.
+
+    Returns
+    -------
+    upper, lower : ndarray, shape (T,)
+        ``lower <= (log GL)''(t) <= upper`` for every patch; ``upper <= 1/2``.
+
+    Examples
+    --------
+    >>> g = np.array([1e-3, 1.0, 1e3])
+    >>> upper, lower = curvature_bounds(g, np.log([1e-6, 1.0, 1e6]))
+    >>> bool(np.all(upper <= 0.5)), bool(np.all(lower <= upper))
+    (True, True)
+    """
+    with np.errstate(divide="ignore"):  # g = 0: u = 0
+        log_g = np.log(g)
+    u = special.expit(np.subtract.outer(log_g, np.asarray(log_alpha))).T  # (T, n)
+    wu = u * (1.0 - u)
+    least = np.zeros(len(u)) if null_modes else u.min(axis=1)
+    mean_wu = wu.mean(axis=1)
+    return _chord_bound(least, u.max(axis=1)) + mean_wu, mean_wu - wu.max(axis=1)
+
+
+def _chord_bound(a, b):
+    """``max over x in [a, b]`` of the chord of ``2 u^2 - u`` from ``a`` to ``b``, less
+    ``x^2``: the supremum of ``E_p[2 u^2 - u] - E_p[u]^2`` over ``u`` in ``[a, b]``."""
+    x = np.clip(a + b - 0.5, a, b)  # where the chord minus x^2 is highest
+    return 2.0 * a * a - a + (x - a) * (2.0 * (a + b) - 1.0) - x * x
+
+
+def _sampled_curvature_bounds(g, t, mean_wu, *, null_modes):
+    """:func:`curvature_bounds` at ``t`` (T,) given ``mean(w u)`` there, in O(T log n): the
+    largest ``w u`` is at one of the two modes nearest to ``t`` in ``log g``, the least and
+    the largest ``u`` at the ends of ``g`` (ascending)."""
+    with np.errstate(divide="ignore"):  # g = 0: u = 0
+        log_g = np.log(g)
+    near = np.searchsorted(log_g, t)
+    u_near = special.expit(log_g[np.clip([near - 1, near], 0, len(g) - 1)] - t)  # (2, T)
+    max_wu = (u_near * (1.0 - u_near)).max(axis=0)
+    least = np.zeros_like(t) if null_modes else special.expit(log_g[0] - t)
+    upper = _chord_bound(least, special.expit(log_g[-1] - t)) + mean_wu
+    return upper, mean_wu - max_wu
+
+
 class Scorer:
     """Minimum over alpha of eq. (3) for one decomposition and a fixed alpha grid.
 
-    The grid search is one matrix product per batch, ``S = z2 @ W``. The refinement between
-    the neighbours of the best grid point works on Chebyshev expansions in ``log alpha`` of
-    ``S`` and of ``mean log w``, exact to about 1e-9 on each bracket: their coefficients for
-    a batch are one more small product, ``z2 @ C_j``, so the 1-D search never touches the
+    The grid search is one matrix product per batch, ``GL = z2 @ W``. The refinement works
+    on Chebyshev expansions in ``log alpha`` of ``S`` and of ``mean log w`` on the bracket
+    ``[j - 1, j + 1]`` of a grid point ``j``, exact to about 1e-9: their coefficients for a
+    batch are one more small product, ``z2 @ C_j``, so the 1-D search never touches the
     N - 1 modes again.
+
+    Log GL can have several basins a grid cell or two apart, and the lowest one need not be
+    around the best grid point. Other brackets are refined, for the few patches that have
+    them (about 0.6 % of natural 1 x 45 patches against box blurs):
+
+    - those of the other grid local minima that could hold a value below the best grid
+      point's: between two grid points ``h`` apart, log GL dips at most ``K h^2 / 8`` below
+      its chord, ``K`` bounding its curvature over every patch (:func:`curvature_bounds`;
+      ``K <= 1/2``, and ``K`` is about 0 where every mode is far from alpha, as on the
+      plateaus at the ends of the range whose grid minima are rounding);
+    - those out from the best, up to :data:`PROBE_REACH` grid points, where the exact slopes
+      of log GL at those grid points show a basin between them that no grid local minimum
+      shows: log GL falls away from the best point there, or falls toward it while the grid
+      falls away (a minimum in between). Out there log GL cannot fall faster than its slope
+      and the lower curvature bound allow.
+
+    :meth:`first_pass` only marks the rows that may have such brackets (cheap tests on the
+    grid and on 10 more columns of the bracket product, :meth:`_probe_weights`);
+    :meth:`finish` sorts them out once per chunk. On 2.3 million (patch, PSF) pairs of
+    natural images no minimum was missed by more than 2e-9.
 
     Modes with ``g_i <= mode_tol * alpha_min`` (the first ``dropped`` ones, ``g`` being
     ascending) need no projection: over the searched range ``w_i = 1 - g_i / alpha + ...`` is
@@ -79,13 +176,19 @@ class Scorer:
         self.mean_log_w = log_weights(g, self.grid).mean(axis=0)  # (A,), every mode
         self.grid_scale = np.exp(-self.mean_log_w)  # log GL = log(S * grid_scale)
         self._all_g = g
-        self.weights = np.exp(log_weights(self.g, self.grid))  # (kept, A)
+        self.weights = np.exp(log_weights(self.g, self.grid))  # (kept, A): S on the grid
+        # GL on the grid with the grid points as rows: the search's elementwise steps then
+        # run along contiguous rows of patches
+        self._gl_weights_t = np.ascontiguousarray((self.weights * self.grid_scale).T)
         last = len(self.grid) - 1
         index = np.arange(len(self.grid))
         lower = self.grid[np.maximum(index - 1, 0)]
         upper = self.grid[np.minimum(index + 1, last)]
         self.centre, self.half = (upper + lower) / 2, (upper - lower) / 2
-        self._tables = None
+        self._reversed_index = (last - index)[:, None].astype(
+            np.uint8 if last < 256 else np.uint16)
+        self._den_slope = -np.expm1(log_weights(g, self.grid)).mean(axis=0)  # mean(u)
+        self._tables = self._basins = None
 
     def _chebyshev_tables(self):
         """The refinement's tables per bracket (:class:`_BracketTables`), made once."""
@@ -94,11 +197,51 @@ class Scorer:
             t = self.centre[:, None] + self.half[:, None] * nodes[None, :]  # (A, D)
             weights = np.exp(log_weights(self.g, t))  # (kept, A, D)
             den = log_weights(self._all_g, t).mean(axis=0) @ transform  # (A, D)
+            probes, probe_shift = self._probe_weights()
             self._tables = _BracketTables(
-                s=np.ascontiguousarray((weights @ transform).transpose(1, 0, 2)),
+                s=np.concatenate([(weights @ transform).transpose(1, 0, 2), probes], axis=2),
+                probe_shift=probe_shift,
                 den_series=_series_with_derivatives(den),
                 fine_scale=np.exp(-den @ _chebyshev_at_fine_points(CHEBYSHEV_DEGREE)))
         return self._tables
+
+    def _basin_tables(self):
+        """What looking for other basins needs of the grid (:class:`_BasinTables`), made
+        once."""
+        if self._basins is None:
+            self._basins = _BasinTables.make(self, null_modes=self.dropped > 0)
+        return self._basins
+
+    def _probe_weights(self):
+        """What :meth:`_beyond_edges` reads of each patch, as columns of the bracket product.
+
+        For the bracket of grid point ``j`` and ``slope(k) = S d log GL / dt`` at grid point
+        ``k`` (``sum_i z_i^2 w_i (u_i - mean(u))``): the slopes going away from ``j`` at the
+        :data:`PROBE_REACH` grid points on each side, and the steps of GL from one of them to
+        the next (:func:`_probe_layout`); each is zero where its grid point does not exist.
+        Negative values show a basin beyond the best bracket (rarely: log GL rises away
+        from its minimum).
+
+        Returns
+        -------
+        probes : ndarray, shape (A, kept, C)
+            ``z2`` to the columns.
+        shift : ndarray, shape (A, C)
+            What a dropped mode (``w = 1``, ``u = 0``) of unit energy adds to them.
+        """
+        log_w = log_weights(self.g, self.grid)
+        w = np.exp(log_w)
+        slope = np.vstack([w * (-np.expm1(log_w) - self._den_slope), -self._den_slope])
+        gl = np.vstack([w, np.ones(len(self.grid))]) * self.grid_scale  # last row: dropped
+        j = np.arange(len(self.grid))
+        out = np.zeros((len(self.grid), len(self.g) + 1, len(_PROBE_COLUMNS)))
+        for column, (kind, side, d) in enumerate(_PROBE_COLUMNS):
+            k = j[(j + side * d >= 0) & (j + side * d < len(self.grid))]
+            if kind == "out":
+                out[k, :, column] = side * slope[:, k + side * d].T
+            else:
+                out[k, :, column] = (gl[:, k + side * d] - gl[:, k + side * (d - 1)]).T
+        return np.ascontiguousarray(out[:, :-1]), out[:, -1]
 
     def score(self, z2, *, refine=True, energy=None):
         """:class:`PatchScores` of a batch of squared projections on the kept modes.
@@ -129,51 +272,344 @@ class Scorer:
             if energy is None:
                 raise ValueError("energy is needed when modes are dropped")
             dropped_energy = np.maximum(energy - z2.sum(axis=1), 0.0)
-        residual = z2 @ self.weights  # S on the grid, (P, A)
+        gl = self._gl_weights_t @ z2.T  # GL on the grid, (A, P)
         if dropped_energy is not None:
-            residual += dropped_energy[:, None]
-        best = np.argmin(residual * self.grid_scale, axis=1)  # log GL is monotone in this
-        residual = residual[np.arange(len(best)), best]
+            gl += np.multiply.outer(self.grid_scale, dropped_energy)
+        best_value = gl.min(axis=0)
+        best = self._first_index(gl == best_value)
+        residual = best_value / self.grid_scale[best]
         last = len(self.grid) - 1
-        coef = None
+        coef = suspects = None
         if refine and len(self.grid) > 2 and len(best):
-            coef = self._bracket_coefficients(z2, best, dropped_energy)
+            series = self._bracket_coefficients(z2, best, dropped_energy, probes=True)
+            coef, probes = series[:, :CHEBYSHEV_DEGREE], series[:, CHEBYSHEV_DEGREE:]
+            rows = np.flatnonzero(self._basin_suspects(gl, best) | _edge_suspects(probes))
+            if len(rows):
+                suspects = Suspects(
+                    rows=rows, grid_values=gl[:, rows].T, probes=probes[rows], z2=z2[rows],
+                    dropped_energy=None if dropped_energy is None else dropped_energy[rows])
         return GridPass(cost=log_gl(residual, self.mean_log_w[best]),
                         log_alpha=self.grid[best], residual=residual,
-                        at_edge=(best == 0) | (best == last), best=best, coef=coef)
+                        at_edge=(best == 0) | (best == last), best=best, coef=coef,
+                        suspects=suspects)
+
+    def _first_index(self, mask):
+        """Per column of ``mask`` (A, P), the first row where it is True: ``argmin`` along the
+        grid without numpy's slow reduction across rows."""
+        last = len(self.grid) - 1
+        return last - (mask.view(np.uint8) * self._reversed_index).max(axis=0).astype(np.intp)
 
     def finish(self, passes, *, refine=True):
         """:class:`PatchScores` from the :meth:`first_pass` results of consecutive passes."""
         joined = GridPass.concatenate(passes)
         cost, log_alpha, residual = joined.cost, joined.log_alpha, joined.residual
+        chosen = joined.best
         if refine and joined.coef is not None:
-            best = joined.best
-            tables = self._chebyshev_tables()
-            x, value, s0 = _minimise_chebyshev(joined.coef, tables.den_series[best],
-                                               tables.fine_scale[best])
-            better = value < cost
-            cost = np.where(better, value, cost)
-            log_alpha = np.where(better, self.centre[best] + self.half[best] * x, log_alpha)
-            residual = np.where(better, s0, residual)
+            coef, centre = joined.coef, chosen
+            others = self._others_to_refine(joined.suspects, chosen)
+            if others is not None:  # one refinement for all brackets
+                rows, other_centre, other_coef = others
+                coef = np.concatenate([coef, other_coef])
+                centre = np.concatenate([chosen, other_centre])
+            x, value, s0 = self._refine(coef, centre)
+            log_alpha_at = self.centre[centre] + self.half[centre] * x
+            n = len(chosen)
+            better = value[:n] < cost
+            cost = np.where(better, value[:n], cost)
+            log_alpha = np.where(better, log_alpha_at[:n], log_alpha)
+            residual = np.where(better, s0[:n], residual)
+            if others is not None:  # the lowest other bracket of a row, where lower
+                rows, keep = _lowest_per_row(rows, value[n:])
+                keep += n
+                lower = value[keep] < cost[rows]
+                rows, keep = rows[lower], keep[lower]
+                chosen = chosen.copy()
+                cost[rows], residual[rows] = value[keep], s0[keep]
+                log_alpha[rows], chosen[rows] = log_alpha_at[keep], centre[keep]
+        last = len(self.grid) - 1
         return PatchScores(cost=cost, log_alpha=log_alpha, residual=residual,
-                           at_edge=joined.at_edge)
+                           at_edge=(chosen == 0) | (chosen == last))
 
-    def _bracket_coefficients(self, z2, best, dropped_energy):
-        """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``."""
+    def _others_to_refine(self, suspects, best):
+        """Rows, centres and Chebyshev coefficients of the other brackets that could hold a
+        log GL more than :data:`BASIN_TOL` below the best grid point's (:meth:`_other_basins`
+        and :meth:`_beyond_edges`), or None."""
+        if suspects is None:
+            return None
+        best = best[suspects.rows]
+        best_value = suspects.grid_values[np.arange(len(best)), best]
+        index, centre = np.divmod(np.concatenate([  # a repeat would only be refined twice
+            self._other_basins(suspects.grid_values, best, best_value),
+            self._beyond_edges(suspects.grid_values, suspects.probes, best, best_value)]),
+            len(self.grid))
+        if not len(index):
+            return None
         tables = self._chebyshev_tables().s
-        order = np.argsort(best, kind="stable")
-        groups, starts = np.unique(best[order], return_index=True)
-        ends = np.append(starts[1:], len(best))
-        if len(groups) == 1:
-            coef = z2 @ tables[groups[0]]
-        else:  # each bracket's rows copied just before their product, while in cache
-            coef = np.empty((len(best), CHEBYSHEV_DEGREE))
-            for j, lo, hi in zip(groups, starts, ends, strict=True):
-                rows = order[lo:hi]
-                coef[rows] = z2[rows] @ tables[j]
+        if len(index) <= FEW_BRACKETS:  # one gathered product rather than one per bracket
+            coef = np.einsum("ij,ijd->id", suspects.z2[index],
+                             tables[centre, :, :CHEBYSHEV_DEGREE])
+        else:
+            coef = _grouped_product(suspects.z2[index], centre, tables[:, :, :CHEBYSHEV_DEGREE])
+        if suspects.dropped_energy is not None:
+            coef[:, 0] += suspects.dropped_energy[index]
+        return suspects.rows[index], centre, coef
+
+    def _refine(self, coef, centre):
+        """Minimiser (bracket coordinate), minimum and ``S`` on the brackets of ``centre``."""
+        tables = self._chebyshev_tables()
+        return _minimise_chebyshev(coef, tables.den_series[centre], tables.fine_scale[centre])
+
+    def _bracket_coefficients(self, z2, best, dropped_energy, *, probes=False):
+        """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``;
+        with ``probes``, (P, D + C), then also the C columns of :meth:`_probe_weights`."""
+        tables = self._chebyshev_tables()
+        coef = _grouped_product(z2, best,
+                                tables.s if probes else tables.s[:, :, :CHEBYSHEV_DEGREE])
         if dropped_energy is not None:
             coef[:, 0] += dropped_energy  # w = 1 on the dropped modes: a constant series
+            if probes:
+                coef[:, CHEBYSHEV_DEGREE:] += dropped_energy[:, None] * tables.probe_shift[best]
         return coef
+
+    def _basin_suspects(self, gl, best):
+        """Whether each row has a grid local minimum other than ``best`` where a bracket may
+        dip more than :data:`BASIN_TOL` (:attr:`_BasinTables.columns`); ``gl`` is (A, P)."""
+        lo, hi = self._basin_tables().columns
+        if lo >= hi:
+            return np.zeros(len(best), dtype=bool)
+        minima = _local_minima(gl, lo, hi)  # (hi - lo, P)
+        count = minima.view(np.uint8).sum(axis=0, dtype=np.uint8)
+        return count > self._basins.inside[best]  # more than best's own
+
+    def _other_basins(self, grid_values, best, best_value):
+        """``row * A + j`` for the grid local minima ``j`` other than ``best`` whose bracket
+        could hold a log GL more than :data:`BASIN_TOL` below ``best_value`` (GL in the
+        bracket of a grid local minimum is at least ``floor[j]`` times its grid value).
+
+        ``grid_values`` (R, A) is GL on the grid of R rows.
+        """
+        basins = self._basin_tables()
+        lo, hi = basins.columns
+        if lo >= hi:
+            return np.empty(0, dtype=np.intp)
+        values = grid_values[:, lo:hi]
+        found = _local_minima(grid_values.T, lo, hi).T & (values > best_value[:, None])
+        found &= values * basins.floor[lo:hi] < (best_value * basins.tol_factor)[:, None]
+        rows, j = np.nonzero(found)
+        return rows * len(self.grid) + lo + j
+
+    def _beyond_edges(self, grid_values, probes, best, best_value):
+        """``row * A + j`` for the brackets out from ``best`` where the ``probes``
+        (:meth:`_probe_weights`) show a basin, one that could reach more than
+        :data:`BASIN_TOL` below ``best_value`` (:func:`_probe_layout`); ``grid_values`` is
+        (R, A)."""
+        negative, positive = probes < 0, probes > 0
+        last = len(self.grid) - 1
+        neg, pos, slope, point, cell, centre, needs = _TESTS.T
+        hits = negative[:, neg] & np.where(pos >= 0, positive[:, pos], True)
+        hits &= (best[:, None] + needs >= 0) & (best[:, None] + needs <= last)
+        rows, test = np.nonzero(hits)
+        if not len(rows):
+            return np.empty(0, dtype=np.intp)
+        b = best[rows]
+        falls = self._may_fall_below(grid_values, best_value, probes[rows, slope[test]], rows,
+                                     b + point[test], b + cell[test])
+        return rows[falls] * len(self.grid) + b[falls] + centre[test[falls]]
+
+    def _may_fall_below(self, grid_values, best_value, slope_s, rows, point, cell):
+        """Whether log GL, from grid ``point`` with slope ``slope_s / S`` there, may fall
+        across ``cell`` more than :data:`BASIN_TOL` below ``best_value``, per row."""
+        basins = self._basin_tables()
+        start = grid_values[rows, point]
+        step = basins.step[cell]
+        with np.errstate(divide="ignore", invalid="ignore"):  # GL = 0: a zero patch
+            slope = np.abs(slope_s) * self.grid_scale[point] / start  # S = GL / grid_scale
+            drop = slope * step + 0.5 * basins.steepening[cell] * step**2
+            return start * np.exp(-drop) < best_value[rows] * basins.tol_factor
+
+
+def _over_brackets(per_cell):
+    """(..., A - 1) per cell -> (..., A): the least over the cells of each grid point's
+    bracket (its two cells, one at an end of the grid)."""
+    return np.minimum(np.concatenate([per_cell[..., :1], per_cell], axis=-1),
+                      np.concatenate([per_cell, per_cell[..., -1:]], axis=-1))
+
+
+def _grouped_product(z2, centre, tables):
+    """``z2[i] @ tables[centre[i]]`` per row, (P, C): one product per bracket."""
+    counts = np.bincount(centre, minlength=len(tables))
+    if counts[centre[0]] == len(centre):
+        return z2 @ tables[centre[0]]
+    order = np.argsort(centre, kind="stable")
+    out = np.empty((len(centre), tables.shape[2]))
+    start = 0
+    for j, count in enumerate(counts.tolist()):
+        if count:  # the bracket's rows copied just before their product, while in cache
+            rows = order[start:start + count]
+            out[rows] = z2[rows] @ tables[j]
+            start += count
+    return out
+
+
+def _local_minima(gl, lo, hi):
+    """(hi - lo, P) bool: grid point ``lo + k`` is a local minimum of ``gl`` (A, P) along the
+    grid; GL falls into the first point and rises out of the last."""
+    rises = np.empty((len(gl) + 1, gl.shape[1]), dtype=bool)  # rises[j]: GL[j] > GL[j - 1]
+    rises[0], rises[-1] = False, True
+    np.greater(gl[1:], gl[:-1], out=rises[1:-1])
+    return np.greater(rises[lo + 1:hi + 1], rises[lo:hi])  # rises out of j, not into it
+
+
+def _edge_suspects(probes):
+    """Whether each row's probes (Scorer._probe_weights) may pass a test of
+    Scorer._beyond_edges: whether one of them is negative."""
+    negative = probes < 0  # (P, C)
+    found = (negative[:, :8].copy().view(np.uint64)[:, 0] if negative.shape[1] >= 8
+             else negative.any(axis=1))  # 8 signs as one word
+    for column in range(8, negative.shape[1]):
+        found |= negative[:, column]
+    return found != 0
+
+
+def _lowest_per_row(rows, value):
+    """The distinct ``rows`` and, for each, the index of its lowest ``value``."""
+    order = np.lexsort((value, rows))
+    first = np.flatnonzero(np.r_[True, rows[order][1:] != rows[order][:-1]])
+    return rows[order][first], order[first]
+
+
+@dataclass(frozen=True)
+class _BasinTables:
+    """What looking for other basins needs of the grid, patch-independent.
+
+    Attributes
+    ----------
+    columns : (int, int)
+        The grid points ``lo .. hi - 1`` whose bracket may dip more than :data:`BASIN_TOL`
+        below them; no other can be a further candidate.
+    inside : ndarray of uint8, shape (A,)
+        1 for the grid points of ``columns``.
+    floor : ndarray, shape (A,)
+        ``exp(-K h^2 / 8)`` over the bracket of each grid point: GL in the bracket of a grid
+        local minimum ``j`` is at least ``floor[j]`` times its grid value.
+    tol_factor : float
+        ``exp(-BASIN_TOL)``.
+    steepening : ndarray, shape (A - 1,)
+        How negative the curvature of log GL can be in each cell (``>= 0``): a slope
+        ``s`` at one end of the cell steepens by at most ``steepening * h`` across it.
+    step : ndarray, shape (A - 1,)
+        Width of each cell.
+    """
+
+    columns: tuple
+    inside: np.ndarray
+    floor: np.ndarray
+    tol_factor: float
+    steepening: np.ndarray
+    step: np.ndarray
+
+    @classmethod
+    def make(cls, scorer, *, null_modes):
+        """The tables of a :class:`Scorer`'s grid; ``mean(w u) = -d^2 mean log w / dt^2``
+        comes from the Chebyshev series of ``mean log w`` on the brackets (to ~1e-6)."""
+        grid = scorer.grid
+        step = np.diff(grid)
+        tol_factor = np.exp(-BASIN_TOL)
+        if len(grid) < 3:
+            return cls((0, 0), np.zeros(len(grid), dtype=np.uint8), np.ones(len(grid)),
+                       tol_factor, np.zeros(len(step)), step)
+        cells = np.arange(len(grid) - 1)  # cell c, in the bracket of grid point c
+        t = grid[:-1, None] + step[:, None] * np.linspace(0.0, 1.0, CELL_SAMPLES)  # (A - 1, M)
+        x = (t - scorer.centre[cells, None]) / scorer.half[cells, None]
+        second = scorer._chebyshev_tables().den_series[cells, 2]  # (A - 1, D), d^2/dx^2
+        basis = np.polynomial.chebyshev.chebvander(x, CHEBYSHEV_DEGREE - 1)  # (A - 1, M, D)
+        mean_wu = -np.einsum("cmd,cd->cm", basis, second) / scorer.half[cells, None] ** 2
+        upper, lower = _sampled_curvature_bounds(scorer._all_g, t.ravel(), mean_wu.ravel(),
+                                                 null_modes=null_modes)
+        # 1 %: what sampling at CELL_SAMPLES points may miss of a smooth bound
+        upper = 1.01 * upper.reshape(t.shape).max(axis=1)
+        lower = lower.reshape(t.shape).min(axis=1)
+        dip = np.maximum(upper, 0.0) * step**2 / 8  # below the chord, per cell
+        dip = -_over_brackets(-dip)  # the deeper of the two cells of j
+        deep = np.flatnonzero(dip > BASIN_TOL)
+        lo, hi = (int(deep[0]), int(deep[-1]) + 1) if len(deep) else (0, 0)
+        index = np.arange(len(grid))
+        inside = ((index >= lo) & (index < hi)).astype(np.uint8)
+        return cls((lo, hi), inside, np.exp(-dip), tol_factor, np.maximum(-lower, 0.0), step)
+
+
+# How far out from the best grid point Scorer._beyond_edges looks for basins, in grid points
+PROBE_REACH = 3
+
+
+def _probe_layout(reach):
+    """The probe columns and the tests on them (see :meth:`Scorer._probe_weights`).
+
+    Column ``("out", s, d)`` is ``s slope(j + s d)``, the slope of log GL times ``S`` going
+    away from ``j`` at the ``d``-th grid point on side ``s``; ``("step", s, d)`` is
+    ``GL(j + s d) - GL(j + s (d - 1))``. Both are negative where a basin may be out there.
+    A test is (column that must be negative, column that must be positive or -1, column of
+    the slope, grid point where it is taken, the cell it crosses (its lower point), the
+    bracket to refine (its centre), the farthest grid point it needs), offsets from ``j``.
+    """
+    columns = [("out", side, d) for d in range(1, reach + 1) for side in (-1, 1)]
+    columns += [("step", side, d) for d in range(2, reach + 1) for side in (-1, 1)]
+    where = {c: k for k, c in enumerate(columns)}
+    tests = []
+    for (kind, side, d), k in where.items():
+        out = where["out", side, d]
+        if kind == "out":  # falls away at the d-th point: a basin in the next cell
+            tests.append((k, -1, k, side * d, side * d + min(side, 0), side * max(d, 2),
+                          side * (d + 1)))
+        else:  # falls toward j there, though the grid falls away: a minimum in between
+            tests.append((k, out, out, side * d, side * (d - 1) + min(side, 0), side * d,
+                          side * d))
+    return columns, np.array(tests)
+
+
+_PROBE_COLUMNS, _TESTS = _probe_layout(PROBE_REACH)
+
+
+@dataclass(frozen=True)
+class Suspects:
+    """Rows of a :class:`GridPass` whose grid may hide a basin other than the best grid
+    point's, with what :meth:`Scorer.finish` needs to look further (``z2`` is gone by then).
+
+    Attributes
+    ----------
+    rows : ndarray of int, shape (R,)
+        The rows, in their pass.
+    grid_values : ndarray, shape (R, A)
+        GL on the grid.
+    probes : ndarray, shape (R, C)
+        See :meth:`Scorer._probe_weights`.
+    z2 : ndarray, shape (R, kept)
+        Their squared projections.
+    dropped_energy : ndarray, shape (R,), or None
+        Their energy on the dropped modes, where modes are dropped.
+    """
+
+    rows: np.ndarray
+    grid_values: np.ndarray
+    probes: np.ndarray
+    z2: np.ndarray
+    dropped_energy: np.ndarray | None
+
+    @classmethod
+    def concatenate(cls, parts, offsets):
+        """One :class:`Suspects` for consecutive blocks (None where a block has none) whose
+        first rows are at ``offsets``."""
+        kept = [(p, o) for p, o in zip(parts, offsets, strict=True) if p is not None]
+        if not kept:
+            return None
+        if len(kept) == 1 and kept[0][1] == 0:
+            return kept[0][0]
+        fields = {name: np.concatenate([getattr(p, name) for p, _ in kept])
+                  for name in ("grid_values", "probes", "z2")}
+        dropped = (None if kept[0][0].dropped_energy is None
+                   else np.concatenate([p.dropped_energy for p, _ in kept]))
+        return cls(rows=np.concatenate([p.rows + o for p, o in kept]), **fields,
+                   dropped_energy=dropped)
 
 
 @dataclass(frozen=True)
@@ -191,6 +627,8 @@ class GridPass:
     coef : ndarray, shape (P, CHEBYSHEV_DEGREE), or None
         Chebyshev coefficients of ``S`` on the bracket around ``best``; None without
         refinement.
+    suspects : Suspects or None
+        The rows whose grid may hide a lower basin than the best grid point's.
     """
 
     cost: np.ndarray
@@ -199,6 +637,7 @@ class GridPass:
     at_edge: np.ndarray
     best: np.ndarray
     coef: np.ndarray | None
+    suspects: Suspects | None = None
 
     @classmethod
     def concatenate(cls, passes):
@@ -209,29 +648,37 @@ class GridPass:
                   for name in ("cost", "log_alpha", "residual", "at_edge", "best")}
         coef = (None if passes[0].coef is None
                 else np.concatenate([p.coef for p in passes]))
-        return cls(**fields, coef=coef)
+        offsets = list(itertools.accumulate([len(p.best) for p in passes[:-1]], initial=0))
+        suspects = Suspects.concatenate([p.suspects for p in passes], offsets)
+        return cls(**fields, coef=coef, suspects=suspects)
 
 
 @dataclass(frozen=True)
 class _BracketTables:
-    """Per bracket: ``s`` (A, n, D) takes z2 to the coefficients of ``S``; ``den_series``
-    (A, 3, D) holds those of ``mean log w`` and its two derivatives; ``fine_scale``
-    (A, FINE_POINTS) is ``exp(-mean log w)`` at the fine points."""
+    """Per bracket: ``s`` (A, n, D + C) takes z2 to the coefficients of ``S`` and to the
+    probe columns of :meth:`Scorer._probe_weights` (``probe_shift`` (A, C): what a dropped
+    mode adds to these); ``den_series`` (A, 3, D) holds the coefficients of ``mean log w``
+    and of its two derivatives; ``fine_scale`` (A, FINE_POINTS) is ``exp(-mean log w)`` at
+    the fine points."""
 
     s: np.ndarray
+    probe_shift: np.ndarray
     den_series: np.ndarray
     fine_scale: np.ndarray
 
 
 def _chebyshev_basis(x, degree):
-    """``T_k(x)`` for k < degree, shape (P, degree), by the three-term recurrence."""
-    basis = np.empty((len(x), degree))
-    basis[:, 0] = 1.0
+    """``T_k(x)`` for k < degree, shape (P, degree), by the three-term recurrence (run along
+    contiguous rows, one per degree)."""
+    basis = np.empty((degree, len(x)))
+    basis[0] = 1.0
     if degree > 1:
-        basis[:, 1] = x
+        basis[1] = x
     for k in range(2, degree):
-        basis[:, k] = 2.0 * x * basis[:, k - 1] - basis[:, k - 2]
-    return basis
+        np.multiply(x, basis[k - 1], out=basis[k])
+        basis[k] *= 2.0
+        basis[k] -= basis[k - 2]
+    return basis.T
 
 
 def _derivative_matrices(degree):
@@ -242,6 +689,7 @@ def _derivative_matrices(degree):
 
 
 _DERIVATIVES = _derivative_matrices(CHEBYSHEV_DEGREE)
+
 
 
 def _series_with_derivatives(coef):
@@ -262,13 +710,15 @@ def _chebyshev_at_fine_points(degree):
 
 
 def _fine_start(s_fine, fine_scale):
-    """Start and bracket of the Newton search from ``S`` at the fine points (P, M).
+    """Start and bracket of the Newton search from ``S`` at the fine points (P, M, which it
+    overwrites).
 
     The best fine point (``S exp(-den)`` is least there) and its two neighbours bracket a
     minimum; the vertex of the parabola through their objective values starts the search
     within about 1e-2 of it.
     """
-    values = np.where(s_fine > 0, s_fine * fine_scale, np.inf)
+    values = np.multiply(s_fine, fine_scale, out=s_fine)
+    values[~(values > 0)] = np.inf  # a negative S is rounding around 0
     best = np.argmin(values, axis=1)
     inner = np.clip(best, 1, FINE_POINTS - 2)
     rows = np.arange(len(best))
@@ -285,7 +735,8 @@ def _fine_start(s_fine, fine_scale):
 
 def _evaluate(series, x):
     """``S, S', S'', den, den', den''`` (6, P) at ``x`` (P,) from their series (P, 6, D)."""
-    return np.einsum("pkd,pd->kp", series, _chebyshev_basis(x, series.shape[2]))
+    basis = np.ascontiguousarray(_chebyshev_basis(x, series.shape[2]))
+    return np.matmul(series, basis[:, :, None])[:, :, 0].T
 
 
 def _newton(values, x):
@@ -326,12 +777,15 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     From :func:`_fine_start`, within about 1e-2 of the minimum, two Newton steps end almost
     every row: once a step is shorter than ``newton_stop`` the minimum is within about its
     square of the step's end, where a second-order Taylor expansion from the point just
-    evaluated gives ``S`` and ``den`` to about its cube (1e-12). The other rows (a
-    concave start, a step out of the bracket) go to :func:`_safeguarded_search`.
+    evaluated gives ``S`` and ``den`` to about its cube (1e-12). Where the best fine point
+    is an end of the bracket and the objective still falls out of it, the minimum is that
+    end (the optimum on the edge of the grid, mostly). The other rows (a concave start, a
+    step out of the bracket) go to :func:`_safeguarded_search`.
     """
     series = np.concatenate([_series_with_derivatives(s_coef), den_series], axis=1)  # (P,6,D)
     x0, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(s_coef.shape[1]), fine_scale)
-    x1, _, curvature = _newton(_evaluate(series, x0), x0)
+    x1, slope, curvature = _newton(_evaluate(series, x0), x0)
+    at_end = ((x0 == -1.0) & (slope >= 0)) | ((x0 == 1.0) & (slope <= 0))
     fast = (curvature > 0) & (x1 > lo) & (x1 < hi)
     x1 = np.where(fast, x1, x0)
     values = _evaluate(series, x1)
@@ -339,8 +793,8 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     fast &= (curvature > 0) & (np.abs(x2 - x1) <= newton_stop)
     delta = np.where(fast, x2 - x1, 0.0)
     s, den = _taylor(values, delta)
-    x = x1 + delta
-    slow = np.flatnonzero(~fast)
+    x = x1 + delta  # x0 at the ends found above: x1 = x0 and delta = 0 there
+    slow = np.flatnonzero(~(fast | at_end))
     if len(slow):
         x[slow], s[slow], den[slow] = _safeguarded_search(series[slow], x0[slow], lo[slow],
                                                           hi[slow], newton_stop=newton_stop)
