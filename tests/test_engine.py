@@ -556,3 +556,11 @@ def test_dropping_modes_needs_the_energy():
     assert scorer.dropped == 1
     with pytest.raises(ValueError, match="energy is needed"):
         scorer.first_pass(np.ones((2, 2)))
+
+
+def test_no_mode_is_dropped_without_a_tolerance_even_where_g_is_zero():
+    dec = decompose(np.ones((1, 5)) / 5, (1, 45), method="fourier")
+    assert dec.g.min() == 0.0
+    assert Scorer(dec.g, LOG_ALPHA).dropped == 0
+    z2 = (np.random.default_rng(0).normal(size=(6, 45)) @ dec.basis) ** 2
+    assert np.all(np.isfinite(score_patches(z2, dec.g, LOG_ALPHA).cost))

@@ -65,15 +65,8 @@ def select(scores, bank, *, mask=None, timings=None):
         label=np.where(estimated, best, NOT_ESTIMATED),
         value=np.where(estimated, bank.values[best], nan),
         alpha=np.where(estimated, np.exp(chosen(scores.log_alpha)), nan),
-        noise_sigma=np.where(estimated, noise_sigma(chosen(scores.residual), grid.n_pixels),
+        noise_sigma=np.where(estimated, engine.noise_sigma(chosen(scores.residual), grid.n_pixels),
                              nan),
         confidence=np.where(estimated, confidence, nan),
         alpha_at_edge=estimated & chosen(scores.at_edge),
         timings=dict(timings or {}))
-
-
-def noise_sigma(residual, n_pixels):
-    """The fitted noise standard deviation from ``S`` at the optimum."""
-    if hasattr(engine, "noise_sigma"):
-        return engine.noise_sigma(residual, n_pixels)
-    return np.sqrt(residual / n_pixels)

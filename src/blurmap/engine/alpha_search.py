@@ -171,7 +171,9 @@ class Scorer:
     def __init__(self, g, log_alpha_grid, *, mode_tol=0.0):
         g = np.asarray(g, dtype=np.float64)
         self.grid = np.asarray(log_alpha_grid, dtype=np.float64)
-        self.dropped = int(np.searchsorted(g, mode_tol * np.exp(self.grid[0]), side="right"))
+        # mode_tol = 0 drops nothing, not even the modes with g = 0 (periodic model)
+        self.dropped = (int(np.searchsorted(g, mode_tol * np.exp(self.grid[0]), side="right"))
+                        if mode_tol > 0 else 0)
         self.g = g[self.dropped:]
         self.mean_log_w = log_weights(g, self.grid).mean(axis=0)  # (A,), every mode
         self.grid_scale = np.exp(-self.mean_log_w)  # log GL = log(S * grid_scale)
