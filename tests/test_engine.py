@@ -467,11 +467,11 @@ def test_curvature_bounds_hold_and_are_reached():
     np.testing.assert_allclose(reached, [bounds[0][0], bounds[1][0]], atol=1e-6)
 
 
-def test_probe_columns_are_the_slopes_and_grid_steps_they_name():
+def test_probe_columns_are_the_slopes_they_name():
     # The columns after the Chebyshev coefficients in the best bracket's product: S times the
     # slope of log GL away from the bracket's centre (central differences) at grid points on
-    # both sides, steps of GL from one to the next; 0 where the grid point does not exist.
-    # With a dropped mode (g = 0) that the patch has energy on.
+    # both sides, 0 where the grid point does not exist; with a dropped mode (g = 0) that
+    # the patch has energy on.
     from blurmap.engine.alpha_search import _PROBE_COLUMNS
 
     rng = np.random.default_rng(13)
@@ -479,22 +479,18 @@ def test_probe_columns_are_the_slopes_and_grid_steps_they_name():
     z2 = 10.0 ** rng.uniform(-3, 1, (4, len(g)))
     scorer = Scorer(g, LOG_ALPHA, mode_tol=1e-3)
     assert scorer.dropped == 1
-    log_gl_values, residual = log_gl_grid(z2, g, LOG_ALPHA)
+    _, residual = log_gl_grid(z2, g, LOG_ALPHA)
     step = 1e-6
     for j in (0, 1, 2, 3, 16, 29, 30, 31, 32):
         probes = scorer._bracket_coefficients(z2[:, 1:], np.full(len(z2), j), z2[:, 0],
                                               probes=True)[:, -len(_PROBE_COLUMNS):]
         expected = np.zeros_like(probes)
-        for column, (kind, side, d) in enumerate(_PROBE_COLUMNS):
+        for column, (_, side, d) in enumerate(_PROBE_COLUMNS):
             k = j + side * d
-            if not 0 <= k <= 32:
-                continue
-            if kind == "step":
-                expected[:, column] = np.exp(log_gl_values[:, k]) - np.exp(
-                    log_gl_values[:, k - side])
-                continue
-            ends, _ = log_gl_grid(z2, g, LOG_ALPHA[k] + np.array([-step, step]))
-            expected[:, column] = side * residual[:, k] * (ends[:, 1] - ends[:, 0]) / (2 * step)
+            if 0 <= k <= 32:
+                ends, _ = log_gl_grid(z2, g, LOG_ALPHA[k] + np.array([-step, step]))
+                expected[:, column] = side * residual[:, k] * (ends[:, 1] - ends[:, 0]) / (
+                    2 * step)
         np.testing.assert_allclose(probes, expected, rtol=1e-5, atol=1e-12)
 
 

@@ -148,7 +148,7 @@ class Scorer:
       and the lower curvature bound allow.
 
     :meth:`first_pass` only marks the rows that may have such brackets (cheap tests on the
-    grid and on 10 more columns of the bracket product, :meth:`_probe_weights`);
+    grid and on 6 more columns of the bracket product, :meth:`_probe_weights`);
     :meth:`finish` sorts them out once per chunk. On 2.3 million (patch, PSF) pairs of
     natural images no minimum was missed by more than 2e-9.
 
@@ -219,10 +219,9 @@ class Scorer:
 
         For the bracket of grid point ``j`` and ``slope(k) = S d log GL / dt`` at grid point
         ``k`` (``sum_i z_i^2 w_i (u_i - mean(u))``): the slopes going away from ``j`` at the
-        :data:`PROBE_REACH` grid points on each side, and the steps of GL from one of them to
-        the next (:func:`_probe_layout`); each is zero where its grid point does not exist.
-        Negative values show a basin beyond the best bracket (rarely: log GL rises away
-        from its minimum).
+        :data:`PROBE_REACH` grid points on each side (:func:`_probe_layout`), zero where the
+        grid point does not exist. A negative one shows a basin beyond the best bracket
+        (rarely: log GL rises away from its minimum).
 
         Returns
         -------
@@ -232,17 +231,13 @@ class Scorer:
             What a dropped mode (``w = 1``, ``u = 0``) of unit energy adds to them.
         """
         log_w = log_weights(self.g, self.grid)
-        w = np.exp(log_w)
-        slope = np.vstack([w * (-np.expm1(log_w) - self._den_slope), -self._den_slope])
-        gl = np.vstack([w, np.ones(len(self.grid))]) * self.grid_scale  # last row: dropped
+        slope = np.vstack([np.exp(log_w) * (-np.expm1(log_w) - self._den_slope),
+                           -self._den_slope])  # the last row: a dropped mode
         j = np.arange(len(self.grid))
         out = np.zeros((len(self.grid), len(self.g) + 1, len(_PROBE_COLUMNS)))
-        for column, (kind, side, d) in enumerate(_PROBE_COLUMNS):
+        for column, (_, side, d) in enumerate(_PROBE_COLUMNS):
             k = j[(j + side * d >= 0) & (j + side * d < len(self.grid))]
-            if kind == "out":
-                out[k, :, column] = side * slope[:, k + side * d].T
-            else:
-                out[k, :, column] = (gl[:, k + side * d] - gl[:, k + side * (d - 1)]).T
+            out[k, :, column] = side * slope[:, k + side * d].T
         return np.ascontiguousarray(out[:, :-1]), out[:, -1]
 
     def score(self, z2, *, refine=True, energy=None):
@@ -405,8 +400,13 @@ class Scorer:
         (:meth:`_probe_weights`) show a basin, one that could reach more than
         :data:`BASIN_TOL` below ``best_value`` (:func:`_probe_layout`); ``grid_values`` is
         (R, A)."""
-        negative, positive = probes < 0, probes > 0
         last = len(self.grid) - 1
+        rows = np.arange(len(best))[:, None]
+        far = np.clip(best[:, None] + _STEPS[:, 0] * _STEPS[:, 1], 0, last)
+        near = np.clip(best[:, None] + _STEPS[:, 0] * (_STEPS[:, 1] - 1), 0, last)
+        steps = grid_values[rows, far] - grid_values[rows, near]  # the "step" columns
+        negative = np.concatenate([probes < 0, steps < 0], axis=1)
+        positive = probes > 0
         neg, pos, slope, point, cell, centre, needs = _TESTS.T
         hits = negative[:, neg] & np.where(pos >= 0, positive[:, pos], True)
         hits &= (best[:, None] + needs >= 0) & (best[:, None] + needs <= last)
@@ -464,13 +464,13 @@ def _local_minima(gl, lo, hi):
 
 def _edge_suspects(probes):
     """Whether each row's probes (Scorer._probe_weights) may pass a test of
-    Scorer._beyond_edges: whether one of them is negative."""
+    Scorer._beyond_edges: whether one is negative (a negative step of GL on the grid makes
+    another grid local minimum, which Scorer._basin_suspects finds)."""
     negative = probes < 0  # (P, C)
-    found = (negative[:, :8].copy().view(np.uint64)[:, 0] if negative.shape[1] >= 8
-             else negative.any(axis=1))  # 8 signs as one word
-    for column in range(8, negative.shape[1]):
+    found = negative[:, 0].copy()
+    for column in range(1, negative.shape[1]):
         found |= negative[:, column]
-    return found != 0
+    return found
 
 
 def _lowest_per_row(rows, value):
@@ -545,10 +545,11 @@ PROBE_REACH = 3
 
 
 def _probe_layout(reach):
-    """The probe columns and the tests on them (see :meth:`Scorer._probe_weights`).
+    """What Scorer._beyond_edges looks at, and its tests.
 
-    Column ``("out", s, d)`` is ``s slope(j + s d)``, the slope of log GL times ``S`` going
-    away from ``j`` at the ``d``-th grid point on side ``s``; ``("step", s, d)`` is
+    Columns ``("out", s, d)``, the probes of :meth:`Scorer._probe_weights`, are
+    ``s slope(j + s d)``: the slope of log GL times ``S`` going away from ``j`` at the
+    ``d``-th grid point on side ``s``. Columns ``("step", s, d)``, taken from the grid, are
     ``GL(j + s d) - GL(j + s (d - 1))``. Both are negative where a basin may be out there.
     A test is (column that must be negative, column that must be positive or -1, column of
     the slope, grid point where it is taken, the cell it crosses (its lower point), the
@@ -569,7 +570,9 @@ def _probe_layout(reach):
     return columns, np.array(tests)
 
 
-_PROBE_COLUMNS, _TESTS = _probe_layout(PROBE_REACH)
+_COLUMNS, _TESTS = _probe_layout(PROBE_REACH)
+_PROBE_COLUMNS = [c for c in _COLUMNS if c[0] == "out"]  # first: Scorer._probe_weights
+_STEPS = np.array([(side, d) for kind, side, d in _COLUMNS if kind == "step"])
 
 
 @dataclass(frozen=True)
