@@ -495,7 +495,8 @@ def test_probe_columns_are_the_slopes_they_name():
 
 
 def test_basin_margins_bound_the_curvature_over_each_cell():
-    # the Scorer's tables, from Chebyshev series, against curvature_bounds on a fine scan
+    # the Scorer's tables (from Chebyshev series and a few samples per cell) against
+    # curvature_bounds on a fine scan: never below it, and close
     rng = np.random.default_rng(14)
     g = np.sort(10.0 ** rng.uniform(-6, 3, 30))
     basins = Scorer(g, LOG_ALPHA)._basin_tables()
@@ -507,7 +508,8 @@ def test_basin_margins_bound_the_curvature_over_each_cell():
     margin = -np.log(basins.floor)
     assert np.all(margin >= dip) and np.all(margin <= 1.02 * dip + 1e-12)
     steepening = np.maximum(-lower.min(axis=1), 0)
-    np.testing.assert_allclose(basins.steepening, steepening, rtol=1e-3, atol=1e-9)
+    assert np.all(basins.steepening >= steepening) and np.all(
+        basins.steepening <= steepening + 0.03)
 
 
 def test_scoring_in_passes_keeps_the_other_brackets():

@@ -44,7 +44,7 @@ CHEBYSHEV_DEGREE = 12
 # grid point's: what is left out costs at most this, well inside the search's 1e-6
 BASIN_TOL = 1e-7
 # Points per grid cell at which the patch-independent bounds are sampled
-CELL_SAMPLES = 33
+CELL_SAMPLES = 9
 # Up to this many other brackets in a chunk, their coefficients come from one gathered product
 FEW_BRACKETS = 64
 
@@ -112,15 +112,15 @@ def _chord_bound(a, b):
 def _sampled_curvature_bounds(g, t, mean_wu, *, null_modes):
     """:func:`curvature_bounds` at ``t`` (T,) given ``mean(w u)`` there, in O(T log n): the
     largest ``w u`` is at one of the two modes nearest to ``t`` in ``log g``, the least and
-    the largest ``u`` at the ends of ``g`` (ascending)."""
+    the largest ``u`` at the ends of ``g`` (ascending). Returns the upper bound and the
+    largest ``w u``."""
     with np.errstate(divide="ignore"):  # g = 0: u = 0
         log_g = np.log(g)
     near = np.searchsorted(log_g, t)
     u_near = special.expit(log_g[np.clip([near - 1, near], 0, len(g) - 1)] - t)  # (2, T)
-    max_wu = (u_near * (1.0 - u_near)).max(axis=0)
     least = np.zeros_like(t) if null_modes else special.expit(log_g[0] - t)
     upper = _chord_bound(least, special.expit(log_g[-1] - t)) + mean_wu
-    return upper, mean_wu - max_wu
+    return upper, (u_near * (1.0 - u_near)).max(axis=0)
 
 
 class Scorer:
@@ -134,7 +134,7 @@ class Scorer:
 
     Log GL can have several basins a grid cell or two apart, and the lowest one need not be
     around the best grid point. Other brackets are refined, for the few patches that have
-    them (about 0.6 % of natural 1 x 45 patches against box blurs):
+    them (1.1 % of the (patch, PSF) pairs of natural images, 1 x 45 patches, 10 box blurs):
 
     - those of the other grid local minima that could hold a value below the best grid
       point's: between two grid points ``h`` apart, log GL dips at most ``K h^2 / 8`` below
@@ -526,11 +526,16 @@ class _BasinTables:
         second = scorer._chebyshev_tables().den_series[cells, 2]  # (A - 1, D), d^2/dx^2
         basis = np.polynomial.chebyshev.chebvander(x, CHEBYSHEV_DEGREE - 1)  # (A - 1, M, D)
         mean_wu = -np.einsum("cmd,cd->cm", basis, second) / scorer.half[cells, None] ** 2
-        upper, lower = _sampled_curvature_bounds(scorer._all_g, t.ravel(), mean_wu.ravel(),
-                                                 null_modes=null_modes)
-        # 1 %: what sampling at CELL_SAMPLES points may miss of a smooth bound
-        upper = 1.01 * upper.reshape(t.shape).max(axis=1)
-        lower = lower.reshape(t.shape).min(axis=1)
+        upper, max_wu = (v.reshape(t.shape) for v in _sampled_curvature_bounds(
+            scorer._all_g, t.ravel(), mean_wu.ravel(), null_modes=null_modes))
+        upper = 1.01 * upper.max(axis=1)  # 1 %: what the samples may miss of a smooth bound
+        # the lower bound, mean(w u) - max w u, from each part's extreme over the cell: w u of
+        # one mode is largest (1/4) at its g and monotone elsewhere
+        with np.errstate(divide="ignore"):
+            log_g = np.log(scorer._all_g)
+        holds_a_mode = np.searchsorted(log_g, grid[1:]) > np.searchsorted(log_g, grid[:-1])
+        max_wu = np.where(holds_a_mode, 0.25, np.maximum(max_wu[:, 0], max_wu[:, -1]))
+        lower = 0.99 * mean_wu.min(axis=1) - max_wu
         dip = np.maximum(upper, 0.0) * step**2 / 8  # below the chord, per cell
         dip = -_over_brackets(-dip)  # the deeper of the two cells of j
         deep = np.flatnonzero(dip > BASIN_TOL)
