@@ -97,7 +97,7 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk, names=None):
     z = rng.random((min(PASS_ROWS, rows), n_pixels - 1))
     squares = z * z
     shuffled = rng.permutation(len(squares))
-    series = rng.random((rows, 6, CHEBYSHEV_DEGREE))
+    series = rng.random((6, CHEBYSHEV_DEGREE, rows))
     x = rng.uniform(-1, 1, rows)
 
     def repeated(operation, size):
@@ -116,8 +116,8 @@ def bare_products(n_patches, n_pixels, n_psfs, dtype, chunk, names=None):
         "squares": repeated(lambda n: np.square(z[:n]), len(z)),
         "brackets": repeated(lambda n: squares[:n] @ bracket, len(squares)),
         "grouping": repeated(lambda n: squares[shuffled[:n]], len(squares)),
-        "newton": repeated(lambda n: [alpha_search._evaluate(series[:n], x[:n]) for _ in range(2)],
-                           rows),
+        "newton": repeated(
+            lambda n: [alpha_search._evaluate(series[:, :, :n], x[:n]) for _ in range(2)], rows),
     }
     return {name: best_time(run)[0] for name, run in operations.items()
             if names is None or name in names}

@@ -340,9 +340,9 @@ def test_two_newton_steps_reach_the_safeguarded_search_minimum():
     grid_pass = scorer.first_pass(z2)
     tables = scorer._chebyshev_tables()
     best = grid_pass.best
-    args = (grid_pass.coef, tables.den_series[best], tables.fine_scale[best])
+    args = (grid_pass.coef, tables.den_series[:, :, best], tables.fine_scale[best])
     x, value, s = engine._minimise_chebyshev(*args)
-    series = np.concatenate([engine._series_with_derivatives(args[0]), args[1]], axis=1)
+    series = np.concatenate([engine._series_with_derivatives(args[0]), args[1]])
     start, lower, upper = engine._fine_start(
         args[0] @ engine._chebyshev_at_fine_points(args[0].shape[1]), args[2])
     x_safe, s_safe, den_safe = engine._safeguarded_search(series, start, lower, upper,
@@ -352,7 +352,7 @@ def test_two_newton_steps_reach_the_safeguarded_search_minimum():
     # and the minimum is a minimum: no fine point of the bracket is lower
     fine = np.linspace(-1, 1, 201)
     basis = np.polynomial.chebyshev.chebvander(fine, args[0].shape[1] - 1)
-    objective = np.log(args[0] @ basis.T) - args[1][:, 0] @ basis.T
+    objective = np.log(args[0] @ basis.T) - args[1][0].T @ basis.T
     assert np.all(value <= objective.min(axis=1) + 1e-12)
 
 

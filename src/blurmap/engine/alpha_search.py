@@ -204,7 +204,7 @@ class Scorer:
                 s=np.concatenate([(weights @ transform).transpose(1, 0, 2), probes], axis=2),
                 probe_shift=probe_shift,
                 den_series=_series_with_derivatives(den),
-                fine_scale=np.exp(-den @ _chebyshev_at_fine_points(CHEBYSHEV_DEGREE)))
+                fine_scale=np.exp(-den @ _FINE_BASIS))
         return self._tables
 
     def _basin_tables(self):
@@ -354,7 +354,8 @@ class Scorer:
     def _refine(self, coef, centre):
         """Minimiser (bracket coordinate), minimum and ``S`` on the brackets of ``centre``."""
         tables = self._chebyshev_tables()
-        return _minimise_chebyshev(coef, tables.den_series[centre], tables.fine_scale[centre])
+        return _minimise_chebyshev(coef, np.take(tables.den_series, centre, axis=2),
+                                   tables.fine_scale[centre])
 
     def _bracket_coefficients(self, z2, best, dropped_energy, *, probes=False):
         """Chebyshev coefficients (P, D) of ``S`` on each patch's bracket around ``best``;
@@ -523,7 +524,7 @@ class _BasinTables:
         cells = np.arange(len(grid) - 1)  # cell c, in the bracket of grid point c
         t = grid[:-1, None] + step[:, None] * np.linspace(0.0, 1.0, CELL_SAMPLES)  # (A - 1, M)
         x = (t - scorer.centre[cells, None]) / scorer.half[cells, None]
-        second = scorer._chebyshev_tables().den_series[cells, 2]  # (A - 1, D), d^2/dx^2
+        second = scorer._chebyshev_tables().den_series[2][:, cells].T  # (A - 1, D), d^2/dx^2
         basis = np.polynomial.chebyshev.chebvander(x, CHEBYSHEV_DEGREE - 1)  # (A - 1, M, D)
         mean_wu = -np.einsum("cmd,cd->cm", basis, second) / scorer.half[cells, None] ** 2
         upper, max_wu = (v.reshape(t.shape) for v in _sampled_curvature_bounds(
@@ -667,7 +668,7 @@ class GridPass:
 class _BracketTables:
     """Per bracket: ``s`` (A, n, D + C) takes z2 to the coefficients of ``S`` and to the
     probe columns of :meth:`Scorer._probe_weights` (``probe_shift`` (A, C): what a dropped
-    mode adds to these); ``den_series`` (A, 3, D) holds the coefficients of ``mean log w``
+    mode adds to these); ``den_series`` (3, D, A) holds the coefficients of ``mean log w``
     and of its two derivatives; ``fine_scale`` (A, FINE_POINTS) is ``exp(-mean log w)`` at
     the fine points."""
 
@@ -702,20 +703,28 @@ _DERIVATIVES = _derivative_matrices(CHEBYSHEV_DEGREE)
 
 
 
-def _series_with_derivatives(coef):
-    """A Chebyshev series (P, D) and its first two derivative series, as (P, 3, D)."""
-    return (coef @ _DERIVATIVES[: coef.shape[1], : 3 * coef.shape[1]]).reshape(
-        len(coef), 3, coef.shape[1])
+def _series_with_derivatives(coef, out=None):
+    """Chebyshev series (P, D) and their first two derivative series, as (3, D, P): the
+    patches along the last axis, so that evaluating them runs along contiguous rows."""
+    degree = coef.shape[1]
+    if out is None:
+        out = np.empty((3 * degree, len(coef)))
+    np.matmul(_DERIVATIVES[:degree, :3 * degree].T, coef.T, out=out)
+    return out.reshape(3, degree, len(coef))
 
 
 # Start of the Newton search: the best of this many equispaced points of the bracket, from
 # which two or three Newton steps reach the minimum to rounding
 FINE_POINTS = 17
 _FINE_X = np.linspace(-1.0, 1.0, FINE_POINTS)
+_FINE_BASIS = np.ascontiguousarray(_chebyshev_basis(_FINE_X, CHEBYSHEV_DEGREE).T)
+_FINE_BASIS.flags.writeable = False
 
 
 def _chebyshev_at_fine_points(degree):
     """``T_k`` at the fine points, (degree, FINE_POINTS): a series' values are ``c @ T``."""
+    if degree == CHEBYSHEV_DEGREE:
+        return _FINE_BASIS
     return _chebyshev_basis(_FINE_X, degree).T
 
 
@@ -744,9 +753,8 @@ def _fine_start(s_fine, fine_scale):
 
 
 def _evaluate(series, x):
-    """``S, S', S'', den, den', den''`` (6, P) at ``x`` (P,) from their series (P, 6, D)."""
-    basis = np.ascontiguousarray(_chebyshev_basis(x, series.shape[2]))
-    return np.matmul(series, basis[:, :, None])[:, :, 0].T
+    """``S, S', S'', den, den', den''`` (6, P) at ``x`` (P,) from their series (6, D, P)."""
+    return np.einsum("kdp,dp->kp", series, _chebyshev_basis(x, series.shape[1]).T)
 
 
 def _newton(values, x):
@@ -772,7 +780,7 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     ----------
     s_coef : ndarray, shape (P, D)
         Chebyshev coefficients of ``S``.
-    den_series : ndarray, shape (P, 3, D)
+    den_series : ndarray, shape (3, D, P)
         Those of ``den`` and of its first two derivatives.
     fine_scale : ndarray, shape (P, FINE_POINTS)
         ``exp(-den)`` at the fine points.
@@ -792,8 +800,11 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     end (the optimum on the edge of the grid, mostly). The other rows (a concave start, a
     step out of the bracket) go to :func:`_safeguarded_search`.
     """
-    series = np.concatenate([_series_with_derivatives(s_coef), den_series], axis=1)  # (P,6,D)
-    x0, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(s_coef.shape[1]), fine_scale)
+    degree = s_coef.shape[1]
+    series = np.empty((6, degree, len(s_coef)))
+    _series_with_derivatives(s_coef, out=series[:3].reshape(3 * degree, -1))
+    series[3:] = den_series
+    x0, lo, hi = _fine_start(s_coef @ _chebyshev_at_fine_points(degree), fine_scale)
     x1, slope, curvature = _newton(_evaluate(series, x0), x0)
     at_end = ((x0 == -1.0) & (slope >= 0)) | ((x0 == 1.0) & (slope <= 0))
     fast = (curvature > 0) & (x1 > lo) & (x1 < hi)
@@ -806,7 +817,7 @@ def _minimise_chebyshev(s_coef, den_series, fine_scale, *, newton_stop=1e-4):
     x = x1 + delta  # x0 at the ends found above: x1 = x0 and delta = 0 there
     slow = np.flatnonzero(~(fast | at_end))
     if len(slow):
-        x[slow], s[slow], den[slow] = _safeguarded_search(series[slow], x0[slow], lo[slow],
+        x[slow], s[slow], den[slow] = _safeguarded_search(series[:, :, slow], x0[slow], lo[slow],
                                                           hi[slow], newton_stop=newton_stop)
     return x, log_gl(s, den), s
 
@@ -833,7 +844,8 @@ def _safeguarded_search(series, xa, lo, hi, *, newton_stop, xtol=1e-9, max_iter=
             out_x[finished] = xa[done] + delta[done]
             out_s[finished], out_den[finished] = _taylor(values[:, done], delta[done])
             keep = ~done
-            rows, series, nxt, lo, hi = rows[keep], series[keep], nxt[keep], lo[keep], hi[keep]
+            rows, series, nxt, lo, hi = (rows[keep], series[:, :, keep], nxt[keep], lo[keep],
+                                         hi[keep])
         if not len(rows):
             break
         xa = nxt
