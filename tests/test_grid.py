@@ -93,3 +93,30 @@ def test_a_mask_of_another_shape_is_rejected():
         grid.count_in_patches(np.ones((10, 11), bool))
     with pytest.raises(ValueError, match="not a map of the grid"):
         grid.to_pixels(np.ones((3, 3)))
+
+
+def test_linear_to_pixels_interpolates_a_plane_exactly_between_centres():
+    grid = PatchGrid.for_image((30, 40), (5, 7), step=(4, 3))
+    centre_r, centre_c = grid.centres()
+    plane = 0.5 + 0.25 * centre_r[:, None] - 0.125 * centre_c[None, :]
+    pixels = grid.to_pixels(plane, kind="linear")
+    r, c = np.mgrid[:30, :40]
+    inside = ((r >= centre_r[0]) & (r <= centre_r[-1]) & (c >= centre_c[0])
+              & (c <= centre_c[-1]) & grid.coverage())
+    np.testing.assert_allclose(pixels[inside], (0.5 + 0.25 * r - 0.125 * c)[inside],
+                               rtol=0, atol=1e-12)
+    assert pixels[0, 0] == plane[0, 0]  # constant beyond the outer centres
+
+
+def test_linear_to_pixels_leaves_out_missing_centres_and_keeps_labels_nearest():
+    grid = PatchGrid.for_image((1, 9), (1, 3), step=2)  # centres 1, 3, 5, 7
+    values = np.array([[1.0, np.nan, 3.0, np.nan]])
+    pixels = grid.to_pixels(values, kind="linear")[0]
+    assert pixels[2] == 1.0 and pixels[4] == 3.0  # renormalised over the finite centres
+    assert np.isnan(pixels[8])  # beyond the last centre, which is missing
+    assert np.isnan(grid.to_pixels(np.full((1, 4), np.nan), kind="linear")).all()
+    labels = np.array([[0, 1, 2, 3]])
+    np.testing.assert_array_equal(grid.to_pixels(labels, kind="linear"),
+                                  grid.to_pixels(labels))
+    with pytest.raises(ValueError, match="kind must be 'nearest' or 'linear'"):
+        grid.to_pixels(values, kind="cubic")

@@ -127,3 +127,28 @@ def test_loading_a_file_that_is_not_a_blurmap(tmp_path):
 def test_a_map_pickles_for_the_users_own_use():
     bmap = small()
     assert pickle.loads(pickle.dumps(bmap)) == bmap
+
+
+def test_posterior_sums_to_one_where_scored_and_confidence_is_its_maximum():
+    bmap = small(patch=(1, 15), mask=np.arange(40 * 4).reshape(40, 4) % 3 > 0)
+    scored = bmap.scores.scored
+    assert bmap.posterior.shape == (len(BANK), *bmap.grid.shape)
+    np.testing.assert_allclose(bmap.posterior.sum(axis=0)[scored], 1.0, rtol=1e-12)
+    assert np.isnan(bmap.posterior[:, ~scored]).all()
+    est = bmap.estimated
+    np.testing.assert_array_equal(bmap.confidence[est], bmap.posterior.max(axis=0)[est])
+    np.testing.assert_array_equal(bmap.posterior.argmax(axis=0)[est], bmap.label[est])
+    assert np.isnan(bmap.value_refined[~est]).all()
+
+
+def test_regularization_record_and_posterior_survive_a_file(tmp_path):
+    import dataclasses
+
+    bmap = small(patch=(5, 5), step=3)
+    marked = dataclasses.replace(bmap, posterior=bmap.posterior[::-1].copy(),
+                                 regularization={"smoothness": 1.5, "solver": "test"})
+    assert marked != bmap
+    marked.save(tmp_path / "m.npz")
+    back = BlurMap.load(tmp_path / "m.npz")
+    assert back == marked and back.regularization == {"smoothness": 1.5, "solver": "test"}
+    np.testing.assert_array_equal(back.posterior, marked.posterior)

@@ -262,12 +262,18 @@ class PatchGrid:
         covered_c = self._nearest_along(1)[1]
         return np.outer(covered_r, covered_c)
 
-    def to_pixels(self, values, *, uncovered=np.nan):
-        """A full-resolution map: each pixel takes the value of the patch centred nearest.
+    def to_pixels(self, values, *, kind="nearest", uncovered=np.nan):
+        """A full-resolution map of a field of the grid.
 
         Parameters
         ----------
         values : ndarray, grid shape
+        kind : {"nearest", "linear"}, optional
+            "nearest": each pixel takes the value of the patch centred nearest. "linear":
+            float values are interpolated bilinearly between the four patch centres around
+            the pixel, NaN centres left out (the weights of the others renormalised; NaN
+            where all four are NaN), constant beyond the outer centres. Integer and boolean
+            values (labels, masks) are always nearest.
         uncovered : scalar, optional
             Value of the pixels that no patch covers (margins, and gaps where the step
             exceeds the patch).
@@ -282,17 +288,53 @@ class PatchGrid:
         >>> grid = PatchGrid.for_image((2, 7), (2, 3), step=4)
         >>> grid.to_pixels(np.array([[1.0, 2.0]]), uncovered=0)[0].tolist()
         [1.0, 1.0, 1.0, 0.0, 2.0, 2.0, 2.0]
+        >>> grid = PatchGrid.for_image((1, 7), (1, 3), step=2)
+        >>> grid.to_pixels(np.array([[1.0, 2.0, 5.0]]), kind="linear")[0].tolist()
+        [1.0, 1.0, 1.5, 2.0, 3.5, 5.0, 5.0]
         """
+        if kind not in ("nearest", "linear"):
+            raise ValueError(f"kind must be 'nearest' or 'linear', got {kind!r}")
         values = np.asarray(values)
         if values.shape != self.shape:
             raise ValueError(f"values of shape {values.shape} are not a map of the grid "
                              f"{self.shape}")
         index_r, covered_r = self._nearest_along(0)
         index_c, covered_c = self._nearest_along(1)
-        out = values[np.ix_(index_r, index_c)]
-        if np.issubdtype(out.dtype, np.floating):
-            out = out.astype(np.float64)
+        if kind == "linear" and np.issubdtype(values.dtype, np.floating):
+            out = self._bilinear(values.astype(np.float64))
+        else:
+            out = values[np.ix_(index_r, index_c)]
+            if np.issubdtype(out.dtype, np.floating):
+                out = out.astype(np.float64)
         return np.where(np.outer(covered_r, covered_c), out, uncovered)
+
+    def _bilinear(self, values):
+        """Bilinear interpolation of ``values`` between the patch centres, NaN-aware."""
+        (low_r, high_r, frac_r), (low_c, high_c, frac_c) = (self._between_centres(axis)
+                                                             for axis in (0, 1))
+        total = np.zeros(self.image_shape)
+        weight = np.zeros(self.image_shape)
+        finite = np.isfinite(values)
+        filled = np.where(finite, values, 0.0)
+        for rows, w_r in ((low_r, 1.0 - frac_r), (high_r, frac_r)):
+            for cols, w_c in ((low_c, 1.0 - frac_c), (high_c, frac_c)):
+                w = np.outer(w_r, w_c) * finite[np.ix_(rows, cols)]
+                total += w * filled[np.ix_(rows, cols)]
+                weight += w
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(weight > 0, total / weight, np.nan)
+
+    def _between_centres(self, axis):
+        """Per pixel along one axis: the centres below and above it, and its fraction of
+        the way from the one to the other (clamped beyond the outer centres)."""
+        centres = self.centres()[axis]
+        pixels = np.arange(self.image_shape[axis], dtype=np.float64)
+        if len(centres) == 1:
+            zero = np.zeros(len(pixels), dtype=int)
+            return zero, zero, np.zeros(len(pixels))
+        position = np.clip((pixels - centres[0]) / self.step[axis], 0, len(centres) - 1)
+        low = np.minimum(np.floor(position).astype(int), len(centres) - 2)
+        return low, low + 1, position - low
 
     def _nearest_along(self, axis):
         """Per pixel along one axis: the nearest patch centre's index, and whether it covers."""

@@ -108,6 +108,11 @@ def write_json(path, data):
         tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
 
 
+def json_text(data):
+    """``data`` as compact JSON text, numpy scalars and arrays included."""
+    return json.dumps(data, default=_json_default)
+
+
 def _json_default(obj):
     if isinstance(obj, np.generic):
         return obj.item()

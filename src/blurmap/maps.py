@@ -1,5 +1,6 @@
 """The result: a :class:`BlurMap`, one PSF label per patch with what it means, and its file."""
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,9 +10,9 @@ from .bank import PSFBank
 from .grid import NOT_COVERED, PatchGrid
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 2
-_PATCH_FIELDS = ("label", "value", "alpha", "noise_sigma", "confidence", "alpha_at_edge",
-                 "mask")
+FILE_VERSION = 3
+_PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
+                 "alpha_at_edge", "mask")
 
 
 @dataclass(eq=False)
@@ -37,14 +38,24 @@ class BlurMap:
         The fitted noise standard deviation ``sqrt(S(alpha) / (N - 1))`` of the chosen
         PSF; NaN where not estimated.
     confidence : ndarray of float
-        Posterior probability of the chosen label under a uniform prior over the bank,
-        from the profile likelihood ``GL^(-(N-1)/2)``: ``softmax(-(N-1)/2 * cost)`` over
-        the K PSFs. NaN where not estimated.
+        ``posterior.max(axis=0)``: the probability of the chosen label. NaN where not
+        estimated.
     alpha_at_edge : ndarray of bool
         The optimum of the chosen PSF sat on an end of the searched alpha range. log GL has
         finite limits at both ends: at the low end the noise is below what the patch
         resolves (``noise_sigma`` tends to 0, the label stays valid), at the high end the
         patch is all noise (every PSF scores alike, ``confidence`` is about 1/K).
+    posterior : ndarray of float, shape (K, rows, cols)
+        Probability of each PSF per patch, under a uniform prior over the bank
+        (:func:`blurmap.posterior.posterior`); NaN where the patch was not scored, summing
+        to 1 elsewhere. In a regularised map, the MRF's marginals (see
+        :func:`blurmap.regularize`).
+    value_refined : ndarray of float
+        A value between those of the bank, from the costs around the chosen PSF within its
+        family (:func:`blurmap.posterior.refined_value`); ``value`` where the bank has no
+        order. NaN where not estimated.
+    regularization : dict or None
+        None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
     timings : dict
         Seconds per stage (``texture_s``, ``decompose_s``, ``score_s`` with its
         ``projection_s`` and ``search_s`` summed over threads, ``total_s``), the projection
@@ -66,6 +77,17 @@ class BlurMap:
     confidence: np.ndarray
     alpha_at_edge: np.ndarray
     timings: dict = field(default_factory=dict)
+    posterior: np.ndarray | None = None
+    value_refined: np.ndarray | None = None
+    regularization: dict | None = None
+
+    def __post_init__(self):
+        from .selection import refined_values, scores_posterior  # selection builds maps
+
+        if self.posterior is None:
+            self.posterior = scores_posterior(self.scores)
+        if self.value_refined is None:
+            self.value_refined = refined_values(self.scores, self.label, self.bank)
 
     # -- views on the scores and the grid -------------------------------------------------------
 
@@ -128,25 +150,33 @@ class BlurMap:
             return NotImplemented
         mine, theirs = self._arrays(), other._arrays()
         return (self.grid == other.grid and self.bank == other.bank
-                and self.method == other.method and mine.keys() == theirs.keys()
+                and self.method == other.method
+                and self.regularization == other.regularization
+                and mine.keys() == theirs.keys()
                 and all(_same(mine[k], theirs[k]) for k in mine))
 
     __hash__ = None
 
     def _arrays(self):
         arrays = {name: getattr(self, name) for name in _PATCH_FIELDS}
+        arrays["posterior"] = self.posterior
         for score in ("cost", "log_alpha", "residual", "at_edge", "scored"):
             arrays[score] = getattr(self.scores, score)
         return arrays
 
-    def to_pixels(self, field="value", *, uncovered=None):
-        """A full-resolution map: each pixel takes the field of the patch centred nearest.
+    def to_pixels(self, field="value", *, kind="nearest", uncovered=None):
+        """A full-resolution map of a field of the patch grid.
 
         Parameters
         ----------
         field : str, optional
-            A field of the patch grid: ``"value"``, ``"label"``, ``"noise_sigma"``,
-            ``"confidence"``, ``"alpha"``, ``"mask"``, ``"estimated"``, ...
+            A field of the patch grid: ``"value"``, ``"value_refined"``, ``"label"``,
+            ``"noise_sigma"``, ``"confidence"``, ``"alpha"``, ``"mask"``, ``"estimated"``, ...
+        kind : {"nearest", "linear"}, optional
+            "nearest": each pixel takes the field of the patch centred nearest; "linear":
+            float fields interpolated between the patch centres (patches not estimated
+            left out), see :meth:`PatchGrid.to_pixels`. Labels and masks are always
+            nearest.
         uncovered : scalar, optional
             Value of the pixels that no patch covers (margins, gaps where the step exceeds
             the patch). Default: ``NOT_COVERED`` (-2) for ``"label"``, False for boolean
@@ -175,7 +205,7 @@ class BlurMap:
         if uncovered is None:
             uncovered = (NOT_COVERED if field == "label" else
                          False if grid_values.dtype == bool else np.nan)
-        return self.grid.to_pixels(grid_values, uncovered=uncovered)
+        return self.grid.to_pixels(grid_values, kind=kind, uncovered=uncovered)
 
     # -- files ----------------------------------------------------------------------------------
 
@@ -199,6 +229,7 @@ class BlurMap:
             patch=np.array(grid.patch), step=np.array(grid.step),
             image_shape=np.array(grid.image_shape), method=np.str_(self.method),
             log_alpha_grid=self.scores.log_alpha_grid, version=np.int64(FILE_VERSION),
+            regularization=np.str_(io.json_text(self.regularization)),
             **io.bank_arrays(self.bank, prefix="bank_"))
 
     @classmethod
@@ -243,12 +274,31 @@ def _from_arrays(data):
         scored=data.get("scored", np.isfinite(cost).all(axis=0)), method=str(data["method"]),
         log_alpha_grid=data.get("log_alpha_grid", AlphaSearch().log_grid))
     mask = data["mask"] if "mask" in data else data["textured"]
-    fields_ = {name: _real(data, name) for name in _PATCH_FIELDS if name != "mask"}
+    optional = ("value_refined",)  # absent from files of version 2 and before
+    fields_ = {name: _real(data, name) for name in _PATCH_FIELDS
+               if name != "mask" and (name in data or name not in optional)}
     fields_["label"] = fields_["label"].astype(np.int64)
     for name, values in {**fields_, "mask": mask}.items():
         if np.shape(values) != grid.shape:
             raise ValueError(f"{name} {np.shape(values)} is not a map of the grid {grid.shape}")
-    return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_)
+    posterior = _real(data, "posterior") if "posterior" in data else None
+    if posterior is not None and posterior.shape != cost.shape:
+        raise ValueError(f"posterior {posterior.shape} does not match the costs {cost.shape}")
+    return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_,
+                   posterior=posterior, regularization=_settings(data))
+
+
+def _settings(data):
+    """The ``regularization`` record: JSON text of a dict, or of null."""
+    if "regularization" not in data:
+        return None
+    try:
+        settings = json.loads(str(data["regularization"]))
+    except json.JSONDecodeError:
+        raise ValueError("regularization is not JSON text") from None
+    if settings is not None and not isinstance(settings, dict):
+        raise ValueError("regularization must be a JSON object or null")
+    return settings
 
 
 def _pair_of_counts(data, key):

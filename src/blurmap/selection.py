@@ -57,16 +57,31 @@ def select(scores, bank, *, mask=None, timings=None):
     def chosen(per_psf):
         return np.take_along_axis(per_psf, best[None], axis=0)[0]
 
-    with np.errstate(invalid="ignore"):
-        confidence = 1.0 / np.exp(-0.5 * (grid.n_pixels - 1) * (cost - chosen(cost))).sum(0)
+    posterior = scores_posterior(scores)
+    label = np.where(estimated, best, NOT_ESTIMATED)
     nan = np.full(grid.shape, np.nan)
     return BlurMap(
-        scores=scores, bank=bank, mask=mask,
-        label=np.where(estimated, best, NOT_ESTIMATED),
+        scores=scores, bank=bank, mask=mask, label=label,
         value=np.where(estimated, bank.values[best], nan),
         alpha=np.where(estimated, np.exp(chosen(scores.log_alpha)), nan),
         noise_sigma=np.where(estimated, engine.noise_sigma(chosen(scores.residual), grid.n_pixels),
                              nan),
-        confidence=np.where(estimated, confidence, nan),
+        confidence=np.where(estimated, chosen(posterior), nan),
         alpha_at_edge=estimated & chosen(scores.at_edge),
-        timings=dict(timings or {}))
+        timings=dict(timings or {}), posterior=posterior,
+        value_refined=refined_values(scores, label, bank))
+
+
+def scores_posterior(scores):
+    """The probability of each PSF per patch (K, rows, cols) from the scores' costs; NaN
+    where not scored."""
+    cost = np.where(scores.scored, scores.cost, np.nan)
+    with np.errstate(invalid="ignore"):
+        least = np.nanmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
+        weights = np.exp(-0.5 * (scores.grid.n_pixels - 1) * (cost - least))
+        return weights / weights.sum(axis=0)
+
+
+def refined_values(scores, label, bank):
+    """A value between the bank's around each label (NaN where ``label`` < 0)."""
+    return np.where(label >= 0, bank.values[np.maximum(label, 0)], np.nan)
