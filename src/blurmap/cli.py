@@ -1,9 +1,10 @@
-"""The ``blurmap`` command line: identify, bank, simulate, demo.
+"""The ``blurmap`` command line: identify, regularize, inspect, bank, simulate, demo.
 
 Bad input ends with one line on stderr and exit code 2; outputs are written atomically.
 """
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -15,6 +16,7 @@ from .bank import PSFBank
 from .checks import as_float_image
 from .grid import PatchGrid
 from .identify import identify
+from .maps import BlurMap
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
 
@@ -51,6 +53,24 @@ def parse_pair(text):
     raise argparse.ArgumentTypeError(f"expected N or ROWSxCOLS, got {text!r}")
 
 
+def parse_pixel(text):
+    """``"120,45"`` -> (120, 45).
+
+    Examples
+    --------
+    >>> parse_pixel("120,45")
+    (120, 45)
+    """
+    parts = text.split(",")
+    try:
+        numbers = [int(p) for p in parts]
+    except ValueError:
+        numbers = []
+    if len(numbers) != 2 or min(numbers) < 0:
+        raise argparse.ArgumentTypeError(f"expected ROW,COL pixel coordinates, got {text!r}")
+    return tuple(numbers)
+
+
 def _parser():
     parser = argparse.ArgumentParser(
         prog="blurmap", description="Which blur affects each part of an image.")
@@ -69,7 +89,26 @@ def _parser():
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--regularize", nargs="?", const="default", metavar="SMOOTHNESS",
+                   help="also write a regularised map (every patch labelled, neighbours "
+                        "agreeing); SMOOTHNESS in nats of log posterior, default the "
+                        "calibrated one")
     p.add_argument("--out", required=True, type=Path, help="output directory")
+
+    p = sub.add_parser("regularize", help="regularise the map of a blurmap identify result")
+    p.add_argument("dir", type=Path, help="directory written by blurmap identify")
+    p.add_argument("--smoothness", type=float, help="weight of the pairwise terms "
+                   "(nats of log posterior; default the calibrated one)")
+    p.add_argument("--image", help="the image (default: the one named in summary.json); "
+                   "its edges make label changes cheaper")
+    p.add_argument("--no-contrast", action="store_true", help="ignore the image's edges")
+    p.add_argument("--out", type=Path, help="output directory (default: DIR)")
+
+    p = sub.add_parser("inspect", help="draw one patch, its costs and its posterior")
+    p.add_argument("dir", type=Path, help="directory written by blurmap identify")
+    p.add_argument("--at", required=True, type=parse_pixel, help="pixel ROW,COL")
+    p.add_argument("--image", help="the image (default: the one named in summary.json)")
+    p.add_argument("--out", type=Path, help="PNG to write (default: DIR/inspect_ROW_COL.png)")
 
     p = sub.add_parser("bank", help="build a PSF bank and draw it")
     p.add_argument("spec", help=SPEC_HELP)
@@ -127,12 +166,43 @@ def _summary(args_used, image_path, bmap, seconds):
 
 
 def write_results(out_dir, image, bmap, summary):
-    """``blurmap.npz``, ``label.png``, ``overlay.png`` and ``summary.json`` in ``out_dir``."""
+    """``blurmap.npz``, ``label.png``, ``confidence.png``, ``overlay.png`` and
+    ``summary.json`` in ``out_dir``; for a regularised map also ``label_raw.png`` and
+    ``before_after.png`` (``blurmap.npz`` holds both maps: the raw one is rebuilt from the
+    scores it keeps, :meth:`BlurMap.raw`)."""
     out_dir = Path(out_dir)
     bmap.save(out_dir / "blurmap.npz")
     plot.save_figure(plot.map_figure(bmap), out_dir / "label.png")
-    plot.save_figure(plot.overlay_figure(image, bmap), out_dir / "overlay.png")
+    plot.save_figure(plot.confidence_figure(bmap), out_dir / "confidence.png")
+    if bmap.regularization is not None:
+        raw = bmap.raw()
+        plot.save_figure(plot.map_figure(raw, title="raw labels"), out_dir / "label_raw.png")
+        plot.save_figure(plot.before_after_figure(raw, bmap), out_dir / "before_after.png")
+    if image is not None:
+        plot.save_figure(plot.overlay_figure(image, bmap), out_dir / "overlay.png")
     io.write_json(out_dir / "summary.json", summary)
+
+
+def _smoothness(text):
+    if text in (None, "default"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise CommandError(f"--regularize takes a number, got {text!r}") from None
+
+
+def _regularized(bmap, image, smoothness):
+    from .regularize import regularize
+
+    return regularize(bmap, smoothness=smoothness, image=image)
+
+
+def _with_regularization(summary, bmap):
+    if bmap.regularization is not None:
+        summary["regularization"] = bmap.regularization
+        summary["counts"]["labelled_after_regularization"] = int(bmap.estimated.sum())
+    return summary
 
 
 def _cmd_identify(args):
@@ -146,14 +216,73 @@ def _cmd_identify(args):
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
                     method=args.method, cache=not args.no_cache, progress=not args.quiet)
+    smoothness = _smoothness(args.regularize)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
-    write_results(args.out, image, bmap,
-                  _summary(settings, args.image, bmap, time.perf_counter() - started))
+    summary = _summary(settings, args.image, bmap, time.perf_counter() - started)
+    if args.regularize is not None:
+        bmap = _regularized(bmap, image, smoothness)
+        summary = _with_regularization(summary, bmap)
+    write_results(args.out, image, bmap, summary)
     print(f"{int(bmap.estimated.sum())}/{bmap.label.size} patches estimated; "
           f"results in {args.out}")
+
+
+def _result(directory):
+    """The map and the summary in a directory written by ``blurmap identify``."""
+    directory = Path(directory)
+    if not (directory / "blurmap.npz").is_file():
+        raise CommandError(f"{str(directory)!r} holds no blurmap.npz: not a blurmap result")
+    bmap = BlurMap.load(directory / "blurmap.npz")
+    summary_path = directory / "summary.json"
+    try:
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise CommandError(f"{str(summary_path)!r} is not JSON") from None
+    return bmap, summary if isinstance(summary, dict) else {}
+
+
+def _result_image(given, summary, bmap, *, required):
+    """The image of a result: ``given``, else the file its summary names (when it is
+    there), else None (an error when ``required``)."""
+    path = given or summary.get("image")
+    if path is None or (given is None and not Path(str(path)).is_file()):
+        if required:
+            raise CommandError("the image is not known: pass it with --image")
+        return None
+    image = _load_grey(str(path))
+    if image.shape != bmap.image_shape:
+        raise CommandError(f"image {str(path)!r} of shape {image.shape} is not the map's "
+                           f"{bmap.image_shape}")
+    return image
+
+
+def _cmd_regularize(args):
+    bmap, summary = _result(args.dir)
+    raw = bmap.raw()
+    image = None if args.no_contrast else _result_image(args.image, summary, raw,
+                                                        required=False)
+    regularized = _regularized(raw, image, args.smoothness)
+    summary = {**summary, "counts": dict(summary.get("counts", {}))}
+    write_results(args.out or args.dir, image, regularized,
+                  _with_regularization(summary, regularized))
+    print(f"regularised map of {regularized.label.size} patches written to "
+          f"{args.out or args.dir}")
+
+
+def _cmd_inspect(args):
+    bmap, summary = _result(args.dir)
+    image = _result_image(args.image, summary, bmap, required=True)
+    row, col = args.at
+    out = args.out or Path(args.dir) / f"inspect_{row}_{col}.png"
+    plot.save_figure(plot.patch_figure(bmap, image, row, col), out)
+    i, j = bmap.grid.nearest_patch(row, col)
+    label = int(bmap.label[i, j])
+    what = (f"{bmap.bank.descriptions[label]} (confidence {bmap.confidence[i, j]:.2f})"
+            if label >= 0 else "not estimated")
+    print(f"patch ({i}, {j}): {what}; picture in {out}")
 
 
 def _cmd_bank(args):
@@ -199,7 +328,8 @@ def _cmd_demo(args):
           f"pictures in {args.out}")
 
 
-COMMANDS = {"identify": _cmd_identify, "bank": _cmd_bank, "simulate": _cmd_simulate,
+COMMANDS = {"identify": _cmd_identify, "regularize": _cmd_regularize,
+            "inspect": _cmd_inspect, "bank": _cmd_bank, "simulate": _cmd_simulate,
             "demo": _cmd_demo}
 
 

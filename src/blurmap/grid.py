@@ -181,6 +181,20 @@ class PatchGrid:
         down = np.stack([index[:-1].ravel(), index[1:].ravel()], axis=1)
         return np.concatenate([across, down])
 
+    def nearest_patch(self, row, col):
+        """Grid index ``(i, j)`` of the patch whose centre is nearest pixel ``(row, col)``.
+
+        Examples
+        --------
+        >>> PatchGrid.for_image((10, 10), 4, step=3).nearest_patch(9, 0)
+        (2, 0)
+        """
+        if not (0 <= row < self.image_shape[0] and 0 <= col < self.image_shape[1]):
+            raise ValueError(f"pixel ({row}, {col}) is outside the image {self.image_shape}")
+        index = [int(np.argmin(np.abs(centres - at)))
+                 for centres, at in zip(self.centres(), (row, col), strict=True)]
+        return index[0], index[1]
+
     def windows(self, image):
         """A read-only strided view (rows, cols, n1, n2) of the patches of ``image``."""
         self._check_image(image, "image")

@@ -207,6 +207,24 @@ class BlurMap:
                          False if grid_values.dtype == bool else np.nan)
         return self.grid.to_pixels(grid_values, kind=kind, uncovered=uncovered)
 
+    def raw(self):
+        """The map of the raw labels (least cost per patch) from this map's scores and mask:
+        a regularised map keeps every score, so the raw one is rebuilt exactly.
+
+        Examples
+        --------
+        >>> from blurmap import identify
+        >>> img = np.random.default_rng(0).random((8, 20))
+        >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+        >>> bmap.raw() == bmap
+        True
+        """
+        from .selection import select  # selection builds maps
+
+        if self.regularization is None:
+            return self
+        return select(self.scores, self.bank, mask=self.mask, timings=self.timings)
+
     # -- files ----------------------------------------------------------------------------------
 
     def save(self, path):

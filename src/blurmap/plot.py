@@ -139,6 +139,129 @@ def overlay_figure(image, bmap, *, opacity=0.55, title=None):
     return fig
 
 
+def confidence_figure(bmap, *, title=None):
+    """The confidence (probability of the chosen PSF) at full resolution, from 1/K to 1.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((20, 40))
+    >>> fig = confidence_figure(identify(img, PSFBank.motion([1, 2]), patch=(1, 10),
+    ...                                  cache=False))
+    >>> len(fig.axes)
+    2
+    """
+    fig = _figure_for(bmap.image_shape)
+    ax = fig.add_subplot()
+    cmap = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
+    shown = ax.imshow(bmap.to_pixels("confidence"), cmap=cmap, vmin=1.0 / len(bmap.bank),
+                      vmax=1.0, interpolation="nearest")
+    fig.colorbar(shown, ax=ax, shrink=0.85).set_label("probability of the chosen PSF")
+    ax.set_title(title or "confidence (grey: not estimated)")
+    ax.set_xlabel("column (px)")
+    ax.set_ylabel("row (px)")
+    return fig
+
+
+def before_after_figure(before, after, *, titles=("raw", "regularised")):
+    """Two label maps of the same grid and bank side by side, in the same colours.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((20, 40))
+    >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+    >>> len(before_after_figure(bmap, bmap).axes)
+    3
+    """
+    aspect = before.image_shape[0] / before.image_shape[1]
+    fig = Figure(figsize=(11, max(2.5, 4.6 * aspect)), layout="constrained")
+    cmap, norm = _label_colormap(before.bank)
+    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    for ax, bmap, title in zip(axes, (before, after), titles, strict=True):
+        shown = ax.imshow(_label_image(bmap), cmap=cmap, norm=norm, interpolation="nearest")
+        estimated = int(bmap.estimated.sum())
+        ax.set_title(f"{title}: {estimated}/{bmap.label.size} patches labelled")
+        ax.set_xlabel("column (px)")
+    axes[0].set_ylabel("row (px)")
+    _colorbar(fig, shown, list(axes), before.bank)
+    return fig
+
+
+def reliability_figure(curves, *, title="reliability"):
+    """Reliability diagrams: accuracy against confidence per bin, one line per curve.
+
+    Parameters
+    ----------
+    curves : dict
+        Name -> ``(confidence, accuracy, count)`` per bin, as
+        :func:`blurmap.posterior.reliability` returns; the legend gives each ECE when the
+        dict's values have a fourth item.
+
+    Examples
+    --------
+    >>> curve = (np.array([0.3, 0.7]), np.array([0.25, 0.75]), np.array([10, 30]))
+    >>> reliability_figure({"test": curve}).axes[0].get_xlabel()
+    'confidence (probability of the chosen PSF)'
+    """
+    fig = Figure(figsize=(5.2, 5.0), layout="constrained")
+    ax = fig.add_subplot()
+    ax.plot([0, 1], [0, 1], color="0.6", linestyle="--", linewidth=1, label="calibrated")
+    for name, curve in curves.items():
+        confidence, accuracy, count = (np.asarray(v) for v in curve[:3])
+        used = count > 0
+        label = name if len(curve) < 4 else f"{name} (ECE {curve[3]:.3f})"
+        ax.plot(confidence[used], accuracy[used], marker="o", markersize=3, label=label)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("confidence (probability of the chosen PSF)")
+    ax.set_ylabel("share of correct labels")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def patch_figure(bmap, image, row, col):
+    """One patch (the one whose centre is nearest pixel ``(row, col)``): its pixels, the
+    cost of every PSF with the chosen one marked, and its posterior.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((20, 40))
+    >>> bmap = identify(img, PSFBank.motion([1, 2, 3]), patch=(5, 10), cache=False)
+    >>> len(patch_figure(bmap, img, 10, 20).axes)
+    3
+    """
+    grid = bmap.grid
+    i, j = grid.nearest_patch(row, col)
+    r0, c0 = int(grid.rows[i]), int(grid.cols[j])
+    pixels = np.asarray(image, dtype=np.float64)[r0:r0 + grid.patch[0], c0:c0 + grid.patch[1]]
+    fig = Figure(figsize=(12, 3.6), layout="constrained")
+    axes = fig.subplots(1, 3, width_ratios=(1, 2, 2))
+    axes[0].imshow(pixels, cmap="gray", interpolation="nearest", aspect="auto")
+    axes[0].set_title(f"patch ({i}, {j}) at pixel ({r0}, {c0})")
+    axes[0].set_axis_off()
+    k = np.arange(len(bmap.bank))
+    names = [f"{n}: {d}" for n, d in zip(k, bmap.bank.descriptions, strict=True)]
+    label = int(bmap.label[i, j])
+    for ax, values, what in ((axes[1], bmap.cost[:, i, j], "min over alpha of log GL"),
+                             (axes[2], bmap.posterior[:, i, j], "posterior probability")):
+        bars = ax.bar(k, np.nan_to_num(values), color="0.65")
+        if label >= 0:
+            bars[label].set_color("C3")
+        ax.set_xticks(k, names, rotation=60, ha="right", fontsize=7)
+        ax.set_ylabel(what)
+    chosen = f"chosen: {names[label]}" if label >= 0 else "not estimated"
+    axes[1].set_title(f"cost per PSF ({chosen})")
+    axes[2].set_title("posterior" + (f" (confidence {bmap.confidence[i, j]:.2f})"
+                                     if label >= 0 else ""))
+    if np.isfinite(bmap.cost[:, i, j]).any():
+        low, high = np.nanmin(bmap.cost[:, i, j]), np.nanmax(bmap.cost[:, i, j])
+        axes[1].set_ylim(low - 0.05 * (high - low + 1e-12), high + 0.05 * (high - low + 1e-12))
+    return fig
+
+
 def bank_figure(bank, *, columns=None):
     """Every PSF of the bank on a common scale, with its description.
 
