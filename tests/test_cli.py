@@ -110,6 +110,22 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, image_file, capsys, argv, me
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_inspect_draws_the_patch_at_a_pixel(tmp_path, image_file, capsys):
+    out = tmp_path / "out"
+    run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "9", "--step", "4",
+        "--no-cache", "--quiet", "--out", out)
+    code, stdout, _ = run(capsys, "inspect", out, "--at", "20,30")
+    assert code == 0 and "patch (" in stdout
+    assert (out / "inspect_20_30.png").stat().st_size > 0
+    code, _, err = run(capsys, "inspect", out, "--at", "200,30")
+    assert code == 2 and "outside the image" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(capsys, "inspect", tmp_path, "--at", "1,1")
+    assert code == 2 and "holds no blurmap.npz" in err
+    (out / "summary.json").write_text(json.dumps({"image": str(tmp_path / "gone.tif")}))
+    code, _, err = run(capsys, "inspect", out, "--at", "1,1")
+    assert code == 2 and "pass it with --image" in err
+
+
 def test_usage_errors_exit_2_without_traceback(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["identify", "x.png", "--bank", "box:1-3", "--patch", "big", "--out", "o"])

@@ -9,8 +9,12 @@ from blurmap.plot import (
     NOT_ESTIMATED_GREY,
     _label_colormap,
     bank_figure,
+    before_after_figure,
+    confidence_figure,
     map_figure,
     overlay_figure,
+    patch_figure,
+    reliability_figure,
     save_figure,
 )
 
@@ -43,8 +47,13 @@ def test_figures_render_to_png_files(tmp_path):
     image = np.random.default_rng(0).random((40, 60))
     bank = PSFBank.from_spec("box:1-3+box:2-3@90")
     bmap = identify(image, bank, patch=(9, 9), cache=False)
+    curve = (np.array([0.3, 0.7]), np.array([0.25, 0.75]), np.array([10, 30]), 0.05)
     for name, fig in (("map", map_figure(bmap, title="t")), ("bank", bank_figure(bank)),
-                      ("overlay", overlay_figure(image, bmap))):
+                      ("overlay", overlay_figure(image, bmap)),
+                      ("confidence", confidence_figure(bmap)),
+                      ("pair", before_after_figure(bmap, bmap)),
+                      ("reliability", reliability_figure({"one": curve})),
+                      ("patch", patch_figure(bmap, image, 20, 30))):
         save_figure(fig, tmp_path / f"{name}.png")
         picture = iio.imread(tmp_path / f"{name}.png")
         assert picture.ndim == 3 and picture.shape[0] > 100 and picture[..., :3].std() > 0
