@@ -1,0 +1,772 @@
+"""Regularised maps: one label for every patch, from a Markov random field over the grid.
+
+The labels ``x_p`` in ``0 .. K-1`` of the patches minimise
+
+    E(x) = sum_p U_p(x_p) + sum_{p~q} w_pq V(x_p, x_q)
+
+over the 4-connected (optionally 8-connected) patch grid. ``U_p(k) = -log P_p(k)`` is the
+negative log posterior of the raw map (nats), flat (0 for every k) where the patch was not
+estimated so that its neighbours fill it; ``V`` (K, K) is a cost of a change of label (Potts,
+or truncated linear in the rank within a family, see :func:`pairwise_matrix`); ``w_pq`` is the
+smoothness times a weight in [0, 1] that is lower across an image edge (see
+:func:`grid_weights`).
+
+Two minimisers, :func:`minimise_energy`:
+
+- ``"trws"`` (the default): sequential tree-reweighted message passing (TRW-S, Kolmogorov
+  2006) in numpy. The raster order of TRW-S is run one anti-diagonal of the grid at a time
+  (patches on one anti-diagonal are not neighbours, so their updates commute): one pass costs
+  ``rows + cols`` vectorised steps. Besides the labels it gives approximate min-marginals, the
+  node beliefs, whose softmax is the regularised posterior.
+- ``"expansion"``: alpha-expansion graph cuts (Boykov, Veksler and Zabih 2001) through
+  PyMaxflow, an optional dependency (GPL-3, ``pip install blurmap[mrf]``).
+"""
+
+import dataclasses
+import numbers
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from . import engine
+
+DEFAULT_SMOOTHNESS = 1.0
+"""Weight of a full change of label between two neighbouring patches, in nats of the log
+posterior (provisional: to be set by a sweep on simulated scenes)."""
+DEFAULT_TRUNCATION = 3
+"""Rank difference within a family at which the linear pairwise cost stops growing."""
+DEFAULT_ITERATIONS = 6
+"""TRW-S iterations (a forward and a backward pass each)."""
+SOLVERS = ("auto", "trws", "expansion")
+PAIRWISE_KINDS = ("potts", "linear")
+CONNECTIVITIES = (4, 8)
+
+# Offsets (rows, cols) to the neighbours that come later in the raster order; the first two
+# are those of the 4-connected grid.
+_FORWARD_OFFSETS = ((0, 1), (1, 0), (1, 1), (1, -1))
+_MAX_UNARY = -np.log(np.finfo(np.float64).tiny)  # -log of the least positive posterior
+
+
+class Solution(NamedTuple):
+    """What :func:`minimise_energy` returns."""
+
+    labels: np.ndarray
+    """Label of each patch, (rows, cols) int."""
+    marginals: np.ndarray | None
+    """Approximate marginals (K, rows, cols) (TRW-S), or None (graph cuts)."""
+    energy: float
+    """``E(labels)``."""
+    iterations: int
+    """TRW-S iterations or expansion cycles run."""
+
+
+# -- the terms of the energy -------------------------------------------------------------------
+
+def pairwise_matrix(bank, kind="linear", *, truncation=DEFAULT_TRUNCATION):
+    """The cost ``V`` (K, K) of neighbouring patches labelled with two PSFs of ``bank``.
+
+    Parameters
+    ----------
+    bank : PSFBank
+    kind : {"linear", "potts"}
+        ``"potts"``: 1 for any change of label. ``"linear"``: within a family (see
+        :meth:`PSFBank.family_ranks`), ``min(|r_i - r_j|, truncation) / truncation`` of the
+        ranks ``r`` by value, so one step costs ``1 / truncation`` and a jump of
+        ``truncation`` ranks or more costs 1; a change of family (horizontal to vertical
+        motion, motion to no blur) costs 1, more than any step within a family.
+    truncation : int, optional
+        At least 1.
+
+    Returns
+    -------
+    ndarray, (K, K)
+        Symmetric, zero on the diagonal, at most 1: a metric, as alpha-expansion needs.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> bank = PSFBank.motion([1, 2, 3, 4]) + PSFBank.motion([2], angle=90)
+    >>> pairwise_matrix(bank, truncation=2)[0].tolist()
+    [0.0, 0.5, 1.0, 1.0, 1.0]
+    """
+    if kind not in PAIRWISE_KINDS:
+        raise ValueError(f"pairwise must be one of {', '.join(PAIRWISE_KINDS)} or a (K, K) "
+                         f"array, got {kind!r}")
+    if (isinstance(truncation, (bool, np.bool_)) or not isinstance(truncation, numbers.Integral)
+            or truncation < 1):
+        raise ValueError(f"truncation must be an integer of at least 1, got {truncation!r}")
+    k = len(bank)
+    if kind == "potts":
+        return 1.0 - np.eye(k)
+    family, rank = bank.family_ranks()
+    steps = np.minimum(np.abs(rank[:, None] - rank[None, :]), truncation) / truncation
+    return np.where(family[:, None] == family[None, :], steps, 1.0)
+
+
+def unary_from_posterior(posterior, *, where=None):
+    """``U = -log posterior`` (nats), 0 for every label where a patch has no posterior.
+
+    Parameters
+    ----------
+    posterior : ndarray, (K, rows, cols)
+        Probabilities; NaN where the patch was not scored.
+    where : ndarray of bool, (rows, cols), optional
+        Patches whose posterior to use (default: every one without NaN); elsewhere the unary
+        is flat, so that the neighbours decide.
+
+    Examples
+    --------
+    >>> posterior = np.array([[[0.5, np.nan]], [[0.5, np.nan]]])
+    >>> unary_from_posterior(posterior)[:, 0].round(3).tolist()
+    [[0.693, 0.0], [0.693, 0.0]]
+    """
+    posterior = np.asarray(posterior, dtype=np.float64)
+    known = ~np.isnan(posterior).any(axis=0)
+    if where is not None:
+        known &= where
+    with np.errstate(divide="ignore"):
+        unary = np.minimum(-np.log(np.where(known, posterior, 1.0)), _MAX_UNARY)
+    return unary
+
+
+def grid_weights(grid, *, image=None, connectivity=4):
+    """Weights in [0, 1] of the edges of the patch grid, lower across an image edge.
+
+    Parameters
+    ----------
+    grid : PatchGrid
+    image : ndarray, ``grid.image_shape``, optional
+        The image of the map. Without it every edge between neighbouring patches weighs 1.
+    connectivity : {4, 8}
+        Diagonal edges (8) weigh ``1 / sqrt(2)`` before the contrast factor.
+
+    Returns
+    -------
+    ndarray, (2 or 4, rows, cols)
+        ``weights[k, r, c]``: the edge between patch ``(r, c)`` and its neighbour at offset
+        ``(0, 1)``, ``(1, 0)`` (then ``(1, 1)``, ``(1, -1)``); 0 where there is none.
+
+    Notes
+    -----
+    The contrast factor is ``exp(-g^2 / (2 <g^2>))`` (Boykov and Jolly 2001), where ``g`` is
+    the difference between the mean brightness of the two patches and ``<g^2>`` its mean
+    square over the edges of the grid. A patch mean does not change with the blur (a PSF
+    sums to 1) and averages the texture out, so ``g`` is large where the patches lie on
+    the two sides of a boundary between objects of different brightness, not inside
+    texture or between two blurs of one surface.
+
+    Examples
+    --------
+    >>> from blurmap import PatchGrid
+    >>> image = np.repeat([[0.0, 0.0, 1.0, 1.0]], 2, axis=0)
+    >>> weights = grid_weights(PatchGrid.for_image(image.shape, (2, 1)), image=image)
+    >>> weights[0].round(2).tolist()
+    [[1.0, 0.22, 1.0, 0.0]]
+    """
+    weights = uniform_weights(grid.shape, connectivity=connectivity)
+    offsets = _FORWARD_OFFSETS[:len(weights)]
+    if image is None:
+        return weights
+    means = grid.windows(image).mean(axis=(2, 3))
+    gaps = np.stack([_neighbour_difference(means, o) for o in offsets])
+    edges = weights > 0
+    mean_square = np.mean(gaps[edges] ** 2) if edges.any() else 0.0
+    if mean_square > 0:
+        weights *= np.exp(-gaps ** 2 / (2 * mean_square))
+    return np.where(edges, weights, 0.0)
+
+
+def uniform_weights(shape, *, connectivity=4):
+    """Weights of the edges of a grid of ``shape``: 1 (``1 / sqrt(2)`` on diagonals), 0 where
+    there is no neighbour; laid out as :func:`grid_weights`.
+
+    Examples
+    --------
+    >>> uniform_weights((2, 2))[:, 0].tolist()
+    [[1.0, 1.0], [0.0, 0.0]]
+    """
+    if connectivity not in CONNECTIVITIES:
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    return np.stack([_has_neighbour(shape, o) / np.hypot(*o)
+                     for o in _FORWARD_OFFSETS[:connectivity // 2]])
+
+
+def energy(labels, unary, pairwise, weights):
+    """``E(x) = sum_p U_p(x_p) + sum_{p~q} w_pq V(x_p, x_q)`` of a labelling.
+
+    Parameters
+    ----------
+    labels : ndarray of int, (rows, cols)
+    unary : ndarray, (K, rows, cols)
+    pairwise : ndarray, (K, K)
+    weights : ndarray, (2 or 4, rows, cols)
+        As :func:`grid_weights` (times the smoothness).
+
+    Examples
+    --------
+    >>> unary = np.array([[[0.0, 1.0]], [[1.0, 0.0]]])
+    >>> weights = np.array([[[0.5, 0.0]], [[0.0, 0.0]]])
+    >>> float(energy(np.array([[0, 1]]), unary, 1 - np.eye(2), weights))
+    0.5
+    """
+    labels = np.asarray(labels)
+    total = np.take_along_axis(unary, labels[None], axis=0).sum()
+    for k, offset in enumerate(_FORWARD_OFFSETS[:len(weights)]):
+        here, there = _pair_slices(labels.shape, offset)
+        total += (weights[k][here] * pairwise[labels[here], labels[there]]).sum()
+    return float(total)
+
+
+# -- minimisers --------------------------------------------------------------------------------
+
+def minimise_energy(unary, pairwise, weights, *, solver="auto", iterations=None):
+    """Labels of least energy ``E(x)`` (approximately) on the patch grid.
+
+    Parameters
+    ----------
+    unary : ndarray, (K, rows, cols)
+        Finite costs (nats).
+    pairwise : ndarray, (K, K)
+        Symmetric, non-negative, zero on the diagonal; alpha-expansion also needs a metric
+        (the triangle inequality), otherwise its moves are truncated to submodular ones and
+        may stop early.
+    weights : ndarray, (2 or 4, rows, cols)
+        Non-negative edge weights, as :func:`grid_weights` times the smoothness; 2 for the
+        4-connected grid, 4 for the 8-connected one.
+    solver : {"auto", "trws", "expansion"}
+        ``"auto"`` is ``"trws"``, which needs numpy only, so that results do not depend on
+        what is installed.
+    iterations : int, optional
+        TRW-S iterations (default ``DEFAULT_ITERATIONS``) or expansion cycles (default:
+        until a cycle lowers the energy no more).
+
+    Returns
+    -------
+    Solution
+        ``labels``, ``marginals`` (TRW-S: the softmax of the negative node beliefs,
+        approximate min-marginals; expansion: None), ``energy``, ``iterations``.
+
+    Raises
+    ------
+    ImportError
+        ``solver="expansion"`` without PyMaxflow.
+
+    Examples
+    --------
+    >>> unary = np.array([[[0.0, 2.0, 0.0]], [[1.0, 0.0, 1.0]]])
+    >>> weights = np.stack([np.array([[1.5, 1.5, 0.0]]), np.zeros((1, 3))])
+    >>> minimise_energy(unary, 1 - np.eye(2), weights).labels.tolist()
+    [[0, 0, 0]]
+    """
+    unary = np.asarray(unary, dtype=np.float64)
+    pairwise = np.asarray(pairwise, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    _check_problem(unary, pairwise, weights)
+    solver = _check_solver(solver)
+    if iterations is not None and (isinstance(iterations, (bool, np.bool_)) or not isinstance(
+            iterations, numbers.Integral) or iterations < 1):
+        raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
+    if solver == "expansion":
+        return _alpha_expansion(unary, pairwise, weights, max_cycles=iterations)
+    return _trws(unary, pairwise, weights,
+                 iterations=DEFAULT_ITERATIONS if iterations is None else iterations)
+
+
+def _trws(unary, pairwise, weights, *, iterations):
+    """TRW-S in raster order, run one wavefront of mutually independent patches at a time.
+
+    The patches are stored wavefront after wavefront (:class:`_Wavefronts`), labels first,
+    so that each step reads and writes contiguous blocks. ``messages[k, :, p]`` goes into
+    patch ``p`` from its neighbour at ``offsets[k]``; the first ``F`` offsets point to later
+    patches, the next ``F`` are their opposites.
+    """
+    n_labels, rows, cols = unary.shape
+    n_forward = len(weights)
+    fronts = _Wavefronts(rows, cols, n_forward)
+    order = fronts.order
+    flat_unary = unary.reshape(n_labels, -1)[:, order]
+    edge = fronts.edge_weights(weights)
+    linked = edge > 0
+    # gamma_p = 1 / max(neighbours before, neighbours after): each chain through p gets its share
+    gamma = 1.0 / np.maximum(np.maximum(linked[:n_forward].sum(0), linked[n_forward:].sum(0)),
+                             1)
+    minimum_over = _min_convolution(pairwise)
+    messages = np.zeros((2 * n_forward, n_labels, len(order)))
+    labels = np.zeros(len(order), dtype=np.int64)
+    forward, backward = slice(0, n_forward), slice(n_forward, 2 * n_forward)
+
+    def send(block, outgoing, links):
+        belief = flat_unary[:, block] + messages[:, :, block].sum(axis=0)
+        reduced = gamma[block] * belief - messages[outgoing, :, block]
+        sent = minimum_over(reduced, edge[outgoing, None, block])
+        sent -= sent.min(axis=1, keepdims=True)
+        for j, source, target, incoming in links:
+            messages[incoming, :, target] = sent[j, :, source]
+
+    def choose(block, earlier):
+        # later neighbours by their messages, earlier ones by the labels they already have
+        cost = flat_unary[:, block] + messages[forward, :, block].sum(axis=0)
+        for k, source, stored, target in earlier:
+            cost[:, source] += edge[k, stored] * pairwise[:, labels[target]]
+        labels[block] = np.argmin(cost, axis=0)
+
+    best_energy, best_labels = np.inf, None
+    done = 0
+    for done in range(1, iterations + 1):
+        for step in fronts.steps:
+            choose(step.block, step.earlier)
+            send(step.block, forward, step.to_later)
+        grid_labels = labels[fronts.position].reshape(rows, cols)
+        value = energy(grid_labels, unary, pairwise, weights)
+        if value < best_energy:
+            best_energy, best_labels = value, grid_labels
+        if done < iterations:
+            for step in reversed(fronts.steps):
+                send(step.block, backward, step.to_earlier)
+    beliefs = (flat_unary + messages.sum(axis=0))[:, fronts.position]
+    return Solution(best_labels, _softmax_of_negative(beliefs.reshape(n_labels, rows, cols)),
+                    best_energy, done)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Step:
+    """One wavefront: its block of the stored order, and its links to each neighbour.
+
+    ``to_later`` and ``to_earlier``: per direction ``j`` with neighbours, (j, source, target,
+    k) where ``source`` is the slice of the wavefront's patches (relative to the block) that
+    have that neighbour, ``target`` the neighbours' slice and ``k`` the message slot they
+    read from. ``earlier``:
+    (k, source, the same in the stored order, target), for the labels of the earlier
+    neighbours.
+    """
+
+    block: slice
+    to_later: tuple
+    to_earlier: tuple
+    earlier: tuple
+
+
+class _Wavefronts:
+    """The patches with ``a * r + c = d``, for each ``d``: no two are neighbours.
+
+    ``a = 1`` on the 4-connected grid, 2 on the 8-connected one (where the neighbour at
+    (1, -1) must come later too). Patches are stored by ``d``, then by row, so a wavefront is
+    a block of that order, and the neighbours of its patches at one offset are a block of
+    another wavefront.
+    """
+
+    def __init__(self, rows, cols, n_forward):
+        self.shape = (rows, cols)
+        self.offsets = _FORWARD_OFFSETS[:n_forward]
+        a = 2 if n_forward > 2 else 1
+        r, c = np.divmod(np.arange(rows * cols), cols)
+        key = a * r + c
+        self.order = np.lexsort((r, key))  # stored position -> flat grid index
+        self.position = np.argsort(self.order)  # flat grid index -> stored position
+        starts = np.searchsorted(key[self.order], np.arange(a * (rows - 1) + cols + 1))
+        first_row = r[self.order[starts[:-1]]]
+        n_fronts = len(starts) - 1
+        all_offsets = [*self.offsets, *((-dr, -dc) for dr, dc in self.offsets)]
+        steps = []
+        for d in range(n_fronts):
+            links = []
+            for dr, dc in all_offsets:
+                e = d + a * dr + dc
+                if not 0 <= e < n_fronts:
+                    links.append(None)
+                    continue
+                size_d, size_e = starts[d + 1] - starts[d], starts[e + 1] - starts[e]
+                low = max(first_row[d], first_row[e] - dr)
+                high = min(first_row[d] + size_d, first_row[e] + size_e - dr)
+                if low >= high:
+                    links.append(None)
+                    continue
+                source = slice(low - first_row[d], high - first_row[d])
+                target = slice(starts[e] + low + dr - first_row[e],
+                               starts[e] + high + dr - first_row[e])
+                links.append((source, target))
+            steps.append(self._step(slice(starts[d], starts[d + 1]), links, n_forward))
+        self.steps = steps
+
+    @staticmethod
+    def _step(block, links, n_forward):
+        def absolute(source):
+            return slice(block.start + source.start, block.start + source.stop)
+
+        later = [(j, *link, n_forward + j) for j, link in enumerate(links[:n_forward])
+                 if link is not None]
+        earlier_links = [(j, *link, j) for j, link in enumerate(links[n_forward:])
+                         if link is not None]
+        earlier = [(n_forward + j, source, absolute(source), target)
+                   for j, source, target, _ in earlier_links]
+        return _Step(block, tuple(later), tuple(earlier_links), tuple(earlier))
+
+    def edge_weights(self, weights):
+        """(2F, P) in the stored order: the weight of the edge to each neighbour, 0 if none."""
+        rows, cols = self.shape
+        edge = np.zeros((2 * len(self.offsets), rows, cols))
+        for k, offset in enumerate(self.offsets):
+            here, there = _pair_slices(self.shape, offset)
+            edge[k][here] = weights[k][here]
+            edge[len(self.offsets) + k][there] = weights[k][here]
+        return edge.reshape(len(edge), -1)[:, self.order]
+
+
+def _min_convolution(pairwise):
+    """A function ``(h, w) -> min_i h[:, i] + w V(i, j)`` over blocks of messages: ``h``
+    (F, K, n), the weights ``w`` (F, 1, n).
+
+    With ``c`` the largest cost, ``min(min_i h_i + w c, h_j, min over the near pairs)``, the
+    near pairs being those of cost under ``c``: none for Potts, a band of ranks for the
+    truncated linear cost, so that a message costs a few operations per label instead of K.
+    """
+    n_labels = len(pairwise)
+    far = pairwise.max() if n_labels > 1 else 0.0
+    near = [np.flatnonzero((pairwise[:, j] < far) & (np.arange(n_labels) != j))
+            for j in range(n_labels)]
+    width = max(len(n) for n in near)
+    if width > n_labels // 2:
+        def dense(h, w):
+            return (h[:, :, None, :] + w[:, :, None, :] * pairwise[None, :, :, None]).min(axis=1)
+        return dense
+    # band b: the b-th near label of each j (j itself, at no cost, where j has fewer)
+    index = np.array([[n[b] if b < len(n) else j for j, n in enumerate(near)]
+                      for b in range(width)], dtype=np.int64).reshape(width, n_labels)
+    cost = np.take_along_axis(pairwise, index, axis=0)[None, :, :, None]
+    gathered = index.ravel()
+
+    def banded(h, w):
+        out = np.minimum(h, h.min(axis=1, keepdims=True) + w * far)
+        if width:
+            shape = (h.shape[0], width, n_labels, h.shape[2])
+            bands = h[:, gathered].reshape(shape) + w[:, None] * cost
+            np.minimum(out, bands.min(axis=1), out=out)
+        return out
+    return banded
+
+
+def _alpha_expansion(unary, pairwise, weights, *, max_cycles=None):
+    """Alpha-expansion by graph cuts, each move a max-flow through PyMaxflow.
+
+    A move lets every patch keep its label or take ``alpha``. With ``y_p = 1`` for "take
+    alpha", an edge of current labels ``(a, b)`` costs ``A, B, C, D = w V(a, b), w V(a,
+    alpha), w V(alpha, b), 0`` for ``y = (0, 0), (0, 1), (1, 0), (1, 1)``, that is
+    ``A + (C - A) y_p - C y_q + (B + C - A) (1 - y_p) y_q``: an edge p -> q of capacity
+    ``B + C - A`` (non-negative for a metric; clipped at 0 otherwise) and terminal edges
+    for the rest (Kolmogorov and Zabih 2004).
+    """
+    try:
+        import maxflow
+    except ImportError:
+        raise ImportError("solver='expansion' needs PyMaxflow: pip install blurmap[mrf]") \
+            from None
+    n_labels, rows, cols = unary.shape
+    flat_unary = unary.reshape(n_labels, -1).T
+    first, second, weight = _edge_list(weights, (rows, cols))
+    labels = np.argmin(flat_unary, axis=1)
+    current = energy(labels.reshape(rows, cols), unary, pairwise, weights)
+    cycles = 0
+    while max_cycles is None or cycles < max_cycles:
+        cycles += 1
+        improved = False
+        for alpha in range(n_labels):
+            a, b = labels[first], labels[second]
+            keep = weight * pairwise[a, b]
+            to_first = weight * pairwise[a, alpha]  # B: p keeps a, q takes alpha
+            to_second = weight * pairwise[alpha, b]  # C: p takes alpha, q keeps b
+            # cost of y_p = 1 minus cost of y_p = 0, per patch
+            switch = flat_unary[:, alpha] - flat_unary[np.arange(len(labels)), labels]
+            switch += np.bincount(first, to_second - keep, minlength=len(labels))
+            switch -= np.bincount(second, to_second, minlength=len(labels))
+            graph = maxflow.GraphFloat(len(labels), len(first))
+            nodes = graph.add_grid_nodes(len(labels))
+            graph.add_edges(first, second, np.maximum(to_first + to_second - keep, 0),
+                            np.zeros(len(first)))
+            graph.add_grid_tedges(nodes, np.maximum(switch, 0), np.maximum(-switch, 0))
+            graph.maxflow()
+            moved = np.where(graph.get_grid_segments(nodes), alpha, labels)
+            value = energy(moved.reshape(rows, cols), unary, pairwise, weights)
+            if value < current - 1e-12 * max(1.0, abs(current)):
+                labels, current, improved = moved, value, True
+        if not improved:
+            break
+    return Solution(labels.reshape(rows, cols), None, current, cycles)
+
+
+def _edge_list(weights, shape):
+    """The edges of positive weight as flat indices (first, second) and their weights."""
+    index = np.arange(shape[0] * shape[1]).reshape(shape)
+    firsts, seconds, values = [], [], []
+    for k, offset in enumerate(_FORWARD_OFFSETS[:len(weights)]):
+        here, there = _pair_slices(shape, offset)
+        keep = weights[k][here] > 0
+        firsts.append(index[here][keep])
+        seconds.append(index[there][keep])
+        values.append(weights[k][here][keep])
+    return np.concatenate(firsts), np.concatenate(seconds), np.concatenate(values)
+
+
+def conditional_posterior(labels, unary, pairwise, weights):
+    """``P(x_p = k | the labels of its neighbours)``, (K, rows, cols): softmax of the local
+    energy ``U_p(k) + sum_q w_pq V(k, x_q)``.
+
+    The posterior of a graph cut's labels, which gives no marginals: at a labelling that
+    no single change improves (as alpha-expansion's), its mode is the label itself.
+
+    Examples
+    --------
+    >>> unary = np.zeros((2, 1, 2))
+    >>> weights = np.stack([np.array([[1.0, 0.0]]), np.zeros((1, 2))])
+    >>> conditional_posterior(np.array([[0, 0]]), unary, 1 - np.eye(2), weights)[0].round(3)
+    array([[0.731, 0.731]])
+    """
+    local = np.array(unary, dtype=np.float64)
+    for k, offset in enumerate(_FORWARD_OFFSETS[:len(weights)]):
+        here, there = _pair_slices(labels.shape, offset)
+        w = weights[k][here]
+        local[(slice(None), *here)] += w * pairwise[:, labels[there]]
+        local[(slice(None), *there)] += w * pairwise[:, labels[here]]
+    return _softmax_of_negative(local)
+
+
+def _softmax_of_negative(costs):
+    shifted = np.exp(-(costs - costs.min(axis=0, keepdims=True)))
+    return shifted / shifted.sum(axis=0, keepdims=True)
+
+
+# -- the grid's geometry -----------------------------------------------------------------------
+
+def _pair_slices(shape, offset):
+    """Slices of the patches ``p`` that have a neighbour ``q = p + offset``, and of those
+    ``q``: ``x[here]`` and ``x[there]`` line the pairs up."""
+    here, there = [], []
+    for n, d in zip(shape, offset, strict=True):
+        here.append(slice(max(0, -d), n - max(0, d)))
+        there.append(slice(max(0, d), n - max(0, -d)))
+    return tuple(here), tuple(there)
+
+
+def _has_neighbour(shape, offset):
+    out = np.zeros(shape)
+    out[_pair_slices(shape, offset)[0]] = 1.0
+    return out
+
+
+def _neighbour_difference(values, offset):
+    out = np.zeros(values.shape)
+    here, there = _pair_slices(values.shape, offset)
+    out[here] = np.abs(values[here] - values[there])
+    return out
+
+
+# -- the regularised map -----------------------------------------------------------------------
+
+def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
+               connectivity=4):
+    """A complete map from a raw one: every patch labelled, neighbouring patches agreeing.
+
+    Minimises ``E(x) = sum_p -log P_p(x_p) + smoothness * sum_{p~q} w_pq V(x_p, x_q)`` over
+    the patch grid (see the module's notes), where ``P_p`` is the map's posterior.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A raw map, from :func:`blurmap.identify` or :func:`blurmap.select`.
+    smoothness : float, optional
+        Cost, in nats of the log posterior, of a full change of label between two
+        neighbouring patches (``V = 1``); 0 keeps the raw labels. Default
+        ``DEFAULT_SMOOTHNESS``.
+    pairwise : {"linear", "potts"} or array_like (K, K), optional
+        The cost ``V`` of a change of label, see :func:`pairwise_matrix`: default
+        ``"linear"`` where the values of every family of the bank are distinct (so that they
+        order it), else ``"potts"``. An array must be symmetric, non-negative and zero on the
+        diagonal.
+    image : array_like, optional
+        The image of the map (``bmap.image_shape``): boundaries between patches of different
+        mean brightness become cheaper (see :func:`grid_weights`).
+    solver : {"auto", "trws", "expansion"}, optional
+        ``"auto"`` is ``"trws"`` (numpy only); ``"expansion"`` needs PyMaxflow.
+    connectivity : {4, 8}, optional
+
+    Returns
+    -------
+    BlurMap
+        A new map, every patch labelled: ``label``, ``value`` (``bank.values[label]``),
+        ``value_refined`` (the raw one where the raw label is kept, else ``value``),
+        ``posterior`` (TRW-S: its approximate marginals; expansion: the posterior of each
+        patch given its neighbours' labels, see :func:`conditional_posterior`),
+        ``confidence`` (the posterior of the label), ``alpha``, ``noise_sigma`` and
+        ``alpha_at_edge`` from the scores of the label (NaN, False where the patch was not
+        scored), and ``regularization``: the settings and the energy reached.
+
+    Raises
+    ------
+    TypeError
+        A smoothness that is not a number.
+    ValueError
+        A negative or non-finite smoothness, a pairwise array of the wrong shape or not
+        symmetric, negative or non-zero on its diagonal, an image of the wrong shape, an
+        unknown solver or connectivity.
+    ImportError
+        ``solver="expansion"`` without PyMaxflow.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> image = np.random.default_rng(0).random((12, 60))
+    >>> bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(1, 20), cache=False)
+    >>> smooth = regularize(bmap)
+    >>> bool((smooth.label >= 0).all()), smooth.regularization["solver"]
+    (True, 'trws')
+    """
+    smoothness = _check_smoothness(smoothness)
+    solver = _check_solver(solver)
+    if connectivity not in CONNECTIVITIES:
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    cost_matrix, pairwise_name = _pairwise_for(bmap.bank, pairwise)
+    image = None if image is None else _check_image(image, bmap.grid)
+    started = time.perf_counter()
+
+    estimated = bmap.label >= 0
+    unary = unary_from_posterior(_raw_posterior(bmap), where=estimated)
+    weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
+    solution = minimise_energy(unary, cost_matrix, weights, solver=solver)
+    labels = solution.labels
+    posterior = solution.marginals
+    if posterior is None:
+        posterior = conditional_posterior(labels, unary, cost_matrix, weights)
+    record = {"smoothness": smoothness, "pairwise": pairwise_name,
+              "solver": "expansion" if solver == "expansion" else "trws",
+              "energy": solution.energy, "contrast": image is not None,
+              "connectivity": connectivity, "iterations": solution.iterations}
+    timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
+    return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
+                               timings=timings, **_optional(bmap, regularization=record))
+
+
+def _fields_of_labels(bmap, labels, posterior):
+    bank, scores = bmap.bank, bmap.scores
+
+    def at_label(per_psf):
+        return np.take_along_axis(per_psf, labels[None], axis=0)[0]
+
+    scored = scores.scored
+    nan = np.full(labels.shape, np.nan)
+    value = bank.values[labels]
+    kept = (bmap.label == labels)
+    raw_refined = getattr(bmap, "value_refined", None)
+    refined = value if raw_refined is None else np.where(kept, raw_refined, value)
+    return {
+        "label": labels.astype(np.int64),
+        "value": value,
+        "alpha": np.where(scored, np.exp(at_label(scores.log_alpha)), nan),
+        "noise_sigma": np.where(scored, engine.noise_sigma(at_label(scores.residual),
+                                                           bmap.grid.n_pixels), nan),
+        "confidence": at_label(posterior),
+        "alpha_at_edge": scored & at_label(scores.at_edge),
+        **_optional(bmap, posterior=posterior, value_refined=refined),
+    }
+
+
+def _raw_posterior(bmap):
+    posterior = getattr(bmap, "posterior", None)
+    if posterior is not None:
+        return posterior
+    # maps without a calibrated posterior: the profile likelihood's
+    cost = bmap.cost
+    least = np.where(np.isnan(cost), np.inf, cost).min(axis=0)
+    weights = np.exp(-0.5 * (bmap.grid.n_pixels - 1) * (cost - least))
+    return weights / weights.sum(axis=0)
+
+
+def _optional(bmap, **values):
+    """The entries of ``values`` that are fields of the map's class."""
+    names = {f.name for f in dataclasses.fields(bmap)}
+    return {name: value for name, value in values.items() if name in names}
+
+
+# -- checks at the door ------------------------------------------------------------------------
+
+def _check_smoothness(smoothness):
+    if smoothness is None:
+        return DEFAULT_SMOOTHNESS
+    if isinstance(smoothness, (bool, np.bool_)) or not isinstance(smoothness, numbers.Real):
+        raise TypeError(f"smoothness must be a number, got {smoothness!r}")
+    smoothness = float(smoothness)
+    if not np.isfinite(smoothness) or smoothness < 0:
+        raise ValueError(f"smoothness must be a finite number >= 0, got {smoothness}")
+    return smoothness
+
+
+def _check_solver(solver):
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    return "trws" if solver == "auto" else solver
+
+
+def _pairwise_for(bank, pairwise):
+    """The (K, K) cost of the bank and its name for the record."""
+    if pairwise is None:
+        pairwise = "linear" if _ordered_families(bank) else "potts"
+    if isinstance(pairwise, str):
+        return pairwise_matrix(bank, pairwise), pairwise
+    try:
+        matrix = np.asarray(pairwise, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"pairwise must be one of {', '.join(PAIRWISE_KINDS)} or a (K, K) "
+                        f"array of numbers, got {type(pairwise).__name__}") from None
+    k = len(bank)
+    if matrix.shape != (k, k):
+        raise ValueError(f"pairwise of shape {matrix.shape} for a bank of {k} PSFs: need "
+                         f"({k}, {k})")
+    _check_cost_matrix(matrix)
+    return matrix, "array"
+
+
+def _check_cost_matrix(matrix):
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError("pairwise must be finite")
+    if np.any(matrix < 0):
+        raise ValueError("pairwise must be non-negative")
+    if np.any(np.diag(matrix) != 0):
+        raise ValueError("pairwise must be zero on its diagonal (no cost for equal labels)")
+    if not np.allclose(matrix, matrix.T, rtol=1e-12, atol=0):
+        raise ValueError("pairwise must be symmetric")
+
+
+def _ordered_families(bank):
+    family = np.asarray([bank.families.index(f) for f in bank.families])
+    return all(len(np.unique(bank.values[family == f])) == np.count_nonzero(family == f)
+               for f in np.unique(family))
+
+
+def _check_image(image, grid):
+    if isinstance(image, (str, bytes)):
+        raise TypeError(f"image must be an array, got {type(image).__name__}")
+    try:
+        image = np.asarray(image, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError("image must be an array of numbers") from None
+    if image.shape != tuple(grid.image_shape):
+        raise ValueError(f"image of shape {image.shape} is not the map's image "
+                         f"{tuple(grid.image_shape)}")
+    if not np.all(np.isfinite(image)):
+        raise ValueError("image has NaN or infinite pixels")
+    return image
+
+
+def _check_problem(unary, pairwise, weights):
+    if unary.ndim != 3 or unary.shape[0] < 1 or 0 in unary.shape:
+        raise ValueError(f"unary must be (K, rows, cols), got shape {unary.shape}")
+    if not np.all(np.isfinite(unary)):
+        raise ValueError("unary must be finite")
+    k = unary.shape[0]
+    if pairwise.shape != (k, k):
+        raise ValueError(f"pairwise of shape {pairwise.shape} for {k} labels: need ({k}, {k})")
+    _check_cost_matrix(pairwise)
+    if weights.shape not in ((2, *unary.shape[1:]), (4, *unary.shape[1:])):
+        raise ValueError(f"weights of shape {weights.shape}: need (2 or 4, "
+                         f"{unary.shape[1]}, {unary.shape[2]})")
+    if not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise ValueError("weights must be finite and non-negative")
