@@ -35,6 +35,7 @@ from blurmap.regularize import (
     minimise_energy,
     pairwise_matrix,
     regularize,
+    unary_from_posterior,
 )
 from blurmap.simulation import patch_truth
 from common import (
@@ -135,9 +136,7 @@ def compare_on_synthetic(settings, repeat):
 
 def energy_by_iterations(bmap):
     """TRW-S energy and time for each number of iterations, and the graph cut's."""
-    from blurmap.regularize import _raw_posterior, unary_from_posterior
-
-    unary = unary_from_posterior(_raw_posterior(bmap), where=bmap.label >= 0)
+    unary = unary_from_posterior(bmap.posterior, where=bmap.label >= 0)
     pairwise = pairwise_matrix(bmap.bank)
     weights = DEFAULT_SMOOTHNESS * grid_weights(bmap.grid)
     cut = minimise_energy(unary, pairwise, weights, solver="expansion").energy

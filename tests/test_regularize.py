@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from blurmap import PatchGrid, PSFBank, identify, simulate
+from blurmap import BlurMap, PatchGrid, PSFBank, identify, simulate
 from blurmap.regularize import (
     DEFAULT_SMOOTHNESS,
     conditional_posterior,
@@ -223,10 +223,13 @@ def test_the_regularised_map_labels_every_patch(raw_map, solver):
     np.testing.assert_array_equal(np.isnan(smooth.noise_sigma), ~bmap.scores.scored)
     assert np.all((smooth.confidence > 0) & (smooth.confidence <= 1))
     assert smooth.label is not bmap.label and (bmap.label < 0).any()  # the raw map unchanged
-    if hasattr(smooth, "regularization"):
-        record = smooth.regularization
-        assert record["solver"] == solver and record["contrast"] is True
-        assert record["smoothness"] == DEFAULT_SMOOTHNESS and record["pairwise"] == "linear"
+    np.testing.assert_allclose(smooth.posterior.sum(axis=0), 1)
+    np.testing.assert_array_equal(
+        smooth.confidence, np.take_along_axis(smooth.posterior, smooth.label[None], 0)[0])
+    record = smooth.regularization
+    assert record["solver"] == solver and record["contrast"] is True
+    assert record["smoothness"] == DEFAULT_SMOOTHNESS and record["pairwise"] == "linear"
+    assert record["energy"] > 0 and bmap.regularization is None
 
 
 def test_regularisation_fills_the_hole_from_its_neighbours(raw_map):
@@ -271,3 +274,19 @@ def test_minimise_energy_checks_its_inputs():
         minimise_energy(unary, pairwise, -np.ones((2, 2, 3)))
     with pytest.raises(ValueError, match="iterations must be a positive integer"):
         minimise_energy(unary, pairwise, weights, iterations=0)
+
+
+def test_refined_values_are_kept_where_the_label_is(raw_map):
+    _, bmap = raw_map
+    smooth = regularize(bmap, smoothness=2.0)
+    kept = smooth.label == bmap.label
+    np.testing.assert_array_equal(smooth.value_refined[kept], bmap.value_refined[kept])
+    np.testing.assert_array_equal(smooth.value_refined[~kept], smooth.value[~kept])
+
+
+def test_a_regularised_map_keeps_its_record_in_its_file(raw_map, tmp_path):
+    _, bmap = raw_map
+    smooth = regularize(bmap)
+    smooth.save(tmp_path / "map.npz")
+    loaded = BlurMap.load(tmp_path / "map.npz")
+    assert loaded == smooth and loaded.regularization == smooth.regularization

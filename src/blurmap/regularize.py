@@ -292,38 +292,46 @@ def _trws(unary, pairwise, weights, *, iterations):
     gamma = 1.0 / np.maximum(np.maximum(linked[:n_forward].sum(0), linked[n_forward:].sum(0)),
                              1)
     minimum_over = _min_convolution(pairwise)
+    far = edge * pairwise.max()
     messages = np.zeros((2 * n_forward, n_labels, len(order)))
     labels = np.zeros(len(order), dtype=np.int64)
     forward, backward = slice(0, n_forward), slice(n_forward, 2 * n_forward)
 
-    def send(block, outgoing, links):
-        belief = flat_unary[:, block] + messages[:, :, block].sum(axis=0)
+    def send(belief, block, outgoing, links):
         reduced = gamma[block] * belief - messages[outgoing, :, block]
-        sent = minimum_over(reduced, edge[outgoing, None, block])
-        sent -= sent.min(axis=1, keepdims=True)
+        reduced -= reduced.min(axis=1, keepdims=True)  # then the message's least value is 0
+        sent = minimum_over(reduced, edge[outgoing, None, block], far[outgoing, None, block])
         for j, source, target, incoming in links:
             messages[incoming, :, target] = sent[j, :, source]
 
-    def choose(block, earlier):
-        # later neighbours by their messages, earlier ones by the labels they already have
-        cost = flat_unary[:, block] + messages[forward, :, block].sum(axis=0)
-        for k, source, stored, target in earlier:
+    def forward_step(step):
+        block = step.block
+        from_later = flat_unary[:, block] + messages[forward, :, block].sum(axis=0)
+        # the label: later neighbours by their messages, earlier ones by their labels
+        cost = from_later.copy()
+        for k, source, stored, target in step.earlier:
             cost[:, source] += edge[k, stored] * pairwise[:, labels[target]]
         labels[block] = np.argmin(cost, axis=0)
+        send(from_later + messages[backward, :, block].sum(axis=0), block, forward,
+             step.to_later)
+
+    def backward_step(step):
+        block = step.block
+        belief = flat_unary[:, block] + messages[:, :, block].sum(axis=0)
+        send(belief, block, backward, step.to_earlier)
 
     best_energy, best_labels = np.inf, None
     done = 0
     for done in range(1, iterations + 1):
         for step in fronts.steps:
-            choose(step.block, step.earlier)
-            send(step.block, forward, step.to_later)
+            forward_step(step)
         grid_labels = labels[fronts.position].reshape(rows, cols)
         value = energy(grid_labels, unary, pairwise, weights)
         if value < best_energy:
             best_energy, best_labels = value, grid_labels
         if done < iterations:
             for step in reversed(fronts.steps):
-                send(step.block, backward, step.to_earlier)
+                backward_step(step)
     beliefs = (flat_unary + messages.sum(axis=0))[:, fronts.position]
     return Solution(best_labels, _softmax_of_negative(beliefs.reshape(n_labels, rows, cols)),
                     best_energy, done)
@@ -414,12 +422,13 @@ class _Wavefronts:
 
 
 def _min_convolution(pairwise):
-    """A function ``(h, w) -> min_i h[:, i] + w V(i, j)`` over blocks of messages: ``h``
-    (F, K, n), the weights ``w`` (F, 1, n).
+    """A function ``(h, w, w c) -> min_i h[:, i] + w V(i, j)`` over blocks of messages:
+    ``h`` (F, K, n) with a least value of 0 per message, the weights ``w`` (F, 1, n) and
+    ``w`` times the largest cost ``c``.
 
-    With ``c`` the largest cost, ``min(min_i h_i + w c, h_j, min over the near pairs)``, the
-    near pairs being those of cost under ``c``: none for Potts, a band of ranks for the
-    truncated linear cost, so that a message costs a few operations per label instead of K.
+    ``min(h_j, w c, min over the near pairs i of h_i + w V(i, j))``, the near pairs being
+    those of cost under ``c``: none for Potts, a band of ranks for the truncated linear
+    cost, so that a message costs a few operations per label instead of K.
     """
     n_labels = len(pairwise)
     far = pairwise.max() if n_labels > 1 else 0.0
@@ -427,7 +436,7 @@ def _min_convolution(pairwise):
             for j in range(n_labels)]
     width = max(len(n) for n in near)
     if width > n_labels // 2:
-        def dense(h, w):
+        def dense(h, w, _):
             return (h[:, :, None, :] + w[:, :, None, :] * pairwise[None, :, :, None]).min(axis=1)
         return dense
     # band b: the b-th near label of each j (j itself, at no cost, where j has fewer)
@@ -436,8 +445,8 @@ def _min_convolution(pairwise):
     cost = np.take_along_axis(pairwise, index, axis=0)[None, :, :, None]
     gathered = index.ravel()
 
-    def banded(h, w):
-        out = np.minimum(h, h.min(axis=1, keepdims=True) + w * far)
+    def banded(h, w, w_far):
+        out = np.minimum(h, w_far)
         if width:
             shape = (h.shape[0], width, n_labels, h.shape[2])
             bands = h[:, gathered].reshape(shape) + w[:, None] * cost
@@ -629,7 +638,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     started = time.perf_counter()
 
     estimated = bmap.label >= 0
-    unary = unary_from_posterior(_raw_posterior(bmap), where=estimated)
+    unary = unary_from_posterior(bmap.posterior, where=estimated)
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
     solution = minimise_energy(unary, cost_matrix, weights, solver=solver)
     labels = solution.labels
@@ -642,7 +651,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
               "connectivity": connectivity, "iterations": solution.iterations}
     timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
     return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
-                               timings=timings, **_optional(bmap, regularization=record))
+                               timings=timings, regularization=record)
 
 
 def _fields_of_labels(bmap, labels, posterior):
@@ -654,9 +663,7 @@ def _fields_of_labels(bmap, labels, posterior):
     scored = scores.scored
     nan = np.full(labels.shape, np.nan)
     value = bank.values[labels]
-    kept = (bmap.label == labels)
-    raw_refined = getattr(bmap, "value_refined", None)
-    refined = value if raw_refined is None else np.where(kept, raw_refined, value)
+    refined = np.where(bmap.label == labels, bmap.value_refined, value)
     return {
         "label": labels.astype(np.int64),
         "value": value,
@@ -665,25 +672,9 @@ def _fields_of_labels(bmap, labels, posterior):
                                                            bmap.grid.n_pixels), nan),
         "confidence": at_label(posterior),
         "alpha_at_edge": scored & at_label(scores.at_edge),
-        **_optional(bmap, posterior=posterior, value_refined=refined),
+        "posterior": posterior,
+        "value_refined": refined,
     }
-
-
-def _raw_posterior(bmap):
-    posterior = getattr(bmap, "posterior", None)
-    if posterior is not None:
-        return posterior
-    # maps without a calibrated posterior: the profile likelihood's
-    cost = bmap.cost
-    least = np.where(np.isnan(cost), np.inf, cost).min(axis=0)
-    weights = np.exp(-0.5 * (bmap.grid.n_pixels - 1) * (cost - least))
-    return weights / weights.sum(axis=0)
-
-
-def _optional(bmap, **values):
-    """The entries of ``values`` that are fields of the map's class."""
-    names = {f.name for f in dataclasses.fields(bmap)}
-    return {name: value for name, value in values.items() if name in names}
 
 
 # -- checks at the door ------------------------------------------------------------------------
