@@ -6,7 +6,7 @@ ICIP 2011), computed exactly with no periodic boundary assumption.
 
 The pipeline, one module a step: image -> :class:`PatchGrid` -> :func:`texture_mask` ->
 :func:`score_grid` (per-PSF scores) -> :func:`select` -> :class:`BlurMap`; :func:`identify`
-runs it all.
+runs it all. :func:`regularize` makes a complete map in which neighbouring patches agree.
 
 Examples
 --------
@@ -26,11 +26,12 @@ from .execution import Execution
 from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
+from .regularize import regularize
 from .scoring import AlphaSearch, GridScores, score_grid
 from .selection import select
 from .simulation import simulate
 from .texture import texture_mask
 
 __all__ = ["AlphaSearch", "BlurMap", "DecompositionCache", "Execution", "GridScores",
-           "PSFBank", "PatchGrid", "identify", "score_grid", "select", "simulate",
+           "PSFBank", "PatchGrid", "identify", "regularize", "score_grid", "select", "simulate",
            "texture_mask", "thin_lens_blur_diameter", "__version__"]
