@@ -110,6 +110,31 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, image_file, capsys, argv, me
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_identify_regularize_writes_both_maps_and_regularize_redoes_it(tmp_path, image_file,
+                                                                       capsys):
+    out = tmp_path / "out"
+    code, _, _ = run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "9",
+                     "--step", "4", "--no-cache", "--quiet", "--regularize", "--out", out)
+    assert code == 0
+    assert {"label.png", "label_raw.png", "confidence.png", "before_after.png"} <= {
+        p.name for p in out.iterdir()}
+    bmap = BlurMap.load(out / "blurmap.npz")
+    assert bmap.regularization is not None and (bmap.label >= 0).all()
+    raw = bmap.raw()
+    assert raw.regularization is None and (raw.label == -1).any() == (~raw.mask).any()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["regularization"]["smoothness"] == bmap.regularization["smoothness"]
+    again = tmp_path / "again"
+    code, stdout, _ = run(capsys, "regularize", out, "--smoothness", "0", "--out", again)
+    assert code == 0 and "regularised map" in stdout
+    zero = BlurMap.load(again / "blurmap.npz")
+    est = raw.estimated
+    np.testing.assert_array_equal(zero.label[est], raw.label[est])  # no smoothing: raw labels
+    code, _, err = run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "9",
+                       "--regularize", "lots", "--out", tmp_path / "bad")
+    assert code == 2 and "--regularize takes a number" in err
+
+
 def test_inspect_draws_the_patch_at_a_pixel(tmp_path, image_file, capsys):
     out = tmp_path / "out"
     run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "9", "--step", "4",

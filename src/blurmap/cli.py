@@ -187,9 +187,12 @@ def _smoothness(text):
     if text in (None, "default"):
         return None
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        raise CommandError(f"--regularize takes a number, got {text!r}") from None
+        value = np.nan
+    if not value >= 0 or not np.isfinite(value):
+        raise CommandError(f"--regularize takes a number >= 0, got {text!r}")
+    return value
 
 
 def _regularized(bmap, image, smoothness):
@@ -207,6 +210,7 @@ def _with_regularization(summary, bmap):
 
 def _cmd_identify(args):
     started = time.perf_counter()
+    smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
     image = _load_grey(args.image)
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
@@ -216,7 +220,6 @@ def _cmd_identify(args):
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
                     method=args.method, cache=not args.no_cache, progress=not args.quiet)
-    smoothness = _smoothness(args.regularize)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
