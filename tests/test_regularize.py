@@ -9,6 +9,7 @@ import pytest
 from blurmap import BlurMap, PatchGrid, PSFBank, identify, simulate
 from blurmap.regularize import (
     DEFAULT_SMOOTHNESS,
+    _MinConvolution,
     conditional_posterior,
     energy,
     grid_weights,
@@ -131,6 +132,20 @@ def test_solvers_reach_the_brute_force_minimum_on_tiny_grids(solver, kind):
         assert found.energy <= 2 * best + 1e-9  # expansion's bound for Potts, met by both
         exact += found.energy == pytest.approx(best, abs=1e-9)
     assert exact >= 11
+
+
+@pytest.mark.parametrize("kind", ["potts", "linear", "metric"])
+def test_trws_messages_are_the_min_convolution_of_the_pairwise_cost(kind):
+    rng = np.random.default_rng(11)
+    bank = PSFBank.motion([3, 1, 2, 5, 4]) + PSFBank.motion([2, 3, 4], angle=90)
+    pairwise = {"potts": 1 - np.eye(8), "linear": pairwise_matrix(bank),
+                "metric": random_metric(8, rng)}[kind]
+    edge = rng.uniform(0, 2, (4, 30))
+    convolve = _MinConvolution(pairwise, edge)
+    h = rng.uniform(0, 3, (2, 8, 10))
+    h -= h.min(axis=1, keepdims=True)
+    expected = (h[:, :, None, :] + edge[2:, None, None, 5:15] * pairwise[None, :, :, None])
+    np.testing.assert_allclose(convolve(h, slice(2, 4), slice(5, 15)), expected.min(axis=1))
 
 
 def test_trws_is_exact_on_a_chain():

@@ -16,13 +16,15 @@ Two minimisers, :func:`minimise_energy`:
 - ``"trws"`` (the default): sequential tree-reweighted message passing (TRW-S, Kolmogorov
   2006) in numpy. The raster order of TRW-S is run one anti-diagonal of the grid at a time
   (patches on one anti-diagonal are not neighbours, so their updates commute): one pass costs
-  ``rows + cols`` vectorised steps. Besides the labels it gives approximate min-marginals, the
-  node beliefs, whose softmax is the regularised posterior.
+  ``rows + cols`` vectorised steps. The labels of its last iteration are polished by a few
+  sweeps of iterated conditional modes. Besides the labels it gives approximate
+  min-marginals, the node beliefs, whose softmax is the regularised posterior.
 - ``"expansion"``: alpha-expansion graph cuts (Boykov, Veksler and Zabih 2001) through
   PyMaxflow, an optional dependency (GPL-3, ``pip install blurmap[mrf]``).
 """
 
 import dataclasses
+import functools
 import numbers
 import time
 from typing import NamedTuple
@@ -36,8 +38,11 @@ DEFAULT_SMOOTHNESS = 1.0
 posterior (provisional: to be set by a sweep on simulated scenes)."""
 DEFAULT_TRUNCATION = 3
 """Rank difference within a family at which the linear pairwise cost stops growing."""
-DEFAULT_ITERATIONS = 6
-"""TRW-S iterations (a forward and a backward pass each)."""
+DEFAULT_ITERATIONS = 5
+"""TRW-S iterations (a forward and a backward pass each); twice as many for a Potts cost,
+whose messages take a third of the time."""
+POLISH_SWEEPS = 3
+"""Sweeps of iterated conditional modes after TRW-S (fewer where one changes nothing)."""
 SOLVERS = ("auto", "trws", "expansion")
 PAIRWISE_KINDS = ("potts", "linear")
 CONNECTIVITIES = (4, 8)
@@ -238,8 +243,8 @@ def minimise_energy(unary, pairwise, weights, *, solver="auto", iterations=None)
         ``"auto"`` is ``"trws"``, which needs numpy only, so that results do not depend on
         what is installed.
     iterations : int, optional
-        TRW-S iterations (default ``DEFAULT_ITERATIONS``) or expansion cycles (default:
-        until a cycle lowers the energy no more).
+        TRW-S iterations (default ``DEFAULT_ITERATIONS``, twice that for a Potts cost) or
+        expansion cycles (default: until a cycle lowers the energy no more).
 
     Returns
     -------
@@ -269,8 +274,10 @@ def minimise_energy(unary, pairwise, weights, *, solver="auto", iterations=None)
         raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
     if solver == "expansion":
         return _alpha_expansion(unary, pairwise, weights, max_cycles=iterations)
-    return _trws(unary, pairwise, weights,
-                 iterations=DEFAULT_ITERATIONS if iterations is None else iterations)
+    if iterations is None:
+        potts = np.all(pairwise[~np.eye(len(pairwise), dtype=bool)] == pairwise.max())
+        iterations = 2 * DEFAULT_ITERATIONS if potts else DEFAULT_ITERATIONS
+    return _trws(unary, pairwise, weights, iterations=iterations)
 
 
 def _trws(unary, pairwise, weights, *, iterations):
@@ -279,80 +286,90 @@ def _trws(unary, pairwise, weights, *, iterations):
     The patches are stored wavefront after wavefront (:class:`_Wavefronts`), labels first,
     so that each step reads and writes contiguous blocks. ``messages[k, :, p]`` goes into
     patch ``p`` from its neighbour at ``offsets[k]``; the first ``F`` offsets point to later
-    patches, the next ``F`` are their opposites.
+    patches, the next ``F`` are their opposites. One iteration is a forward and a backward
+    pass; the passes of the last iteration also label the patches (Kolmogorov's rule: a
+    patch takes the label of least unary, messages from the side not yet labelled and
+    pairwise costs to the neighbours labelled), and the better labelling is kept, then
+    polished by :func:`_icm`.
     """
     n_labels, rows, cols = unary.shape
     n_forward = len(weights)
-    fronts = _Wavefronts(rows, cols, n_forward)
-    order = fronts.order
-    flat_unary = unary.reshape(n_labels, -1)[:, order]
+    fronts = _wavefronts(rows, cols, n_forward)
+    flat_unary = unary.reshape(n_labels, -1)[:, fronts.order]
     edge = fronts.edge_weights(weights)
     linked = edge > 0
     # gamma_p = 1 / max(neighbours before, neighbours after): each chain through p gets its share
     gamma = 1.0 / np.maximum(np.maximum(linked[:n_forward].sum(0), linked[n_forward:].sum(0)),
                              1)
-    minimum_over = _min_convolution(pairwise)
-    far = edge * pairwise.max()
-    messages = np.zeros((2 * n_forward, n_labels, len(order)))
-    labels = np.zeros(len(order), dtype=np.int64)
+    minimum_over = _MinConvolution(pairwise, edge)
+    messages = np.zeros((2 * n_forward, n_labels, fronts.size))
+    labels = np.zeros(fronts.size + 1, dtype=np.int64)  # the last: a neighbour that is not
     forward, backward = slice(0, n_forward), slice(n_forward, 2 * n_forward)
 
     def send(belief, block, outgoing, links):
         reduced = gamma[block] * belief - messages[outgoing, :, block]
         reduced -= reduced.min(axis=1, keepdims=True)  # then the message's least value is 0
-        sent = minimum_over(reduced, edge[outgoing, None, block], far[outgoing, None, block])
+        sent = minimum_over(reduced, outgoing, block)
         for j, source, target, incoming in links:
             messages[incoming, :, target] = sent[j, :, source]
 
-    def forward_step(step):
-        block = step.block
-        from_later = flat_unary[:, block] + messages[forward, :, block].sum(axis=0)
-        # the label: later neighbours by their messages, earlier ones by their labels
-        cost = from_later.copy()
-        for k, source, stored, target in step.earlier:
-            cost[:, source] += edge[k, stored] * pairwise[:, labels[target]]
-        labels[block] = np.argmin(cost, axis=0)
-        send(from_later + messages[backward, :, block].sum(axis=0), block, forward,
-             step.to_later)
+    def choose(block, from_messages, neighbours, side):
+        by_labels = pairwise[:, labels[neighbours]]  # (K, F, n)
+        by_labels *= edge[side, block]
+        labels[block] = np.argmin(from_messages + by_labels.sum(axis=1), axis=0)
 
-    def backward_step(step):
-        block = step.block
-        belief = flat_unary[:, block] + messages[:, :, block].sum(axis=0)
-        send(belief, block, backward, step.to_earlier)
+    def run(steps, outgoing, other, label):
+        for step in steps:
+            block = step.block
+            # messages from the patches ahead (those the pass sends to), then all of them
+            from_ahead = flat_unary[:, block] + messages[outgoing, :, block].sum(axis=0)
+            if label:
+                choose(block, from_ahead, *((step.earlier, backward) if outgoing == forward
+                                            else (step.later, forward)))
+            belief = from_ahead + messages[other, :, block].sum(axis=0)
+            send(belief, block, outgoing,
+                 step.to_later if outgoing == forward else step.to_earlier)
 
     best_energy, best_labels = np.inf, None
-    done = 0
     for done in range(1, iterations + 1):
-        for step in fronts.steps:
-            forward_step(step)
-        grid_labels = labels[fronts.position].reshape(rows, cols)
-        value = energy(grid_labels, unary, pairwise, weights)
-        if value < best_energy:
-            best_energy, best_labels = value, grid_labels
-        if done < iterations:
-            for step in reversed(fronts.steps):
-                backward_step(step)
+        last = done == iterations
+        for steps, outgoing, other in ((fronts.steps, forward, backward),
+                                       (fronts.steps[::-1], backward, forward)):
+            run(steps, outgoing, other, last)
+            if last:
+                grid_labels = labels[fronts.position].reshape(rows, cols)
+                value = energy(grid_labels, unary, pairwise, weights)
+                if value < best_energy:
+                    best_energy, best_labels = value, grid_labels
+    best_labels = _icm(best_labels, unary, pairwise, weights, POLISH_SWEEPS)
+    best_energy = energy(best_labels, unary, pairwise, weights)
     beliefs = (flat_unary + messages.sum(axis=0))[:, fronts.position]
     return Solution(best_labels, _softmax_of_negative(beliefs.reshape(n_labels, rows, cols)),
-                    best_energy, done)
+                    best_energy, iterations)
 
 
 @dataclasses.dataclass(frozen=True)
 class _Step:
     """One wavefront: its block of the stored order, and its links to each neighbour.
 
-    ``to_later`` and ``to_earlier``: per direction ``j`` with neighbours, (j, source, target,
-    k) where ``source`` is the slice of the wavefront's patches (relative to the block) that
-    have that neighbour, ``target`` the neighbours' slice and ``k`` the message slot they
-    read from. ``earlier``:
-    (k, source, the same in the stored order, target), for the labels of the earlier
-    neighbours.
+    ``to_later`` and ``to_earlier``, per direction ``j`` where there are neighbours:
+    ``(j, source, target, k)``, ``source`` the patches of the wavefront (a slice relative to
+    the block) that have that neighbour, ``target`` the neighbours (a slice of the stored
+    order) and ``k`` the slot of the messages they receive. ``earlier`` and ``later``, for
+    the labels: the stored positions (F, n) of the neighbours in each direction, the
+    position after the last where there is none.
     """
 
     block: slice
     to_later: tuple
     to_earlier: tuple
-    earlier: tuple
+    earlier: np.ndarray
+    later: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _wavefronts(rows, cols, n_forward):
+    return _Wavefronts(rows, cols, n_forward)
 
 
 class _Wavefronts:
@@ -366,6 +383,7 @@ class _Wavefronts:
 
     def __init__(self, rows, cols, n_forward):
         self.shape = (rows, cols)
+        self.size = rows * cols
         self.offsets = _FORWARD_OFFSETS[:n_forward]
         a = 2 if n_forward > 2 else 1
         r, c = np.divmod(np.arange(rows * cols), cols)
@@ -395,20 +413,22 @@ class _Wavefronts:
                                starts[e] + high + dr - first_row[e])
                 links.append((source, target))
             steps.append(self._step(slice(starts[d], starts[d + 1]), links, n_forward))
-        self.steps = steps
+        self.steps = tuple(steps)
 
-    @staticmethod
-    def _step(block, links, n_forward):
-        def absolute(source):
-            return slice(block.start + source.start, block.start + source.stop)
+    def _step(self, block, links, n_forward):
+        to_later = tuple((j, *link, n_forward + j) for j, link in
+                         enumerate(links[:n_forward]) if link is not None)
+        to_earlier = tuple((j, *link, j) for j, link in enumerate(links[n_forward:])
+                           if link is not None)
 
-        later = [(j, *link, n_forward + j) for j, link in enumerate(links[:n_forward])
-                 if link is not None]
-        earlier_links = [(j, *link, j) for j, link in enumerate(links[n_forward:])
-                         if link is not None]
-        earlier = [(n_forward + j, source, absolute(source), target)
-                   for j, source, target, _ in earlier_links]
-        return _Step(block, tuple(later), tuple(earlier_links), tuple(earlier))
+        def neighbours(side):
+            index = np.full((n_forward, block.stop - block.start), self.size)
+            for j, link in enumerate(side):
+                if link is not None:
+                    index[j, link[0]] = np.arange(link[1].start, link[1].stop)
+            return index
+        return _Step(block, to_later, to_earlier, neighbours(links[n_forward:]),
+                     neighbours(links[:n_forward]))
 
     def edge_weights(self, weights):
         """(2F, P) in the stored order: the weight of the edge to each neighbour, 0 if none."""
@@ -420,39 +440,48 @@ class _Wavefronts:
             edge[len(self.offsets) + k][there] = weights[k][here]
         return edge.reshape(len(edge), -1)[:, self.order]
 
+class _MinConvolution:
+    """Messages ``min_i h[:, i] + w V(i, j)`` over a block: ``h`` (F, K, n) with a least
+    value of 0 per message, ``w`` the weights of the block's edges in F directions.
 
-def _min_convolution(pairwise):
-    """A function ``(h, w, w c) -> min_i h[:, i] + w V(i, j)`` over blocks of messages:
-    ``h`` (F, K, n) with a least value of 0 per message, the weights ``w`` (F, 1, n) and
-    ``w`` times the largest cost ``c``.
-
-    ``min(h_j, w c, min over the near pairs i of h_i + w V(i, j))``, the near pairs being
-    those of cost under ``c``: none for Potts, a band of ranks for the truncated linear
-    cost, so that a message costs a few operations per label instead of K.
+    With ``c`` the largest cost, a message is ``min(h_j, w c, min over the near pairs i of
+    h_i + w V(i, j))``, the near pairs being those of cost under ``c``: none for Potts, a
+    band of ranks for the truncated linear cost, so that it costs a few operations per label
+    instead of K. ``w V`` of the near pairs is computed once for all passes where it takes
+    little memory.
     """
-    n_labels = len(pairwise)
-    far = pairwise.max() if n_labels > 1 else 0.0
-    near = [np.flatnonzero((pairwise[:, j] < far) & (np.arange(n_labels) != j))
-            for j in range(n_labels)]
-    width = max(len(n) for n in near)
-    if width > n_labels // 2:
-        def dense(h, w, _):
-            return (h[:, :, None, :] + w[:, :, None, :] * pairwise[None, :, :, None]).min(axis=1)
-        return dense
-    # band b: the b-th near label of each j (j itself, at no cost, where j has fewer)
-    index = np.array([[n[b] if b < len(n) else j for j, n in enumerate(near)]
-                      for b in range(width)], dtype=np.int64).reshape(width, n_labels)
-    cost = np.take_along_axis(pairwise, index, axis=0)[None, :, :, None]
-    gathered = index.ravel()
 
-    def banded(h, w, w_far):
-        out = np.minimum(h, w_far)
-        if width:
-            shape = (h.shape[0], width, n_labels, h.shape[2])
-            bands = h[:, gathered].reshape(shape) + w[:, None] * cost
+    _MAX_CACHED_BYTES = 2 ** 26
+
+    def __init__(self, pairwise, edge):
+        n_labels = len(pairwise)
+        self.pairwise, self.edge = pairwise, edge
+        self.far = edge * (pairwise.max() if n_labels > 1 else 0.0)
+        near = [np.flatnonzero((pairwise[:, j] < pairwise.max()) & (np.arange(n_labels) != j))
+                for j in range(n_labels)]
+        self.width = max(len(n) for n in near)
+        self.dense = self.width > n_labels // 2
+        # band b: the b-th near label of each j (j itself, at no cost, where j has fewer)
+        index = np.array([[n[b] if b < len(n) else j for j, n in enumerate(near)]
+                          for b in range(self.width)], dtype=np.int64).reshape(-1, n_labels)
+        self.gathered = index.ravel()
+        self.cost = np.take_along_axis(pairwise, index, axis=0)[:, :, None]  # (B, K, 1)
+        self.weighted = None
+        if not self.dense and edge.size * self.cost.size * 8 <= self._MAX_CACHED_BYTES:
+            self.weighted = edge[:, None, None, :] * self.cost  # (2F, B, K, P)
+
+    def __call__(self, h, slots, block):
+        w = self.edge[slots, None, block]
+        if self.dense:
+            return (h[:, :, None, :] + w[:, :, None, :] * self.pairwise[None, :, :, None]
+                    ).min(axis=1)
+        out = np.minimum(h, self.far[slots, None, block])
+        if self.width:
+            bands = h[:, self.gathered].reshape(h.shape[0], self.width, *h.shape[1:])
+            bands += (w[:, None] * self.cost if self.weighted is None
+                      else self.weighted[slots, :, :, block])
             np.minimum(out, bands.min(axis=1), out=out)
         return out
-    return banded
 
 
 def _alpha_expansion(unary, pairwise, weights, *, max_cycles=None):
@@ -537,6 +566,35 @@ def conditional_posterior(labels, unary, pairwise, weights):
         local[(slice(None), *here)] += w * pairwise[:, labels[there]]
         local[(slice(None), *there)] += w * pairwise[:, labels[here]]
     return _softmax_of_negative(local)
+
+
+def _local_energies(labels, unary, pairwise, weights):
+    """``U_p(k) + sum_q w_pq V(k, x_q)`` for every patch and label, (K, rows, cols)."""
+    local = np.array(unary, dtype=np.float64)
+    for k, offset in enumerate(_FORWARD_OFFSETS[:len(weights)]):
+        here, there = _pair_slices(labels.shape, offset)
+        w = weights[k][here]
+        local[(slice(None), *here)] += w * pairwise[:, labels[there]]
+        local[(slice(None), *there)] += w * pairwise[:, labels[here]]
+    return local
+
+
+def _icm(labels, unary, pairwise, weights, sweeps):
+    """Iterated conditional modes, one colour of a checkerboard at a time: never worse."""
+    r, c = np.indices(labels.shape)
+    colours = ((r + c) % 2 == 0, (r + c) % 2 == 1) if len(weights) == 2 else \
+        tuple((r % 2 == i) & (c % 2 == j) for i in (0, 1) for j in (0, 1))
+    for _ in range(sweeps):
+        before = labels
+        for colour in colours:
+            local = _local_energies(labels, unary, pairwise, weights)
+            best = np.argmin(local, axis=0)
+            better = np.take_along_axis(local, best[None], 0)[0] < np.take_along_axis(
+                local, labels[None], 0)[0]  # not on ties, so that the sweeps end
+            labels = np.where(colour & better, best, labels)
+        if np.array_equal(before, labels):
+            break
+    return labels
 
 
 def _softmax_of_negative(costs):
