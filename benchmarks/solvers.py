@@ -57,6 +57,7 @@ QUICK_SHAPES = {"a": (150, 220), "b": (60, 240), "c": (120, 160)}
 SYNTHETIC = {"shape": (98, 146), "labels": 15, "noise": 1.0}
 QUICK_SYNTHETIC = {"shape": (20, 30), "labels": 6, "noise": 1.0}
 ITERATIONS = (1, 2, 3, 4, 6, 8, 12, 20)
+SMOOTHNESS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 
 
 def make_bank(spec):
@@ -74,9 +75,11 @@ def map_of_case(case, shape):
     return bmap, image, patch_truth(truth, bmap.grid), identify_s
 
 
-def accuracy(labels, truth):
-    inside = truth >= 0
-    return float(np.mean(labels[inside] == truth[inside]))
+def accuracy(labels, truth, where=True):
+    """Share of right labels over the patches inside one region of the truth (and ``where``),
+    as text."""
+    inside = (truth >= 0) & where
+    return f"{np.mean(labels[inside] == truth[inside]):.3f}" if inside.any() else "-"
 
 
 def compare_on_map(name, bmap, image, truth, repeat):
@@ -97,8 +100,8 @@ def compare_on_map(name, bmap, image, truth, repeat):
                 "yes" if contrast else "no", f"{e_trws:.1f}", f"{trws_s:.3f} s",
                 f"{e_cut:.1f}", f"{cut_s:.3f} s", f"{100 * (e_trws - e_cut) / e_cut:+.2f} %",
                 f"{trws.regularization['iterations']} / {cut.regularization['iterations']}",
-                f"{accuracy(np.where(estimated, raw, -2), truth):.3f}",
-                f"{accuracy(trws.label, truth):.3f}", f"{accuracy(cut.label, truth):.3f}",
+                accuracy(raw, truth, estimated), accuracy(trws.label, truth),
+                accuracy(cut.label, truth),
             ])
     return rows
 
@@ -130,8 +133,8 @@ def compare_on_synthetic(settings, repeat):
              f"{trws.energy:.1f}", f"{trws_s:.3f} s", f"{cut.energy:.1f}", f"{cut_s:.3f} s",
              f"{100 * (trws.energy - cut.energy) / cut.energy:+.2f} %",
              f"{trws.iterations} / {cut.iterations}",
-             f"{accuracy(np.argmin(unary, axis=0), truth):.3f}",
-             f"{accuracy(trws.labels, truth):.3f}", f"{accuracy(cut.labels, truth):.3f}"]]
+             accuracy(np.argmin(unary, axis=0), truth), accuracy(trws.labels, truth),
+             accuracy(cut.labels, truth)]]
 
 
 def energy_by_iterations(bmap):
@@ -146,6 +149,20 @@ def energy_by_iterations(bmap):
         found = minimise_energy(unary, pairwise, weights, iterations=n)
         curve.append((n, found.energy, time.perf_counter() - started))
     return curve, cut
+
+
+def energy_by_smoothness(bmap, image):
+    """Gap and times of both solvers over a range of smoothness (linear cost, contrast)."""
+    rows = []
+    for smoothness in SMOOTHNESS:
+        trws_s, trws = best_time(lambda s=smoothness: regularize(
+            bmap, smoothness=s, image=image, solver="trws"), 1)
+        cut_s, cut = best_time(lambda s=smoothness: regularize(
+            bmap, smoothness=s, image=image, solver="expansion"), 1)
+        e_trws, e_cut = trws.regularization["energy"], cut.regularization["energy"]
+        rows.append([smoothness, f"{e_trws:.1f}", f"{trws_s:.3f} s", f"{e_cut:.1f}",
+                     f"{cut_s:.3f} s", f"{100 * (e_trws - e_cut) / e_cut:+.2f} %"])
+    return rows
 
 
 def figure(curve, cut, path):
@@ -180,6 +197,7 @@ def main():
         rows += compare_on_map(f"{case} {shape[0]} x {shape[1]}", bmap, image, truth, repeat)
         if case == "a":
             curve, cut = energy_by_iterations(bmap)
+            sweep = energy_by_smoothness(bmap, image)
             started = time.perf_counter()
             regularize(bmap)
             regularize_s = time.perf_counter() - started
@@ -196,14 +214,18 @@ def main():
         "more. Times: best of "
         f"{repeat}, the whole `regularize` call (unaries, weights, solver, the new map). "
         "Gap: (E TRW-S - E expansion) / E expansion. Correct: share of the patches inside one "
-        "region of the truth whose label is right (raw: over the estimated ones).\n\n"
+        "region of the truth whose label is right (raw: over the estimated ones). The unary "
+        "terms are the maps' own posteriors (`bmap.posterior`).\n\n"
         + markdown_table(header, rows) + "\n\n"
         f"Case a: `identify` took {identify_times['a']:.2f} s (warm cache), `regularize` with "
         f"its defaults {regularize_s:.3f} s ({regularize_s / identify_times['a']:.2f} of "
         "identify).\n\n"
         "## TRW-S against its iterations (case a, linear pairwise, no contrast)\n\n"
         + markdown_table(["iterations", "energy", "above the graph cut", "time (solver)"],
-                         curve_rows) + "\n")
+                         curve_rows) + "\n\n"
+        "## Both solvers against the smoothness (case a, linear pairwise, contrast)\n\n"
+        + markdown_table(["smoothness", "E TRW-S", "TRW-S", "E expansion", "expansion",
+                          "gap"], sweep) + "\n")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "solvers.md").write_text(text)
     figure(curve, cut, args.out / "solvers.png")

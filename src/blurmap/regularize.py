@@ -131,7 +131,7 @@ def unary_from_posterior(posterior, *, where=None):
     if where is not None:
         known &= where
     with np.errstate(divide="ignore"):
-        unary = np.minimum(-np.log(np.where(known, posterior, 1.0)), _MAX_UNARY)
+        unary = np.minimum(0.0 - np.log(np.where(known, posterior, 1.0)), _MAX_UNARY)
     return unary
 
 
@@ -188,8 +188,8 @@ def uniform_weights(shape, *, connectivity=4):
 
     Examples
     --------
-    >>> uniform_weights((2, 2))[:, 0].tolist()
-    [[1.0, 1.0], [0.0, 0.0]]
+    >>> uniform_weights((2, 2)).tolist()  # to the right, then down
+    [[[1.0, 0.0], [1.0, 0.0]], [[1.0, 1.0], [0.0, 0.0]]]
     """
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
@@ -677,6 +677,27 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
         unknown solver or connectivity.
     ImportError
         ``solver="expansion"`` without PyMaxflow.
+
+    Notes
+    -----
+    The unary term of a patch is ``-log P_p`` where the raw map estimated it (``bmap.label
+    >= 0``) and 0 for every label elsewhere (not scored, or left out by the mask): such
+    patches take the labels their neighbours make cheapest. ``regularization`` records
+    ``smoothness``, ``pairwise`` (``"linear"``, ``"potts"`` or ``"array"``), ``solver``
+    (``"trws"`` or ``"expansion"``), ``energy`` (``E`` of the labels), ``contrast`` (whether
+    ``image`` was given), ``connectivity`` and ``iterations`` (TRW-S iterations or expansion
+    cycles); ``timings["regularize_s"]`` the seconds it took.
+
+    The TRW-S marginals are approximate: the softmax of the negative node beliefs, which on a
+    tree would be the exact min-marginals of ``E``. The graph cut gives no marginals; its
+    posterior is that of each patch given its neighbours' labels, which peaks at the label.
+
+    References
+    ----------
+    V. Kolmogorov, "Convergent tree-reweighted message passing for energy minimization",
+    IEEE TPAMI 28(10), 2006. Y. Boykov, O. Veksler and R. Zabih, "Fast approximate energy
+    minimization via graph cuts", IEEE TPAMI 23(11), 2001. Y. Boykov and M.-P. Jolly,
+    "Interactive graph cuts for optimal boundary and region segmentation", ICCV 2001.
 
     Examples
     --------
