@@ -1,0 +1,358 @@
+"""From the per-PSF costs to probabilities one can trust, and to a value between the PSFs.
+
+The profile likelihood of eq. (3) is ``GL^(-(N-1)/2)``: it counts the ``N - 1`` pixel
+differences of a patch as independent evidence under a white Gaussian prior on the gradients
+of the sharp scene. Natural scenes do not follow that prior (their gradients are sparse,
+heavy-tailed and correlated), so the softmax of ``-(N-1)/2 * cost`` is far too sure of
+itself. :func:`posterior` tempers the likelihood with an effective number of independent
+pixels, :func:`effective_pixels`, fitted once on simulated natural scenes;
+:func:`expected_calibration_error` and :func:`reliability` measure how far a confidence is
+from a probability; :func:`refined_value` reads a continuous value off the cost curve of
+an ordered family of PSFs.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from .bank import PSFBank
+from .grid import PatchGrid, as_pair
+
+# Fitted by ``python benchmarks/calibration.py --fit`` (the minimiser of the mean negative
+# log-likelihood of the true label over its TRAIN scenes, every bank, noise and patch size of
+# the study weighing the same; report in benchmarks/results/calibration.md), then hard-coded.
+# Per patch geometry: C, GAMMA, BETA of n_eff = C (N - 1)^GAMMA alpha^BETA and the SHAPE of
+# the Gamma law of the per-patch exponent. 1-D: BETA fitted at -0.03, set to 0.
+EFFECTIVE_PIXELS = {"1-D": {"C": 1.588, "GAMMA": 0.8071, "BETA": 0.0, "SHAPE": 6.260},
+                    "2-D": {"C": 13.64, "GAMMA": 0.5706, "BETA": 0.1597, "SHAPE": 3.563}}
+# alpha = sigma_b^2 / sigma_x^2 of the patch, in the range the fit saw (beyond it, alpha sits
+# at or near the ends of the search); the typical one, used when none is given
+LOG_ALPHA_RANGE = (-12.0, 3.0)
+LOG_ALPHA_TYPICAL = -6.0
+
+Reliability = namedtuple("Reliability", "edges confidence accuracy count")
+Reliability.__doc__ = """Per bin of confidence: its edges (bins + 1), the mean confidence, the
+share of correct labels (NaN in an empty bin) and the count of labels."""
+
+
+def _patch_shape(patch):
+    if isinstance(patch, PatchGrid):
+        return patch.patch
+    shape = as_pair(patch, "patch")
+    if min(shape) < 1 or shape[0] * shape[1] < 2:
+        raise ValueError(f"patch {shape} is smaller than 2 pixels")
+    return shape
+
+
+def _constants(shape):
+    return EFFECTIVE_PIXELS["1-D" if min(shape) == 1 else "2-D"]
+
+
+def effective_pixels(patch, *, log_alpha=None):
+    """The effective number of independent pixels of a patch: the tempering of eq. (3).
+
+    Parameters
+    ----------
+    patch : int, (int, int) or PatchGrid
+        The patch shape (rows, cols), or a grid whose patches to use.
+    log_alpha : array_like of float, optional
+        log of the fitted ``alpha = sigma_b^2 / sigma_x^2`` of each patch (of its chosen
+        PSF), clipped to :data:`LOG_ALPHA_RANGE`; :data:`LOG_ALPHA_TYPICAL` where not given
+        or NaN.
+
+    Returns
+    -------
+    float or ndarray (shape of ``log_alpha``)
+        ``n_eff = C (N - 1)^GAMMA alpha^BETA`` with ``N`` the pixels of the patch and the
+        constants of :data:`EFFECTIVE_PIXELS`, one set for 1-row or 1-column patches and
+        one for 2-D patches.
+
+    Notes
+    -----
+    ``N - 1`` is the exponent of the profile likelihood ``GL^(-(N-1)/2)`` (eq. 3): the
+    count of pixel differences that the white Gaussian prior on the gradients treats as
+    independent. The gradients of natural scenes are sparse and dependent, so the evidence
+    grows more slowly than ``N`` (``GAMMA < 1``); the noise part of the model is exact, so
+    the noisier the patch relative to its scene (the larger ``alpha``), the closer the
+    likelihood to the truth (``BETA > 0`` on 2-D patches; on 1-D patches the fit found no
+    such dependence).
+
+    Examples
+    --------
+    >>> effective_pixels((1, 45)) < 44, effective_pixels(25) < 24 * 24
+    (True, True)
+    """
+    shape = _patch_shape(patch)
+    constants = _constants(shape)
+    scalar = log_alpha is None or np.ndim(log_alpha) == 0
+    log_alpha = np.asarray(LOG_ALPHA_TYPICAL if log_alpha is None else log_alpha,
+                           dtype=np.float64)
+    log_alpha = np.where(np.isnan(log_alpha), LOG_ALPHA_TYPICAL, log_alpha)
+    n_eff = (constants["C"] * (shape[0] * shape[1] - 1) ** constants["GAMMA"]
+             * np.exp(constants["BETA"] * np.clip(log_alpha, *LOG_ALPHA_RANGE)))
+    return float(n_eff) if scalar else n_eff
+
+
+def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
+    """The probability of each PSF on each patch, from the costs of a tempered likelihood.
+
+    Parameters
+    ----------
+    cost : array_like, shape (K, ...)
+        ``min over alpha of log GL`` of each PSF (``bmap.cost``); NaN on the patches that
+        were not scored (all K NaN there).
+    patch : int, (int, int) or PatchGrid
+        The patch shape, for :func:`effective_pixels`.
+    log_alpha : array_like, shape of ``cost`` or ``cost.shape[1:]``, optional
+        log alpha of every PSF (``bmap.log_alpha``; that of the least-cost PSF is used) or of
+        the chosen one, for :func:`effective_pixels`; the calibration assumes it is given.
+    n_eff : float or array_like (``cost.shape[1:]``), optional
+        The exponent to use instead of ``effective_pixels(patch, log_alpha=...)``.
+    shape : float, optional
+        The shape of the Gamma law of the exponent; default the fitted one, ``np.inf`` for
+        the plain tempered likelihood (with ``n_eff = N - 1``: eq. 3 untempered).
+
+    Returns
+    -------
+    ndarray, shape of ``cost``
+        ``p_k`` under a uniform prior over the bank; NaN where not scored, summing to 1
+        elsewhere.
+
+    Raises
+    ------
+    ValueError
+        A cost with no PSF axis, a patch scored for some PSFs only, a bad ``n_eff`` or
+        ``shape``, a ``log_alpha`` of another shape.
+
+    Notes
+    -----
+    With ``d_k = cost_k - min_j cost_j``, the likelihood of PSF ``k`` raised to the power
+    ``t / (N - 1)``, ``exp(-t d_k / 2)``, is a tempered (or "power") likelihood: the usual
+    repair when a model counts dependent data as independent evidence. How much evidence a
+    patch holds varies with its content (a few strong edges, or many weak ones), so ``t`` is
+    integrated out under a Gamma law of mean ``n_eff`` and shape ``s``:
+    ``p_k ~ (1 + n_eff d_k / (2 s))^(-s)``, a Student-like law that tends to
+    ``exp(-n_eff d_k / 2)`` as ``s`` grows. Shifting the costs by their minimum keeps every
+    term finite.
+
+    Examples
+    --------
+    >>> cost = np.array([[0.0, np.nan], [0.1, np.nan]])
+    >>> p = posterior(cost, (1, 21), n_eff=20, shape=np.inf)
+    >>> p[:, 0].round(3).tolist(), bool(np.isnan(p[:, 1]).all())
+    ([0.731, 0.269], True)
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    if cost.ndim < 1 or cost.shape[0] < 1:
+        raise ValueError(f"cost must have a PSF axis first, got shape {cost.shape}")
+    patch = _patch_shape(patch)
+    missing = np.isnan(cost)
+    unscored = missing.all(axis=0)
+    if np.any(missing.any(axis=0) & ~unscored):
+        raise ValueError("cost is NaN for some PSFs of a patch only")
+    if np.any(np.isinf(cost)):
+        raise ValueError("cost must be finite or NaN")
+    gap = np.where(unscored, 0.0, cost)
+    gap = gap - gap.min(axis=0)
+    if n_eff is None:
+        n_eff = effective_pixels(patch, log_alpha=_chosen_log_alpha(log_alpha, cost, gap))
+    n_eff = _positive(n_eff, "n_eff", cost.shape[1:], ignore=unscored)
+    shape = _constants(patch)["SHAPE"] if shape is None else shape
+    shape = _positive(shape, "shape", (), ignore=False)
+    if np.isinf(shape):
+        log_weight = -0.5 * n_eff * gap
+    else:
+        log_weight = -shape * np.log1p(n_eff * gap / (2 * shape))
+    weight = np.exp(log_weight - log_weight.max(axis=0))
+    return np.where(unscored, np.nan, weight / weight.sum(axis=0))
+
+
+def _chosen_log_alpha(log_alpha, cost, gap):
+    if log_alpha is None:
+        return None
+    log_alpha = np.asarray(log_alpha, dtype=np.float64)
+    if log_alpha.shape == cost.shape:
+        best = np.argmin(gap, axis=0)
+        return np.take_along_axis(log_alpha, best[None], axis=0)[0]
+    if log_alpha.shape != cost.shape[1:]:
+        raise ValueError(f"log_alpha {log_alpha.shape} is neither of the shape of cost "
+                         f"{cost.shape} nor of one patch map {cost.shape[1:]}")
+    return log_alpha
+
+
+def _positive(value, name, shape, *, ignore):
+    """``value`` as floats, positive (infinite only for ``shape``) where not ``ignore``."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    try:
+        value = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r:.60}") from None
+    if value.ndim and value.shape != tuple(shape):
+        raise ValueError(f"{name} of shape {value.shape} is not a map of the patches "
+                         f"{tuple(shape)}")
+    value = np.where(ignore, 1.0, value)
+    if np.any(np.isnan(value) | (value <= 0)) or (np.isinf(value).any() and name != "shape"):
+        raise ValueError(f"{name} must be a positive number, got {value!r:.60}")
+    return value
+
+
+def _checked_pairs(confidence, correct):
+    confidence = np.asarray(confidence, dtype=np.float64)
+    correct = np.asarray(correct)
+    if confidence.shape != correct.shape:
+        raise ValueError(f"confidence {confidence.shape} and correct {correct.shape} differ "
+                         "in shape")
+    if correct.dtype != bool and not np.all(np.isin(correct, (0, 1))):
+        raise ValueError("correct must be booleans (or 0 and 1)")
+    if np.any(~np.isfinite(confidence) | (confidence < 0) | (confidence > 1)):
+        raise ValueError("confidence must be finite and in [0, 1]")
+    if confidence.size == 0:
+        raise ValueError("no confidences to compare")
+    return confidence.ravel(), correct.astype(bool).ravel()
+
+
+def reliability(confidence, correct, *, bins=10):
+    """Mean confidence, accuracy and count per bin of confidence: the reliability diagram.
+
+    Parameters
+    ----------
+    confidence : array_like of float in [0, 1]
+        The probability given to each chosen label (``bmap.confidence[used]``).
+    correct : array_like of bool, same shape
+        Whether each chosen label is the true one.
+    bins : int, optional
+        Equal-width bins over [0, 1]; the last one holds 1.
+
+    Returns
+    -------
+    Reliability
+        ``edges`` (bins + 1), and per bin ``confidence`` (mean), ``accuracy`` (share of
+        correct labels; both NaN in an empty bin) and ``count``.
+
+    Examples
+    --------
+    >>> r = reliability([0.1, 0.15, 0.9, 0.95], [False, False, True, False], bins=2)
+    >>> r.confidence.tolist(), r.accuracy.tolist(), r.count.tolist()
+    ([0.125, 0.925], [0.0, 0.5], [2, 2])
+    """
+    if isinstance(bins, (bool, np.bool_)) or not isinstance(bins, (int, np.integer)) \
+            or bins < 1:
+        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    confidence, correct = _checked_pairs(confidence, correct)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.minimum((confidence * bins).astype(np.int64), bins - 1)
+    count = np.bincount(which, minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.bincount(which, confidence, minlength=bins) / count
+        accuracy = np.bincount(which, correct.astype(np.float64), minlength=bins) / count
+    return Reliability(edges, mean, accuracy, count)
+
+
+def expected_calibration_error(confidence, correct, *, bins=10):
+    """Expected calibration error: the count-weighted mean gap of accuracy and confidence.
+
+    Parameters
+    ----------
+    confidence, correct, bins
+        As for :func:`reliability`.
+
+    Returns
+    -------
+    float
+        ``sum_b n_b / n * |accuracy_b - confidence_b|`` over the bins of :func:`reliability`:
+        0 for a calibrated confidence, up to 1.
+
+    Examples
+    --------
+    >>> expected_calibration_error([0.9, 0.9, 0.6, 0.6], [True, False, True, False])
+    0.25
+    """
+    table = reliability(confidence, correct, bins=bins)
+    used = table.count > 0
+    gaps = np.abs(table.accuracy[used] - table.confidence[used])
+    return float(np.sum(table.count[used] * gaps) / table.count.sum())
+
+
+def refined_value(cost, label, bank):
+    """A continuous value between the PSFs of a family, from the costs around the best one.
+
+    Parameters
+    ----------
+    cost : array_like, shape (K, ...)
+        ``min over alpha of log GL`` of each PSF (``bmap.cost``).
+    label : array_like of int, shape ``cost.shape[1:]``
+        The chosen PSF (``bmap.label``); -1 where not estimated.
+    bank : PSFBank
+
+    Returns
+    -------
+    ndarray of float, shape of ``label``
+        The vertex of the parabola through the costs of the chosen PSF and of its two
+        neighbours by value in its family, in the coordinate of ``bank.values``; the bank
+        value of the chosen PSF where it has no neighbour on one side (an end of its
+        family, a family of one or two PSFs), where a neighbour has the same value, or
+        where the three costs are equal; NaN where ``label`` is -1.
+
+    Notes
+    -----
+    With values ``v_-, v_0, v_+`` (``h_- = v_0 - v_-``, ``h_+ = v_+ - v_0``, unequal spacing
+    allowed) and costs ``c_-, c_0, c_+``, the vertex is ``v_0 - (h_-^2 d_+ - h_+^2 d_-) /
+    (2 (h_- d_+ + h_+ d_-))`` with ``d_+ = c_+ - c_0`` and ``d_- = c_- - c_0``. As the
+    chosen PSF has the least cost of the bank, ``d_+`` and ``d_-`` are at least 0, the
+    parabola is convex and its vertex lies between ``v_-`` and ``v_+``.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> bank = PSFBank.gaussian([1.0, 2.0, 3.0])
+    >>> cost = (np.array([1.0, 2.0, 3.0])[:, None] - [1.5, 2.0, 2.9]) ** 2
+    >>> refined_value(cost, np.array([1, 1, 2]), bank).tolist()
+    [1.5, 2.0, 3.0]
+    """
+    if not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    cost = np.asarray(cost, dtype=np.float64)
+    label = np.asarray(label)
+    if label.dtype.kind not in "iu":
+        raise TypeError(f"label must be integers, got dtype {label.dtype}")
+    if cost.shape != (len(bank), *label.shape):
+        raise ValueError(f"cost {cost.shape} is not one cost per PSF of the bank "
+                         f"({len(bank)}) and per label {label.shape}")
+    if np.any((label < -1) | (label >= len(bank))):
+        raise ValueError(f"label must be -1 or a PSF index in 0..{len(bank) - 1}")
+    below, above = _family_neighbours(bank)
+    values = bank.values
+    estimated = label >= 0
+    best = np.where(estimated, label, 0)
+    low, high = below[best], above[best]
+    ends = (low < 0) | (high < 0)
+    low, high = np.where(ends, best, low), np.where(ends, best, high)
+
+    def at(index):
+        return np.take_along_axis(cost, index[None], axis=0)[0]
+
+    c0 = at(best)
+    d_minus, d_plus = at(low) - c0, at(high) - c0
+    h_minus, h_plus = values[best] - values[low], values[high] - values[best]
+    denominator = 2 * (h_minus * d_plus + h_plus * d_minus)
+    numerator = h_minus**2 * d_plus - h_plus**2 * d_minus
+    flat = ends | (h_minus <= 0) | (h_plus <= 0) | ~(denominator > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shift = np.where(flat, 0.0, -numerator / np.where(flat, 1.0, denominator))
+    shift = np.clip(shift, -h_minus, h_plus)
+    return np.where(estimated, values[best] + shift, np.nan)
+
+
+def _family_neighbours(bank):
+    """The PSF below and above each one by value in its family (-1 where none)."""
+    family, rank = bank.family_ranks()
+    below = np.full(len(bank), -1)
+    above = np.full(len(bank), -1)
+    for k in range(len(bank)):
+        same = family == family[k]
+        for offset, out in ((-1, below), (1, above)):
+            match = np.flatnonzero(same & (rank == rank[k] + offset))
+            if match.size:
+                out[k] = match[0]
+    return below, above

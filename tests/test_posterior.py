@@ -1,0 +1,250 @@
+"""Posterior: tempered probabilities over the bank, their calibration, sub-label values."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from blurmap import PatchGrid, PSFBank
+from blurmap.posterior import (
+    EFFECTIVE_PIXELS,
+    effective_pixels,
+    expected_calibration_error,
+    posterior,
+    refined_value,
+    reliability,
+)
+
+RNG = np.random.default_rng(0)
+COST = RNG.normal(size=(5, 3, 4)) * 0.05
+
+
+def with_unscored(cost):
+    cost = cost.copy()
+    cost[:, 1, 2] = np.nan
+    return cost
+
+
+# -- posterior ------------------------------------------------------------------------------
+
+def test_posterior_sums_to_one_and_is_nan_where_not_scored():
+    prob = posterior(with_unscored(COST), (21, 21))
+    unscored = np.zeros((3, 4), bool)
+    unscored[1, 2] = True
+    assert np.isnan(prob[:, unscored]).all()
+    np.testing.assert_allclose(prob[:, ~unscored].sum(axis=0), 1.0, rtol=1e-12)
+    assert np.all((prob[:, ~unscored] >= 0) & (prob[:, ~unscored] <= 1))
+
+
+def test_posterior_with_n_eff_n_minus_one_is_the_untempered_softmax():
+    patch = (1, 45)
+    prob = posterior(COST, patch, n_eff=44, shape=np.inf)
+    weights = np.exp(-0.5 * 44 * COST)
+    np.testing.assert_allclose(prob, weights / weights.sum(axis=0), rtol=1e-10)
+
+
+def test_posterior_is_unchanged_by_a_constant_added_to_the_costs_of_a_patch():
+    shift = RNG.normal(size=(3, 4)) * 100
+    np.testing.assert_allclose(posterior(COST + shift, 25), posterior(COST, 25), atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [np.inf, None])
+def test_posterior_does_not_overflow_on_large_cost_gaps(shape):
+    cost = np.array([[0.0], [1e6], [-1e6]])
+    prob = posterior(cost, (31, 31), n_eff=960, shape=shape)
+    np.testing.assert_allclose(prob[:, 0], [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_posterior_is_a_gamma_mixture_of_tempered_likelihoods():
+    gap, n_eff, shape = np.array([[0.0], [0.3]]), 40.0, 2.5
+    # the mean over a Gamma law of the exponent t (mean n_eff) of exp(-t gap / 2)
+    t = np.random.default_rng(2).gamma(shape, n_eff / shape, size=400_000)
+    mixed = np.exp(-0.5 * t * gap[1, 0]).mean()
+    prob = posterior(gap, 25, n_eff=n_eff, shape=shape)
+    assert prob[1, 0] / prob[0, 0] == pytest.approx(mixed, rel=0.01)
+
+
+def test_a_large_shape_gives_the_tempered_likelihood():
+    tempered = posterior(COST, 25, n_eff=50, shape=np.inf)
+    np.testing.assert_allclose(posterior(COST, 25, n_eff=50, shape=1e9), tempered, atol=1e-6)
+
+
+def test_posterior_uses_the_log_alpha_of_the_least_cost_psf():
+    log_alpha = np.where(np.arange(5)[:, None, None] == np.argmin(COST, axis=0), -3.0, 9.0)
+    np.testing.assert_allclose(posterior(COST, 25, log_alpha=log_alpha),
+                               posterior(COST, 25, log_alpha=np.full((3, 4), -3.0)))
+    assert not np.allclose(posterior(COST, 25, log_alpha=np.full((3, 4), -3.0)),
+                           posterior(COST, 25, log_alpha=np.full((3, 4), -9.0)))
+
+
+def test_posterior_takes_per_patch_exponents_and_ignores_them_where_not_scored():
+    n_eff = np.full((3, 4), 30.0)
+    n_eff[1, 2] = np.nan
+    prob = posterior(with_unscored(COST), 25, n_eff=n_eff)
+    np.testing.assert_allclose(prob[:, 0, 0], posterior(COST, 25, n_eff=30.0)[:, 0, 0])
+
+
+def test_posterior_takes_a_grid_for_the_patch_shape():
+    grid = PatchGrid.for_image((40, 40), (15, 15))
+    np.testing.assert_array_equal(posterior(COST, grid), posterior(COST, (15, 15)))
+
+
+def test_tempering_flattens_the_posterior():
+    cold, warm = posterior(COST, 25, n_eff=24 * 26), posterior(COST, 25)
+    assert np.all(warm.max(axis=0) <= cold.max(axis=0) + 1e-12)
+
+
+def test_posterior_checks_its_inputs():
+    partial = COST.copy()
+    partial[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="some PSFs of a patch only"):
+        posterior(partial, 15)
+    with pytest.raises(ValueError, match="n_eff must be a positive number"):
+        posterior(COST, 15, n_eff=0)
+    with pytest.raises(ValueError, match="n_eff must be a positive number"):
+        posterior(COST, 15, n_eff=np.inf)
+    with pytest.raises(ValueError, match="PSF axis first"):
+        posterior(np.float64(1.0), 15)
+    with pytest.raises(ValueError, match="shape must be a positive number"):
+        posterior(COST, 15, shape=-1.0)
+    with pytest.raises(ValueError, match="not a map of the patches"):
+        posterior(COST, 15, n_eff=np.ones((2, 2)))
+    with pytest.raises(ValueError, match="log_alpha .* is neither"):
+        posterior(COST, 15, log_alpha=np.ones(3))
+    with pytest.raises(ValueError, match="finite or NaN"):
+        posterior(np.array([[0.0], [np.inf]]), 15)
+    with pytest.raises(TypeError, match="patch must be an int or a pair"):
+        posterior(COST, "big")
+    with pytest.raises(ValueError, match="smaller than 2 pixels"):
+        posterior(COST, 1)
+
+
+# -- effective pixels -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("patches", [[(1, 15), (1, 31), (1, 45), (1, 61)],
+                                     [(15, 15), (21, 21), (25, 25), (31, 31)]])
+def test_effective_pixels_grow_with_the_patch_and_stay_below_its_pixels(patches):
+    counts = [effective_pixels(p) for p in patches]
+    assert counts == sorted(counts) and len(set(counts)) == len(counts)
+    assert all(0 < n < p[0] * p[1] - 1 for n, p in zip(counts, patches, strict=True))
+
+
+def test_effective_pixels_follow_the_documented_formula():
+    k = EFFECTIVE_PIXELS["2-D"]
+    assert effective_pixels(25, log_alpha=-4.0) == pytest.approx(
+        k["C"] * 624 ** k["GAMMA"] * np.exp(-4.0 * k["BETA"]))
+    k = EFFECTIVE_PIXELS["1-D"]
+    assert effective_pixels((45, 1)) == pytest.approx(k["C"] * 44 ** k["GAMMA"])
+
+
+def test_effective_pixels_grow_with_alpha_on_2d_patches_within_the_fitted_range():
+    counts = effective_pixels((21, 21), log_alpha=[-30.0, -12.0, -6.0, 0.0, 3.0, 9.0])
+    assert counts[0] == counts[1] < counts[2] < counts[3] < counts[4] == counts[5]
+    assert effective_pixels((21, 21), log_alpha=np.nan) == effective_pixels((21, 21))
+
+
+# -- calibration measures -------------------------------------------------------------------
+
+def test_reliability_bins_the_confidences_and_counts_them():
+    table = reliability([0.05, 0.5, 0.55, 1.0], [True, False, True, True], bins=4)
+    assert table.count.tolist() == [1, 0, 2, 1]
+    assert table.edges.tolist() == [0.0, 0.25, 0.5, 0.75, 1.0]
+    np.testing.assert_allclose(table.confidence[[0, 2, 3]], [0.05, 0.525, 1.0])
+    assert np.isnan(table.accuracy[1]) and table.accuracy[2] == 0.5
+
+
+def test_ece_is_near_zero_for_calibrated_confidences_and_large_for_overconfident_ones():
+    rng = np.random.default_rng(1)
+    confidence = rng.uniform(0.1, 1.0, 200_000)
+    correct = rng.random(confidence.size) < confidence
+    assert expected_calibration_error(confidence, correct) < 0.01
+    assert expected_calibration_error(np.full(1000, 0.95), correct[:1000]) > 0.3
+
+
+def test_ece_of_a_known_case():
+    ece = expected_calibration_error([0.2, 0.2, 0.8, 0.8], [False, True, True, True], bins=5)
+    assert ece == pytest.approx(0.5 * 0.3 + 0.5 * 0.2)
+
+
+def test_calibration_measures_check_their_inputs():
+    with pytest.raises(ValueError, match="differ in shape"):
+        expected_calibration_error([0.5, 0.5], [True])
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        expected_calibration_error([1.5], [True])
+    with pytest.raises(ValueError, match="booleans"):
+        expected_calibration_error([0.5], [2])
+    with pytest.raises(ValueError, match="no confidences"):
+        expected_calibration_error([], [])
+    with pytest.raises(ValueError, match="bins must be a positive integer"):
+        reliability([0.5], [True], bins=0)
+
+
+# -- refined value --------------------------------------------------------------------------
+
+def parabola_costs(values, vertex, curvature=3.0):
+    return curvature * (np.asarray(values)[:, None] - np.atleast_1d(vertex)[None, :]) ** 2
+
+
+def test_refined_value_is_the_vertex_of_a_parabola_with_unequal_spacing():
+    bank = PSFBank.gaussian([0.5, 1.0, 2.0, 3.5])
+    vertex = np.array([0.9, 1.3, 1.9, 2.4])
+    cost = parabola_costs(bank.values, vertex) + 7.0
+    label = np.argmin(cost, axis=0)
+    np.testing.assert_allclose(refined_value(cost, label, bank), vertex, rtol=1e-10)
+
+
+def test_refined_value_is_the_bank_value_at_a_family_end_and_nan_where_not_estimated():
+    bank = PSFBank.disk([1.0, 2.0, 3.0])
+    cost = parabola_costs(bank.values, [0.7, 3.4, 2.0])
+    label = np.array([0, 2, -1])
+    refined = refined_value(cost, label, bank)
+    assert refined[:2].tolist() == [1.0, 3.0] and np.isnan(refined[2])
+
+
+def test_refined_value_stays_within_a_family_of_a_mixed_bank():
+    bank = PSFBank.motion([1, 2, 3]) + PSFBank.motion([2, 3, 4], angle=90)
+    # the 90 deg PSFs sit next to the 0 deg ones in the bank but are not their neighbours
+    cost = np.array([[5.0, 9], [4, 9], [5, 9], [0, 1], [9, 0], [9, 1]])
+    refined = refined_value(cost, np.array([3, 4]), bank)
+    assert refined.tolist() == [2.0, 3.0]
+    cost[:, 0] = [1.0, 0.0, 1.0, 9, 9, 9]
+    assert refined_value(cost, np.array([1, 4]), bank)[0] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("bank", [PSFBank.gaussian([1.0, 2.0]),
+                                  PSFBank.from_arrays(np.ones((3, 3, 3)), values=[2, 2, 2])])
+def test_refined_value_is_the_bank_value_without_an_order_of_three(bank):
+    cost = np.zeros((len(bank), 2))
+    cost[0] = [0.5, 0.1]
+    label = np.array([1, 1])
+    np.testing.assert_array_equal(refined_value(cost, label, bank), bank.values[label])
+
+
+def test_refined_value_is_the_bank_value_where_the_three_costs_are_equal():
+    bank = PSFBank.gaussian([1.0, 2.0, 3.0])
+    assert refined_value(np.zeros((3, 1)), np.array([1]), bank).tolist() == [2.0]
+
+
+def test_refined_value_checks_its_inputs():
+    bank = PSFBank.gaussian([1.0, 2.0, 3.0])
+    with pytest.raises(TypeError, match="bank must be a PSFBank"):
+        refined_value(np.zeros((3, 1)), np.array([0]), "gaussian")
+    with pytest.raises(TypeError, match="label must be integers"):
+        refined_value(np.zeros((3, 1)), np.array([0.0]), bank)
+    with pytest.raises(ValueError, match="one cost per PSF"):
+        refined_value(np.zeros((2, 1)), np.array([0]), bank)
+    with pytest.raises(ValueError, match="label must be -1 or a PSF index"):
+        refined_value(np.zeros((3, 1)), np.array([3]), bank)
+
+
+# -- the fit ------------------------------------------------------------------------------
+
+def test_the_calibration_benchmark_fits_on_other_scenes_than_it_tests(monkeypatch):
+    benchmarks = Path(__file__).parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(benchmarks))
+    spec = importlib.util.spec_from_file_location("calibration", benchmarks / "calibration.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert len(module.TRAIN_SCENES) >= 5 and len(module.TEST_SCENES) >= 5
+    assert not set(module.TRAIN_SCENES) & set(module.TEST_SCENES)
