@@ -167,6 +167,18 @@ def test_trws_on_the_8_connected_grid_reaches_the_brute_force_minimum():
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize(("shape", "connectivity"), [((1, 1), 4), ((1, 5), 4), ((5, 1), 4),
+                                                     ((1, 4), 8), ((4, 1), 8), ((2, 4), 8)])
+def test_solvers_handle_grids_of_one_row_column_or_patch(solver, shape, connectivity):
+    needs_solver(solver)
+    unary = np.random.default_rng(2).uniform(0, 2, (3, *shape))
+    weights = weights_of(shape, 0.7, connectivity)
+    best = brute_force_minimum(unary, 1 - np.eye(3), weights)
+    found = minimise_energy(unary, 1 - np.eye(3), weights, solver=solver)
+    assert found.labels.shape == shape and found.energy == pytest.approx(best)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_a_noisy_two_region_map_is_recovered(solver):
     needs_solver(solver)
     truth, unary = two_regions((24, 32), 6, noise=0.6, seed=0)
