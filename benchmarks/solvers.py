@@ -14,8 +14,9 @@ with and without the contrast weights of the image:
   b  600 x 900, 1 x 45 patches, step (1, 30), 10 horizontal box PSFs
   c  600 x 900, 25 x 25 patches, step 12, 8 Gaussians sigma 0.5 .. 4
 and a synthetic one, s: noisy unaries of a two-region labelling, 98 x 146, K = 15.
-Also: the TRW-S energy against its number of iterations on case a (figure), and the share of
-correct labels (raw, TRW-S, expansion) against the simulation's truth.
+Also: the TRW-S energy against its number of iterations on case a at the default smoothness
+and at 8 times it (figure), both solvers over a range of smoothness, and the share of correct
+labels (raw, TRW-S, expansion) against the simulation's truth.
 
 The gap is ``(E_trws - E_expansion) / E_expansion``: negative where TRW-S gets lower.
 Writes ``benchmarks/results/solvers.md`` and ``solvers.png``. ``--quick``: small images.
@@ -137,18 +138,18 @@ def compare_on_synthetic(settings, repeat):
              accuracy(cut.labels, truth)]]
 
 
-def energy_by_iterations(bmap):
-    """TRW-S energy and time for each number of iterations, and the graph cut's."""
+def energy_by_iterations(bmap, smoothness):
+    """TRW-S energy above the graph cut and time for each number of iterations."""
     unary = unary_from_posterior(bmap.posterior, where=bmap.label >= 0)
     pairwise = pairwise_matrix(bmap.bank)
-    weights = DEFAULT_SMOOTHNESS * grid_weights(bmap.grid)
+    weights = smoothness * grid_weights(bmap.grid)
     cut = minimise_energy(unary, pairwise, weights, solver="expansion").energy
     curve = []
     for n in ITERATIONS:
         started = time.perf_counter()
         found = minimise_energy(unary, pairwise, weights, iterations=n)
-        curve.append((n, found.energy, time.perf_counter() - started))
-    return curve, cut
+        curve.append((n, 100 * (found.energy - cut) / cut, time.perf_counter() - started))
+    return curve
 
 
 def energy_by_smoothness(bmap, image):
@@ -165,15 +166,16 @@ def energy_by_smoothness(bmap, image):
     return rows
 
 
-def figure(curve, cut, path):
+def figure(curves, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n, energies, _ = zip(*curve, strict=True)
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot(n, 100 * (np.array(energies) - cut) / cut, "o-", label="TRW-S")
+    for smoothness, curve in curves.items():
+        n, gaps, _ = zip(*curve, strict=True)
+        ax.plot(n, gaps, "o-", label=f"TRW-S, smoothness {smoothness:g}")
     ax.axhline(0, color="k", lw=0.8, label="alpha-expansion")
     ax.axvline(DEFAULT_ITERATIONS, color="grey", ls=":", label="default iterations")
     ax.set_xlabel("TRW-S iterations")
@@ -190,21 +192,25 @@ def main():
     header = ["problem", "grid", "K", "pairwise", "contrast", "E TRW-S", "TRW-S",
               "E expansion", "expansion", "gap", "iterations / cycles", "correct raw",
               "correct TRW-S", "correct expansion"]
-    rows, identify_times, curve = [], {}, None
+    rows, identify_times, curves = [], {}, {}
     for case in CASES:
         shape = QUICK_SHAPES[case] if args.quick else CASES[case]["shape"]
         bmap, image, truth, identify_times[case] = map_of_case(case, shape)
         rows += compare_on_map(f"{case} {shape[0]} x {shape[1]}", bmap, image, truth, repeat)
         if case == "a":
-            curve, cut = energy_by_iterations(bmap)
+            curves = {s: energy_by_iterations(bmap, s)
+                      for s in (DEFAULT_SMOOTHNESS, 8 * DEFAULT_SMOOTHNESS)}
             sweep = energy_by_smoothness(bmap, image)
             started = time.perf_counter()
             regularize(bmap)
             regularize_s = time.perf_counter() - started
     rows += compare_on_synthetic(QUICK_SYNTHETIC if args.quick else SYNTHETIC, repeat)
 
-    curve_rows = [[n, f"{e:.1f}", f"{100 * (e - cut) / cut:+.3f} %", f"{s:.3f} s"]
-                  for n, e, s in curve]
+    low, high = curves.values()
+    curve_rows = [[n, f"{gap:+.2f} %", f"{seconds:.3f} s", f"{gap_high:+.2f} %",
+                   f"{seconds_high:.3f} s"]
+                  for (n, gap, seconds), (_, gap_high, seconds_high) in zip(low, high,
+                                                                              strict=True)]
     text = (
         "# The MRF's minimisers: TRW-S (numpy, the default) against alpha-expansion "
         "(PyMaxflow)\n\n"
@@ -220,15 +226,17 @@ def main():
         f"Case a: `identify` took {identify_times['a']:.2f} s (warm cache), `regularize` with "
         f"its defaults {regularize_s:.3f} s ({regularize_s / identify_times['a']:.2f} of "
         "identify).\n\n"
-        "## TRW-S against its iterations (case a, linear pairwise, no contrast)\n\n"
-        + markdown_table(["iterations", "energy", "above the graph cut", "time (solver)"],
-                         curve_rows) + "\n\n"
+        "## TRW-S against its iterations (case a, linear pairwise, no contrast): energy "
+        "above the graph cut's\n\n"
+        + markdown_table(["iterations", f"smoothness {DEFAULT_SMOOTHNESS:g}",
+                          "time (solver)", f"smoothness {8 * DEFAULT_SMOOTHNESS:g}",
+                          "time (solver)"], curve_rows) + "\n\n"
         "## Both solvers against the smoothness (case a, linear pairwise, contrast)\n\n"
         + markdown_table(["smoothness", "E TRW-S", "TRW-S", "E expansion", "expansion",
                           "gap"], sweep) + "\n")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "solvers.md").write_text(text)
-    figure(curve, cut, args.out / "solvers.png")
+    figure(curves, args.out / "solvers.png")
     print(text)
 
 

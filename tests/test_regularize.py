@@ -259,6 +259,15 @@ def test_the_regularised_map_labels_every_patch(raw_map, solver):
     assert record["energy"] > 0 and bmap.regularization is None
 
 
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_more_iterations_and_8_neighbours_are_recorded(raw_map, connectivity):
+    _, bmap = raw_map
+    smooth = regularize(bmap, iterations=2, connectivity=connectivity)
+    record = smooth.regularization
+    assert record["iterations"] == 2 and record["connectivity"] == connectivity
+    assert (smooth.label >= 0).all()
+
+
 def test_regularisation_fills_the_hole_from_its_neighbours(raw_map):
     _, bmap = raw_map
     smooth = regularize(bmap, smoothness=3.0)
@@ -284,6 +293,7 @@ def test_regularize_checks_its_inputs_before_any_work(raw_map):
          {"image": image[:, :60]}),
         (ValueError, "solver must be one of auto, trws, expansion", {"solver": "icm"}),
         (ValueError, "connectivity must be 4 or 8", {"connectivity": 6}),
+        (ValueError, "iterations must be a positive integer", {"iterations": 2.5}),
     ]
     for error, message, options in cases:
         with pytest.raises(error, match=message) as caught:

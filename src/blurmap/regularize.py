@@ -269,9 +269,7 @@ def minimise_energy(unary, pairwise, weights, *, solver="auto", iterations=None)
     weights = np.asarray(weights, dtype=np.float64)
     _check_problem(unary, pairwise, weights)
     solver = _check_solver(solver)
-    if iterations is not None and (isinstance(iterations, (bool, np.bool_)) or not isinstance(
-            iterations, numbers.Integral) or iterations < 1):
-        raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
+    _check_iterations(iterations)
     if solver == "expansion":
         return _alpha_expansion(unary, pairwise, weights, max_cycles=iterations)
     if iterations is None:
@@ -630,7 +628,7 @@ def _neighbour_difference(values, offset):
 # -- the regularised map -----------------------------------------------------------------------
 
 def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
-               connectivity=4):
+               connectivity=4, iterations=None):
     """A complete map from a raw one: every patch labelled, neighbouring patches agreeing.
 
     Minimises ``E(x) = sum_p -log P_p(x_p) + smoothness * sum_{p~q} w_pq V(x_p, x_q)`` over
@@ -655,6 +653,11 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     solver : {"auto", "trws", "expansion"}, optional
         ``"auto"`` is ``"trws"`` (numpy only); ``"expansion"`` needs PyMaxflow.
     connectivity : {4, 8}, optional
+    iterations : int, optional
+        TRW-S iterations (default ``DEFAULT_ITERATIONS``, twice that for a Potts cost) or
+        expansion cycles (default: until one lowers the energy no more). TRW-S converges more
+        slowly under a strong smoothness: about 20 iterations take it within 1 % of the graph
+        cut's energy at 8 times the default (see ``benchmarks/results/solvers.md``).
 
     Returns
     -------
@@ -674,7 +677,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     ValueError
         A negative or non-finite smoothness, a pairwise array of the wrong shape or not
         symmetric, negative or non-zero on its diagonal, an image of the wrong shape, an
-        unknown solver or connectivity.
+        unknown solver or connectivity, iterations that are not a positive integer.
     ImportError
         ``solver="expansion"`` without PyMaxflow.
 
@@ -712,6 +715,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     solver = _check_solver(solver)
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    _check_iterations(iterations)
     cost_matrix, pairwise_name = _pairwise_for(bmap.bank, pairwise)
     image = None if image is None else _check_image(image, bmap.grid)
     started = time.perf_counter()
@@ -719,7 +723,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     estimated = bmap.label >= 0
     unary = unary_from_posterior(bmap.posterior, where=estimated)
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
-    solution = minimise_energy(unary, cost_matrix, weights, solver=solver)
+    solution = minimise_energy(unary, cost_matrix, weights, solver=solver,
+                               iterations=iterations)
     labels = solution.labels
     posterior = solution.marginals
     if posterior is None:
@@ -767,6 +772,12 @@ def _check_smoothness(smoothness):
     if not np.isfinite(smoothness) or smoothness < 0:
         raise ValueError(f"smoothness must be a finite number >= 0, got {smoothness}")
     return smoothness
+
+
+def _check_iterations(iterations):
+    if iterations is not None and (isinstance(iterations, (bool, np.bool_)) or not isinstance(
+            iterations, numbers.Integral) or iterations < 1):
+        raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
 
 
 def _check_solver(solver):
