@@ -1,0 +1,373 @@
+"""Calibration of the posterior over the bank, and values between its PSFs (issue 9, 1 and 2).
+
+Simulated scenes: natural images of scikit-image (grey, [0, 1]) cut into square tiles in a
+seeded order, blurred in vertical stripes, one PSF of the bank per stripe
+(``simulate(..., layout="cols")``), white Gaussian noise; identified with the paper's texture
+test. Only the estimated patches that lie inside one stripe count.
+
+Calibration. Four banks: horizontal motion (1 x n patches), Gaussian, disk and the paper's
+coded aperture (n x n patches); noise 0.003, 0.01 and 0.03; patch sizes 15 to 61 (1-D) and
+15 to 31 (2-D). The constants of :func:`blurmap.posterior.effective_pixels` minimise the
+mean negative log-likelihood of the true label over the TRAIN scenes (each bank, noise and
+patch size weighing the same); the report gives the expected calibration error (ECE, 10
+equal-width bins of the confidence ``max_k p_k``) on the TEST scenes, other images, for the
+untempered posterior (``n_eff = N - 1``, blurmap 0.1's confidence) and the calibrated one.
+
+Sub-label values. Banks at coarse values (Gaussian sigma 1..4 px, disk radius 1..5 px,
+motion 1..10 px, coded aperture depths 2.4..3.8 m by 0.2 m), images simulated with PSFs
+between them and on them (TEST scenes); RMSE of the bank value of the label, of the
+parabola vertex of :func:`blurmap.posterior.refined_value`, and of the posterior mean over
+the family of the label.
+
+Writes ``calibration.md`` and ``calibration.png`` (reliability diagrams) to ``--out``.
+``--quick``: small images, one noise and patch size per bank (seconds). ``--fit`` prints the
+constants fitted on the TRAIN scenes, to be hard-coded in ``blurmap/posterior.py``.
+
+Usage: python calibration.py [--quick] [--fit] [--out DIR]
+"""
+
+import time
+
+import numpy as np
+from matplotlib.figure import Figure
+from scipy import optimize
+
+from blurmap import DecompositionCache, PSFBank, identify, simulate
+from blurmap.plot import save_figure
+from blurmap.posterior import (
+    EFFECTIVE_PIXELS,
+    LOG_ALPHA_RANGE,
+    expected_calibration_error,
+    posterior,
+    refined_value,
+    reliability,
+)
+from blurmap.simulation import patch_truth
+from common import DEPTHS, benchmark_parser, coded_aperture_bank, grey, machine, markdown_table
+
+TRAIN_SCENES = ("camera", "coffee", "rocket", "brick", "grass", "moon", "page")
+TEST_SCENES = ("astronaut", "chelsea", "immunohistochemistry", "coins", "gravel", "text")
+NOISES = (0.003, 0.01, 0.03)
+FULL = {"noises": NOISES, "stripe": 128, "tile": 64, "height_1d": 256, "height_2d": 448,
+        "patches_1d": ((1, 15), (1, 31), (1, 45), (1, 61)),
+        "patches_2d": ((15, 15), (21, 21), (31, 31)), "refine_height": 256}
+QUICK = {"noises": (0.01,), "stripe": 48, "tile": 48, "height_1d": 48, "height_2d": 48,
+         "patches_1d": ((1, 31),), "patches_2d": ((15, 15),), "refine_height": 48}
+BINS = 10
+
+
+def calibration_banks():
+    """The four banks of the calibration study, by family name."""
+    return {"motion": PSFBank.motion(range(1, 11)),
+            "gaussian": PSFBank.gaussian(np.arange(1.0, 3.51, 0.5)),
+            "disk": PSFBank.disk(np.arange(1.0, 6.01)),
+            "coded aperture": coded_aperture_bank()}
+
+
+# -- scenes ---------------------------------------------------------------------------------
+
+def sharp(name):
+    """A scikit-image scene, grey, halved by 2 x 2 block means.
+
+    At their own scale the photographs carry a blur of their own, about a Gaussian of 0.5
+    to 0.7 px (the criterion picks that on the unblurred scenes), which would make the
+    smallest PSFs of a bank look like their neighbours; halving them leaves about half.
+    """
+    image = grey(name)
+    rows, cols = image.shape[0] // 2 * 2, image.shape[1] // 2 * 2
+    return image[:rows, :cols].reshape(rows // 2, 2, cols // 2, 2).mean(axis=(1, 3))
+
+
+def tiled_scene(shape, names, *, tile, seed):
+    """Square tiles of the named scenes (random crops of :func:`sharp`), seeded order."""
+    rng = np.random.default_rng(seed)
+    images = [sharp(name) for name in names]
+    rows, cols = -(-shape[0] // tile), -(-shape[1] // tile)
+    out = np.zeros((rows * tile, cols * tile))
+    order = rng.permutation(rows * cols) % len(images)
+    for i, which in enumerate(order):
+        image = images[which]
+        r0 = rng.integers(0, image.shape[0] - tile + 1)
+        c0 = rng.integers(0, image.shape[1] - tile + 1)
+        r, c = divmod(i, cols)
+        out[r * tile:(r + 1) * tile, c * tile:(c + 1) * tile] = \
+            image[r0:r0 + tile, c0:c0 + tile]
+    return out[:shape[0], :shape[1]]
+
+
+def step_of(patch):
+    return tuple(max(1, n // 2) for n in patch)
+
+
+# -- calibration data -----------------------------------------------------------------------
+
+def calibration_cell(family, bank, scenes, noise, patch, settings, *, seed, cache):
+    """Identify one simulated image; the costs and true labels of the patches that count."""
+    height = settings["height_1d" if min(patch) == 1 else "height_2d"]
+    shape = (height, settings["stripe"] * len(bank))
+    scene = tiled_scene(shape, scenes, tile=settings["tile"], seed=seed)
+    image, truth = simulate(scene, bank, layout="cols", noise=noise, seed=seed)
+    bmap = identify(image, bank, patch=patch, step=step_of(patch), cache=cache)
+    true = patch_truth(truth, bmap.grid)
+    used = bmap.estimated & (true >= 0)
+    return {"family": family, "noise": noise, "patch": patch,
+            "cost": bmap.cost[:, used].T, "true": true[used],
+            "log_alpha": np.take_along_axis(bmap.log_alpha, bmap.label[None], 0)[0][used]}
+
+
+def calibration_data(scenes, settings, *, seed, cache):
+    """Every (bank, noise, patch size) cell on ``scenes``."""
+    cells = []
+    for f, (family, bank) in enumerate(calibration_banks().items()):
+        patches = settings["patches_1d" if family == "motion" else "patches_2d"]
+        for n, noise in enumerate(settings["noises"]):
+            for p, patch in enumerate(patches):
+                cells.append(calibration_cell(family, bank, scenes, noise, patch, settings,
+                                              seed=seed + 100 * f + 10 * n + p, cache=cache))
+    return cells
+
+
+def scored(cell, constants=None):
+    """Confidence (max posterior), correctness of the label and posterior of the true PSF
+    of each patch of a cell: calibrated with ``constants`` (default blurmap's), or
+    untempered with ``"untempered"``."""
+    cost = cell["cost"].T
+    if constants == "untempered":
+        prob = posterior(cost, cell["patch"], n_eff=untempered(cell["patch"]), shape=np.inf)
+    elif constants is None:
+        prob = posterior(cost, cell["patch"], log_alpha=cell["log_alpha"])
+    else:
+        log_alpha = np.clip(cell["log_alpha"], *LOG_ALPHA_RANGE)
+        n_eff = (constants["C"] * untempered(cell["patch"]) ** constants["GAMMA"]
+                 * np.exp(constants["BETA"] * log_alpha))
+        prob = posterior(cost, cell["patch"], n_eff=n_eff, shape=constants["SHAPE"])
+    label = np.argmin(cell["cost"], axis=1)
+    return prob.max(axis=0), label == cell["true"], prob[cell["true"], np.arange(len(label))]
+
+
+def untempered(patch):
+    return patch[0] * patch[1] - 1
+
+
+# -- fitting --------------------------------------------------------------------------------
+
+def mean_nll(cells, constants):
+    """Mean over cells of the mean negative log posterior of the true label."""
+    return float(np.mean([-np.mean(np.log(np.maximum(scored(cell, constants)[2], 1e-300)))
+                          for cell in cells]))
+
+
+def as_constants(theta, geometry):
+    if geometry == "1-D":  # the fit of BETA on 1-D patches gave -0.03: left out
+        theta = [theta[0], theta[1], 0.0, theta[2]]
+    return {"C": float(np.exp(theta[0])), "GAMMA": float(theta[1]), "BETA": float(theta[2]),
+            "SHAPE": float(np.exp(theta[3]))}
+
+
+def fit_constants(cells):
+    """The constants of :data:`blurmap.posterior.EFFECTIVE_PIXELS` per geometry, minimising
+    the mean negative log-likelihood of the true label over ``cells``."""
+    fitted = {}
+    for geometry, start in (("1-D", [0.0, 0.7, 1.0]), ("2-D", [0.0, 0.7, 0.0, 1.0])):
+        mine = [c for c in cells if (min(c["patch"]) == 1) == (geometry == "1-D")]
+        if not mine:
+            continue
+        result = optimize.minimize(
+            lambda t, m=mine, g=geometry: mean_nll(m, as_constants(t, g)), x0=start,
+            method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 4000})
+        fitted[geometry] = as_constants(result.x, geometry)
+    return fitted
+
+
+# -- calibration report ---------------------------------------------------------------------
+
+def ece_rows(cells, key):
+    """One row per value of ``key`` (cells pooled): counts, accuracy, confidence and ECE."""
+    rows = []
+    for value in dict.fromkeys(key(c) for c in cells):
+        mine = [c for c in cells if key(c) == value]
+        row = list(value) if isinstance(value, tuple) else [value]
+        stats = {}
+        for name, constants in (("before", "untempered"), ("after", None)):
+            conf, right = zip(*[scored(c, constants)[:2] for c in mine], strict=True)
+            conf, right = np.concatenate(conf), np.concatenate(right)
+            stats[name] = (conf.mean(), expected_calibration_error(conf, right, bins=BINS))
+        count = sum(len(c["true"]) for c in mine)
+        accuracy = np.mean(np.concatenate([scored(c)[1] for c in mine]))
+        row += [count, f"{100 * accuracy:.1f} %",
+                f"{stats['before'][0]:.2f}", f"{stats['before'][1]:.3f}",
+                f"{stats['after'][0]:.2f}", f"{stats['after'][1]:.3f}"]
+        rows.append(row)
+    return rows
+
+
+ECE_HEADER = ["patches", "correct", "confidence before", "ECE before", "confidence after",
+              "ECE after"]
+
+
+def describe_patch(patch):
+    return f"{patch[0]} x {patch[1]}"
+
+
+def calibration_tables(cells):
+    by_family = ece_rows(cells, lambda c: c["family"])
+    by_noise = ece_rows(cells, lambda c: (c["family"], c["noise"]))
+    by_patch = ece_rows(cells, lambda c: (c["family"], describe_patch(c["patch"])))
+    by_cell = ece_rows(cells, lambda c: (c["family"], c["noise"], describe_patch(c["patch"])))
+    return {
+        "family": markdown_table(["bank"] + ECE_HEADER, by_family),
+        "noise": markdown_table(["bank", "noise"] + ECE_HEADER, by_noise),
+        "patch": markdown_table(["bank", "patch"] + ECE_HEADER, by_patch),
+        "cell": markdown_table(["bank", "noise", "patch"] + ECE_HEADER, by_cell),
+    }
+
+
+def reliability_figure(cells):
+    families = list(dict.fromkeys(c["family"] for c in cells))
+    fig = Figure(figsize=(3.2 * len(families), 3.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(families)))
+    for ax, family in zip(axes, families, strict=True):
+        mine = [c for c in cells if c["family"] == family]
+        for name, constants, colour in (("before (eq. 3)", "untempered", "tab:red"),
+                                        ("after (calibrated)", None, "tab:blue")):
+            conf, right = zip(*[scored(c, constants)[:2] for c in mine], strict=True)
+            conf, right = np.concatenate(conf), np.concatenate(right)
+            table = reliability(conf, right, bins=BINS)
+            used = table.count > 0
+            ece = expected_calibration_error(conf, right, bins=BINS)
+            ax.plot(table.confidence[used], table.accuracy[used], "o-", color=colour,
+                    label=f"{name}: ECE {ece:.3f}")
+        ax.plot([0, 1], [0, 1], ":", color="grey")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("confidence (max posterior)")
+        ax.set_title(f"{family} (held-out scenes)", fontsize=10)
+        ax.legend(fontsize=7, loc="upper left")
+    axes[0].set_ylabel("share of correct labels")
+    return fig
+
+
+# -- sub-label values -----------------------------------------------------------------------
+
+def refinement_cases(quick):
+    """(name, bank, truth values between, truth PSF builder, patch) of each experiment."""
+    sigmas = np.arange(1.0, 4.01)
+    radii = np.arange(1.0, 5.01)
+    lengths = np.arange(1.0, 10.01)
+    depths = DEPTHS[::2]
+    cases = [
+        ("gaussian", PSFBank.gaussian(sigmas), PSFBank.gaussian, sigmas,
+         np.array([1.25, 1.5, 1.75, 2.25, 2.5, 2.75, 3.25, 3.5]), (21, 21)),
+        ("disk", PSFBank.disk(radii), PSFBank.disk, radii,
+         np.array([1.5, 2.5, 3.5, 4.5]), (21, 21)),
+        ("motion", PSFBank.motion(lengths), PSFBank.motion, lengths,
+         lengths[:-1] + 0.5, (1, 45)),
+        ("coded aperture", coded_aperture_bank(depths=depths),
+         lambda d: coded_aperture_bank(depths=d), depths,
+         np.round(depths[:-1] + 0.1, 2), (21, 21)),
+    ]
+    if quick:
+        cases = [(n, b, m, on[:3], between[:2], p) for n, b, m, on, between, p in cases[:2]]
+    return cases
+
+
+def refinement_errors(bank, truth_bank, truth_values, patch, settings, *, seed, cache):
+    """Errors of the bank value, the parabola vertex and the family posterior mean."""
+    shape = (settings["refine_height"], settings["stripe"] * len(truth_bank))
+    scene = tiled_scene(shape, TEST_SCENES, tile=settings["tile"], seed=seed)
+    image, truth = simulate(scene, truth_bank, layout="cols", noise=0.01, seed=seed)
+    bmap = identify(image, bank, patch=patch, step=step_of(patch), cache=cache)
+    true = patch_truth(truth, bmap.grid)
+    used = bmap.estimated & (true >= 0)
+    target = truth_values[true[used]]
+    vertex = refined_value(bmap.cost, bmap.label, bank)[used]
+    prob = posterior(bmap.cost, bmap.grid, log_alpha=bmap.log_alpha)[:, used]
+    family = bank.family_ranks()[0]
+    same = family[:, None] == family[bmap.label[used]][None, :]
+    weights = np.where(same, prob, 0.0)
+    mean = (weights * bank.values[:, None]).sum(0) / weights.sum(0)
+    return {"value": bmap.value[used] - target, "vertex": vertex - target,
+            "posterior mean": mean - target}
+
+
+def refinement_table(cases, settings, *, cache):
+    rows = []
+    for i, (name, bank, make, on, between, patch) in enumerate(cases):
+        for where, values in (("between bank values", between), ("on bank values", on)):
+            errors = refinement_errors(bank, make(values), values, patch, settings,
+                                       seed=500 + 10 * i + len(rows), cache=cache)
+            rmse = {k: float(np.sqrt(np.mean(e**2))) for k, e in errors.items()}
+            rows.append([name, describe_patch(patch), where, len(errors["value"]),
+                         f"{rmse['value']:.3g}", f"{rmse['vertex']:.3g}",
+                         f"{rmse['posterior mean']:.3g}",
+                         f"{rmse['vertex'] / rmse['value']:.2f}",
+                         f"{rmse['posterior mean'] / rmse['value']:.2f}"])
+    return markdown_table(["bank", "patch", "truth", "patches", "RMSE value",
+                           "RMSE refined (vertex)", "RMSE posterior mean",
+                           "vertex / value", "mean / value"], rows)
+
+
+# -- the report -----------------------------------------------------------------------------
+
+def constants_line(constants):
+    return "; ".join(g + ": " + ", ".join(f"{k} = {v:.4g}" for k, v in c.items())
+                     for g, c in constants.items())
+
+
+def report(tables, fitted, refine, settings, seconds):
+    return "\n".join([
+        "# Calibrated posterior and sub-label values", "",
+        f"Machine: {machine()}", "",
+        f"Train scenes: {', '.join(TRAIN_SCENES)}. Held-out test scenes: "
+        f"{', '.join(TEST_SCENES)} (scikit-image, grey). Tiles of {settings['stripe']} px, "
+        f"one stripe of {settings['stripe']} px per PSF; step half the patch; noise "
+        f"{', '.join(f'{n:g}' for n in settings['noises'])}.", "",
+        "Posterior (blurmap.posterior.posterior): ``p_k ~ (1 + n_eff d_k / (2 SHAPE))^-SHAPE``"
+        " with ``d_k = cost_k - min_j cost_j`` (a tempered likelihood ``exp(-t d_k / 2)`` "
+        "whose exponent ``t`` follows a Gamma law of mean ``n_eff`` and shape SHAPE) and "
+        "``n_eff = C (N - 1)^GAMMA alpha^BETA`` (blurmap.posterior.effective_pixels, alpha "
+        "the fitted ``sigma_b^2 / sigma_x^2`` of the chosen PSF). Hard-coded: "
+        f"{constants_line(EFFECTIVE_PIXELS)}. Fitted on the train scenes by this run "
+        f"(mean negative log-likelihood of the true label): {constants_line(fitted)}. "
+        "'before' is the untempered ``n_eff = N - 1``.", "",
+        "ECE (10 equal-width bins of the confidence, max posterior) on the held-out scenes, "
+        "per bank:", "",
+        tables["family"], "",
+        "Per bank and noise:", "",
+        tables["noise"], "",
+        "Per bank and patch size:", "",
+        tables["patch"], "",
+        "Per cell:", "",
+        tables["cell"], "",
+        "Sub-label values (noise 0.01, held-out scenes): RMSE against the true value of the "
+        "PSF that made each patch, in the bank's unit:", "",
+        refine, "",
+        f"Total time {seconds:.0f} s.",
+    ]) + "\n"
+
+
+def main():
+    parser = benchmark_parser(__doc__, "small images, one noise and patch size, seconds")
+    parser.add_argument("--fit", action="store_true",
+                        help="print the constants fitted on the train scenes")
+    args = parser.parse_args()
+    settings = QUICK if args.quick else FULL
+    started = time.perf_counter()
+    cache = DecompositionCache(disk=False)
+    train = calibration_data(TRAIN_SCENES, settings, seed=0, cache=cache)
+    fitted = fit_constants(train)
+    print("fitted on the train scenes:", constants_line(fitted), flush=True)
+    if args.fit:
+        return
+    test = calibration_data(TEST_SCENES, settings, seed=1000, cache=cache)
+    tables = calibration_tables(test)
+    refine = refinement_table(refinement_cases(args.quick), settings, cache=cache)
+    text = report(tables, fitted, refine, settings, time.perf_counter() - started)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "calibration.md").write_text(text)
+    save_figure(reliability_figure(test), args.out / "calibration.png")
+
+
+if __name__ == "__main__":
+    main()
