@@ -16,8 +16,8 @@ untempered posterior (``n_eff = N - 1``, blurmap 0.1's confidence) and the calib
 Sub-label values. Banks at coarse values (Gaussian sigma 1..4 px, disk radius 1..5 px,
 motion 1..10 px, coded aperture depths 2.4..3.8 m by 0.2 m), images simulated with PSFs
 between them and on them (TEST scenes); RMSE of the bank value of the label, of the
-parabola vertex of :func:`blurmap.posterior.refined_value`, and of the posterior mean over
-the family of the label.
+vertex of the parabola through the costs of the label and its two family neighbours, and
+of :func:`blurmap.posterior.refined_value` (the posterior mean over the family of the label).
 
 Writes ``calibration.md`` and ``calibration.png`` (reliability diagrams) to ``--out``.
 ``--quick``: small images, one noise and patch size per bank (seconds). ``--fit`` prints the
@@ -271,6 +271,36 @@ def refinement_cases(quick):
     return cases
 
 
+def family_neighbours(bank):
+    """The PSF below and above each one by value in its family (-1 where none)."""
+    family, rank = bank.family_ranks()
+    below, above = np.full(len(bank), -1), np.full(len(bank), -1)
+    for k in range(len(bank)):
+        for offset, out in ((-1, below), (1, above)):
+            match = np.flatnonzero((family == family[k]) & (rank == rank[k] + offset))
+            out[k] = match[0] if match.size else -1
+    return below, above
+
+
+def parabola_vertex(cost, label, bank):
+    """The vertex of the parabola through the costs of the label and its two family
+    neighbours, in the coordinate of the values (the alternative to the posterior mean);
+    the bank value at a family end. ``cost`` (K, P), ``label`` (P,), all estimated."""
+    below, above = family_neighbours(bank)
+    low, high = below[label], above[label]
+    end = (low < 0) | (high < 0)
+    low, high = np.where(end, label, low), np.where(end, label, high)
+    patches = np.arange(len(label))
+    c0 = cost[label, patches]
+    d_minus, d_plus = cost[low, patches] - c0, cost[high, patches] - c0
+    v = bank.values
+    h_minus, h_plus = v[label] - v[low], v[high] - v[label]
+    denominator = 2 * (h_minus * d_plus + h_plus * d_minus)
+    flat = end | ~(denominator > 0)
+    shift = -(h_minus**2 * d_plus - h_plus**2 * d_minus) / np.where(flat, 1.0, denominator)
+    return v[label] + np.where(flat, 0.0, np.clip(shift, -h_minus, h_plus))
+
+
 def refinement_errors(bank, truth_bank, truth_values, patch, settings, *, seed, cache):
     """Errors of the bank value, the parabola vertex and the family posterior mean."""
     shape = (settings["refine_height"], settings["stripe"] * len(truth_bank))
@@ -280,12 +310,9 @@ def refinement_errors(bank, truth_bank, truth_values, patch, settings, *, seed, 
     true = patch_truth(truth, bmap.grid)
     used = bmap.estimated & (true >= 0)
     target = truth_values[true[used]]
-    vertex = refined_value(bmap.cost, bmap.label, bank)[used]
-    prob = posterior(bmap.cost, bmap.grid, log_alpha=bmap.log_alpha)[:, used]
-    family = bank.family_ranks()[0]
-    same = family[:, None] == family[bmap.label[used]][None, :]
-    weights = np.where(same, prob, 0.0)
-    mean = (weights * bank.values[:, None]).sum(0) / weights.sum(0)
+    vertex = parabola_vertex(bmap.cost[:, used], bmap.label[used], bank)
+    prob = posterior(bmap.cost, bmap.grid, log_alpha=bmap.log_alpha)
+    mean = refined_value(prob, bmap.label, bank)[used]
     return {"value": bmap.value[used] - target, "vertex": vertex - target,
             "posterior mean": mean - target}
 
@@ -303,7 +330,7 @@ def refinement_table(cases, settings, *, cache):
                          f"{rmse['vertex'] / rmse['value']:.2f}",
                          f"{rmse['posterior mean'] / rmse['value']:.2f}"])
     return markdown_table(["bank", "patch", "truth", "patches", "RMSE value",
-                           "RMSE refined (vertex)", "RMSE posterior mean",
+                           "RMSE parabola vertex", "RMSE refined_value (posterior mean)",
                            "vertex / value", "mean / value"], rows)
 
 

@@ -182,60 +182,64 @@ def test_calibration_measures_check_their_inputs():
 
 # -- refined value --------------------------------------------------------------------------
 
-def parabola_costs(values, vertex, curvature=3.0):
-    return curvature * (np.asarray(values)[:, None] - np.atleast_1d(vertex)[None, :]) ** 2
-
-
-def test_refined_value_is_the_vertex_of_a_parabola_with_unequal_spacing():
+def test_refined_value_is_the_posterior_mean_of_the_values_of_the_family():
     bank = PSFBank.gaussian([0.5, 1.0, 2.0, 3.5])
-    vertex = np.array([0.9, 1.3, 1.9, 2.4])
-    cost = parabola_costs(bank.values, vertex) + 7.0
-    label = np.argmin(cost, axis=0)
-    np.testing.assert_allclose(refined_value(cost, label, bank), vertex, rtol=1e-10)
+    prob = np.array([[0.1, 0.0], [0.6, 0.0], [0.3, 0.2], [0.0, 0.8]])
+    refined = refined_value(prob, np.array([1, 3]), bank)
+    np.testing.assert_allclose(refined, [0.05 + 0.6 + 0.6, 0.4 + 2.8], rtol=1e-12)
 
 
-def test_refined_value_is_the_bank_value_at_a_family_end_and_nan_where_not_estimated():
+def test_refined_value_is_the_bank_value_where_the_posterior_is_sure():
     bank = PSFBank.disk([1.0, 2.0, 3.0])
-    cost = parabola_costs(bank.values, [0.7, 3.4, 2.0])
-    label = np.array([0, 2, -1])
-    refined = refined_value(cost, label, bank)
-    assert refined[:2].tolist() == [1.0, 3.0] and np.isnan(refined[2])
+    prob = np.eye(3)
+    np.testing.assert_array_equal(refined_value(prob, np.arange(3), bank), bank.values)
 
 
-def test_refined_value_stays_within_a_family_of_a_mixed_bank():
+def test_refined_value_is_nan_where_not_estimated_even_with_a_nan_posterior():
+    bank = PSFBank.disk([1.0, 2.0, 3.0])
+    prob = np.array([[0.2, np.nan], [0.8, np.nan], [0.0, np.nan]])
+    refined = refined_value(prob, np.array([1, -1]), bank)
+    assert refined[0] == pytest.approx(1.8) and np.isnan(refined[1])
+
+
+def test_refined_value_stays_within_the_family_of_the_label():
     bank = PSFBank.motion([1, 2, 3]) + PSFBank.motion([2, 3, 4], angle=90)
-    # the 90 deg PSFs sit next to the 0 deg ones in the bank but are not their neighbours
-    cost = np.array([[5.0, 9], [4, 9], [5, 9], [0, 1], [9, 0], [9, 1]])
-    refined = refined_value(cost, np.array([3, 4]), bank)
-    assert refined.tolist() == [2.0, 3.0]
-    cost[:, 0] = [1.0, 0.0, 1.0, 9, 9, 9]
-    assert refined_value(cost, np.array([1, 4]), bank)[0] == pytest.approx(2.0)
+    prob = np.array([[0.1], [0.2], [0.1], [0.0], [0.3], [0.3]])
+    # the mass on the 90 deg PSFs does not pull the 0 deg label
+    assert refined_value(prob, np.array([1]), bank)[0] == pytest.approx(2.0)
+    assert refined_value(prob, np.array([4]), bank)[0] == pytest.approx(3.5)
 
 
 @pytest.mark.parametrize("bank", [PSFBank.gaussian([1.0, 2.0]),
                                   PSFBank.from_arrays(np.ones((3, 3, 3)), values=[2, 2, 2])])
 def test_refined_value_is_the_bank_value_without_an_order_of_three(bank):
-    cost = np.zeros((len(bank), 2))
-    cost[0] = [0.5, 0.1]
-    label = np.array([1, 1])
-    np.testing.assert_array_equal(refined_value(cost, label, bank), bank.values[label])
+    prob = np.full((len(bank), 2), 1 / len(bank))
+    label = np.array([1, 0])
+    np.testing.assert_array_equal(refined_value(prob, label, bank), bank.values[label])
 
 
-def test_refined_value_is_the_bank_value_where_the_three_costs_are_equal():
+def test_refined_value_keeps_the_shape_of_the_label_map():
     bank = PSFBank.gaussian([1.0, 2.0, 3.0])
-    assert refined_value(np.zeros((3, 1)), np.array([1]), bank).tolist() == [2.0]
+    prob = posterior(COST[:3], 21)
+    label = np.argmax(prob, axis=0)
+    refined = refined_value(prob, label, bank)
+    assert refined.shape == (3, 4) and np.all((refined >= 1) & (refined <= 3))
+    assert refined_value(prob[:, 0, 0], label[0, 0], bank).shape == ()
 
 
 def test_refined_value_checks_its_inputs():
     bank = PSFBank.gaussian([1.0, 2.0, 3.0])
+    prob = np.full((3, 1), 1 / 3)
     with pytest.raises(TypeError, match="bank must be a PSFBank"):
-        refined_value(np.zeros((3, 1)), np.array([0]), "gaussian")
+        refined_value(prob, np.array([0]), "gaussian")
     with pytest.raises(TypeError, match="label must be integers"):
-        refined_value(np.zeros((3, 1)), np.array([0.0]), bank)
-    with pytest.raises(ValueError, match="one cost per PSF"):
-        refined_value(np.zeros((2, 1)), np.array([0]), bank)
+        refined_value(prob, np.array([0.0]), bank)
+    with pytest.raises(ValueError, match="one probability per PSF"):
+        refined_value(prob[:2], np.array([0]), bank)
     with pytest.raises(ValueError, match="label must be -1 or a PSF index"):
-        refined_value(np.zeros((3, 1)), np.array([3]), bank)
+        refined_value(prob, np.array([3]), bank)
+    with pytest.raises(ValueError, match="non-negative where a label was chosen"):
+        refined_value(np.full((3, 1), np.nan), np.array([0]), bank)
 
 
 # -- the fit ------------------------------------------------------------------------------

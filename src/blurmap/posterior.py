@@ -7,7 +7,7 @@ heavy-tailed and correlated), so the softmax of ``-(N-1)/2 * cost`` is far too s
 itself. :func:`posterior` tempers the likelihood with an effective number of independent
 pixels, :func:`effective_pixels`, fitted once on simulated natural scenes;
 :func:`expected_calibration_error` and :func:`reliability` measure how far a confidence is
-from a probability; :func:`refined_value` reads a continuous value off the cost curve of
+from a probability; :func:`refined_value` reads a continuous value off the posterior of
 an ordered family of PSFs.
 """
 
@@ -274,85 +274,73 @@ def expected_calibration_error(confidence, correct, *, bins=10):
     return float(np.sum(table.count[used] * gaps) / table.count.sum())
 
 
-def refined_value(cost, label, bank):
-    """A continuous value between the PSFs of a family, from the costs around the best one.
+def refined_value(prob, label, bank):
+    """A continuous value between the PSFs of a family: the posterior mean within it.
 
     Parameters
     ----------
-    cost : array_like, shape (K, ...)
-        ``min over alpha of log GL`` of each PSF (``bmap.cost``).
-    label : array_like of int, shape ``cost.shape[1:]``
+    prob : array_like, shape (K, ...)
+        The posterior of each PSF (:func:`posterior`, ``bmap.posterior``).
+    label : array_like of int, shape ``prob.shape[1:]``
         The chosen PSF (``bmap.label``); -1 where not estimated.
     bank : PSFBank
 
     Returns
     -------
     ndarray of float, shape of ``label``
-        The vertex of the parabola through the costs of the chosen PSF and of its two
-        neighbours by value in its family, in the coordinate of ``bank.values``; the bank
-        value of the chosen PSF where it has no neighbour on one side (an end of its
-        family, a family of one or two PSFs), where a neighbour has the same value, or
-        where the three costs are equal; NaN where ``label`` is -1.
+        ``sum_k p_k v_k / sum_k p_k`` over the PSFs ``k`` of the family of the label
+        (``bank.families``, values ``v_k = bank.values[k]``): the posterior mean of the value
+        given the family. The bank value of the label where its family has fewer than 3
+        PSFs (too few to read an order from); NaN where ``label`` is -1.
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not match the bank, a label outside the bank, a posterior that is
+        NaN or negative where a label was chosen.
 
     Notes
     -----
-    With values ``v_-, v_0, v_+`` (``h_- = v_0 - v_-``, ``h_+ = v_+ - v_0``, unequal spacing
-    allowed) and costs ``c_-, c_0, c_+``, the vertex is ``v_0 - (h_-^2 d_+ - h_+^2 d_-) /
-    (2 (h_- d_+ + h_+ d_-))`` with ``d_+ = c_+ - c_0`` and ``d_- = c_- - c_0``. As the
-    chosen PSF has the least cost of the bank, ``d_+`` and ``d_-`` are at least 0, the
-    parabola is convex and its vertex lies between ``v_-`` and ``v_+``.
+    Under a calibrated posterior this is the least-squares estimate of the value, given the
+    family: it follows the posterior's mass across neighbouring PSFs where the label is
+    unsure, and stays at the label where it is sure. On simulated scenes it has a lower
+    RMSE than the vertex of the parabola through the costs of the label and its two family
+    neighbours (``benchmarks/calibration.py``): most of the error of the label is a jump to
+    another PSF of the family, which the local parabola cannot see.
+    Values of a family all equal (no order) give that value.
 
     Examples
     --------
     >>> from blurmap import PSFBank
     >>> bank = PSFBank.gaussian([1.0, 2.0, 3.0])
-    >>> cost = (np.array([1.0, 2.0, 3.0])[:, None] - [1.5, 2.0, 2.9]) ** 2
-    >>> refined_value(cost, np.array([1, 1, 2]), bank).tolist()
-    [1.5, 2.0, 3.0]
+    >>> prob = np.array([[0.25, 0.0], [0.75, 0.0], [0.0, 1.0]])
+    >>> refined_value(prob, np.array([1, 2]), bank).tolist()
+    [1.75, 3.0]
     """
     if not isinstance(bank, PSFBank):
         raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
-    cost = np.asarray(cost, dtype=np.float64)
+    prob = np.asarray(prob, dtype=np.float64)
     label = np.asarray(label)
     if label.dtype.kind not in "iu":
         raise TypeError(f"label must be integers, got dtype {label.dtype}")
-    if cost.shape != (len(bank), *label.shape):
-        raise ValueError(f"cost {cost.shape} is not one cost per PSF of the bank "
+    if prob.shape != (len(bank), *label.shape):
+        raise ValueError(f"posterior {prob.shape} is not one probability per PSF of the bank "
                          f"({len(bank)}) and per label {label.shape}")
     if np.any((label < -1) | (label >= len(bank))):
         raise ValueError(f"label must be -1 or a PSF index in 0..{len(bank) - 1}")
-    below, above = _family_neighbours(bank)
-    values = bank.values
-    estimated = label >= 0
-    best = np.where(estimated, label, 0)
-    low, high = below[best], above[best]
-    ends = (low < 0) | (high < 0)
-    low, high = np.where(ends, best, low), np.where(ends, best, high)
-
-    def at(index):
-        return np.take_along_axis(cost, index[None], axis=0)[0]
-
-    c0 = at(best)
-    d_minus, d_plus = at(low) - c0, at(high) - c0
-    h_minus, h_plus = values[best] - values[low], values[high] - values[best]
-    denominator = 2 * (h_minus * d_plus + h_plus * d_minus)
-    numerator = h_minus**2 * d_plus - h_plus**2 * d_minus
-    flat = ends | (h_minus <= 0) | (h_plus <= 0) | ~(denominator > 0)
+    flat_prob, flat_label = prob.reshape(len(bank), -1), label.ravel()
+    estimated = flat_label >= 0
+    chosen = flat_prob[:, estimated]
+    if np.any(np.isnan(chosen) | (chosen < 0)):
+        raise ValueError("posterior must be non-negative where a label was chosen")
+    family = bank.family_ranks()[0]
+    members = np.bincount(family)
+    best = flat_label[estimated]
+    weight = np.where(family[:, None] == family[best][None, :], chosen, 0.0)
+    total = weight.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        shift = np.where(flat, 0.0, -numerator / np.where(flat, 1.0, denominator))
-    shift = np.clip(shift, -h_minus, h_plus)
-    return np.where(estimated, values[best] + shift, np.nan)
-
-
-def _family_neighbours(bank):
-    """The PSF below and above each one by value in its family (-1 where none)."""
-    family, rank = bank.family_ranks()
-    below = np.full(len(bank), -1)
-    above = np.full(len(bank), -1)
-    for k in range(len(bank)):
-        same = family == family[k]
-        for offset, out in ((-1, below), (1, above)):
-            match = np.flatnonzero(same & (rank == rank[k] + offset))
-            if match.size:
-                out[k] = match[0]
-    return below, above
+        mean = (weight * bank.values[:, None]).sum(axis=0) / total
+    ordered = (members[family[best]] >= 3) & (total > 0)
+    refined = np.full(flat_label.shape, np.nan)
+    refined[estimated] = np.where(ordered, mean, bank.values[best])
+    return refined.reshape(label.shape)
