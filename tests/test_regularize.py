@@ -9,7 +9,9 @@ import pytest
 from blurmap import BlurMap, PatchGrid, PSFBank, identify, simulate
 from blurmap.regularize import (
     DEFAULT_SMOOTHNESS,
+    _icm,
     _MinConvolution,
+    _move_segments,
     conditional_posterior,
     energy,
     grid_weights,
@@ -34,9 +36,19 @@ def weights_of(shape, value, connectivity=4):
 
 
 def brute_force_minimum(unary, pairwise, weights):
+    """The least energy over every labelling, all at once."""
     n_labels, rows, cols = unary.shape
-    return min(energy(np.array(x).reshape(rows, cols), unary, pairwise, weights)
-               for x in itertools.product(range(n_labels), repeat=rows * cols))
+    x = np.array(list(itertools.product(range(n_labels), repeat=rows * cols)))
+    x = x.reshape(-1, rows, cols)
+    total = np.take_along_axis(unary[None], x[:, None], axis=1).sum(axis=(1, 2, 3))
+    for k, (dr, dc) in enumerate([(0, 1), (1, 0), (1, 1), (1, -1)][:len(weights)]):
+        here = (slice(0, rows - dr), slice(max(0, -dc), cols - max(0, dc)))
+        there = (slice(dr, rows), slice(max(0, dc), cols - max(0, -dc)))
+        pairs = pairwise[x[(slice(None), *here)], x[(slice(None), *there)]]
+        total += (weights[k][here] * pairs).sum(axis=(1, 2))
+    best = total.min()
+    assert best == pytest.approx(energy(x[np.argmin(total)], unary, pairwise, weights))
+    return best
 
 
 def random_metric(n_labels, rng):
@@ -221,6 +233,18 @@ def test_conditional_posterior_peaks_at_a_local_minimum():
     posterior = conditional_posterior(labels, unary, pairwise, weights)
     np.testing.assert_allclose(posterior.sum(axis=0), 1)
     np.testing.assert_array_equal(np.argmax(posterior, axis=0), labels)
+
+
+def test_segment_moves_relabel_a_whole_region_that_single_changes_cannot():
+    unary = np.zeros((3, 6, 6))
+    unary[1:] = 0.1  # label 0 is a little better everywhere
+    labels = np.zeros((6, 6), dtype=np.int64)
+    labels[:, 2:4] = 2  # a stripe: every patch of it has more neighbours inside than out
+    pairwise, weights = 1 - np.eye(3), weights_of((6, 6), 1.0)
+    np.testing.assert_array_equal(_icm(labels, unary, pairwise, weights, 3), labels)
+    moved = _move_segments(labels, unary, pairwise, weights, rounds=3)
+    np.testing.assert_array_equal(moved, 0)
+    assert energy(moved, unary, pairwise, weights) < energy(labels, unary, pairwise, weights)
 
 
 def test_expansion_without_pymaxflow_says_how_to_install_it(monkeypatch):

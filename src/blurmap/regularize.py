@@ -16,9 +16,10 @@ Two minimisers, :func:`minimise_energy`:
 - ``"trws"`` (the default): sequential tree-reweighted message passing (TRW-S, Kolmogorov
   2006) in numpy. The raster order of TRW-S is run one anti-diagonal of the grid at a time
   (patches on one anti-diagonal are not neighbours, so their updates commute): one pass costs
-  ``rows + cols`` vectorised steps. The labels of its last iteration are polished by a few
-  sweeps of iterated conditional modes. Besides the labels it gives approximate
-  min-marginals, the node beliefs, whose softmax is the regularised posterior.
+  ``rows + cols`` vectorised steps. The labels of its last iteration are polished by moves
+  of whole segments to another label and a few sweeps of iterated conditional modes, none of
+  which raises E. Besides the labels it gives approximate min-marginals, the node beliefs,
+  whose softmax is the regularised posterior.
 - ``"expansion"``: alpha-expansion graph cuts (Boykov, Veksler and Zabih 2001) through
   PyMaxflow, an optional dependency (GPL-3, ``pip install blurmap[mrf]``).
 """
@@ -30,6 +31,8 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
 
 from . import engine
 
@@ -41,8 +44,10 @@ DEFAULT_TRUNCATION = 3
 DEFAULT_ITERATIONS = 5
 """TRW-S iterations (a forward and a backward pass each); twice as many for a Potts cost,
 whose messages take a third of the time."""
+SEGMENT_ROUNDS = 3
+"""Rounds of moves of whole segments after TRW-S (fewer where one moves nothing)."""
 POLISH_SWEEPS = 3
-"""Sweeps of iterated conditional modes after TRW-S (fewer where one changes nothing)."""
+"""Sweeps of iterated conditional modes after them (fewer where one changes nothing)."""
 SOLVERS = ("auto", "trws", "expansion")
 PAIRWISE_KINDS = ("potts", "linear")
 CONNECTIVITIES = (4, 8)
@@ -288,7 +293,7 @@ def _trws(unary, pairwise, weights, *, iterations):
     pass; the passes of the last iteration also label the patches (Kolmogorov's rule: a
     patch takes the label of least unary, messages from the side not yet labelled and
     pairwise costs to the neighbours labelled), and the better labelling is kept, then
-    polished by :func:`_icm`.
+    polished by :func:`_move_segments` and :func:`_icm`.
     """
     n_labels, rows, cols = unary.shape
     n_forward = len(weights)
@@ -339,6 +344,7 @@ def _trws(unary, pairwise, weights, *, iterations):
                 value = energy(grid_labels, unary, pairwise, weights)
                 if value < best_energy:
                     best_energy, best_labels = value, grid_labels
+    best_labels = _move_segments(best_labels, unary, pairwise, weights, rounds=SEGMENT_ROUNDS)
     best_labels = _icm(best_labels, unary, pairwise, weights, POLISH_SWEEPS)
     best_energy = energy(best_labels, unary, pairwise, weights)
     beliefs = (flat_unary + messages.sum(axis=0))[:, fronts.position]
@@ -564,6 +570,50 @@ def conditional_posterior(labels, unary, pairwise, weights):
         local[(slice(None), *here)] += w * pairwise[:, labels[there]]
         local[(slice(None), *there)] += w * pairwise[:, labels[here]]
     return _softmax_of_negative(local)
+
+
+def _move_segments(labels, unary, pairwise, weights, *, rounds):
+    """Moves of whole segments (connected patches of one label) to the label that lowers E
+    most; neighbouring segments interact, so each round moves an independent set of them,
+    the largest gains first. Never worse.
+
+    Where a strong smoothness makes TRW-S slow, its labels after a few iterations differ
+    from the optimum by whole regions more than by their outlines.
+    """
+    n_labels, rows, cols = unary.shape
+    first, second, weight = _edge_list(weights, (rows, cols))
+    flat_unary = unary.reshape(n_labels, -1)
+    for _ in range(rounds):
+        flat = labels.ravel()
+        same = flat[first] == flat[second]
+        graph = sparse.coo_matrix((np.ones(same.sum()), (first[same], second[same])),
+                                  shape=(flat.size, flat.size))
+        count, segment = csgraph.connected_components(graph, directed=False)
+        # cost of each segment under each label: its unaries and the edges that leave it
+        cost = np.stack([np.bincount(segment, flat_unary[k], count) for k in range(n_labels)])
+        cross = ~same
+        a, b, w = segment[first[cross]], segment[second[cross]], weight[cross]
+        for k in range(n_labels):
+            cost[k] += np.bincount(a, w * pairwise[k, flat[second[cross]]], count)
+            cost[k] += np.bincount(b, w * pairwise[k, flat[first[cross]]], count)
+        label_of = np.zeros(count, dtype=np.int64)
+        label_of[segment] = flat
+        best = np.argmin(cost, axis=0)
+        index = np.arange(count)
+        gain = cost[label_of, index] - cost[best, index]
+        movers = np.flatnonzero(gain > 1e-12 * np.abs(cost).max())
+        if not len(movers):
+            break
+        touching = sparse.coo_matrix((np.ones(len(a)), (a, b)), shape=(count, count)).tocsr()
+        touching = touching + touching.T
+        blocked = np.zeros(count, dtype=bool)
+        for s in movers[np.argsort(-gain[movers], kind="stable")]:
+            if not blocked[s]:
+                label_of[s] = best[s]
+                blocked[s] = True
+                blocked[touching.indices[touching.indptr[s]:touching.indptr[s + 1]]] = True
+        labels = label_of[segment].reshape(rows, cols)
+    return labels
 
 
 def _local_energies(labels, unary, pairwise, weights):
