@@ -24,6 +24,7 @@ Writes ``benchmarks/results/solvers.md`` and ``solvers.png``. ``--quick``: small
 Usage: python benchmarks/solvers.py [--quick] [--out DIR]
 """
 
+import os
 import time
 
 import numpy as np
@@ -188,6 +189,7 @@ def figure(curves, path):
 
 def main():
     args = benchmark_parser(__doc__).parse_args()
+    load = os.getloadavg()
     repeat = 1 if args.quick else 3
     header = ["problem", "grid", "K", "pairwise", "contrast", "E TRW-S", "TRW-S",
               "E expansion", "expansion", "gap", "iterations / cycles", "correct raw",
@@ -214,7 +216,8 @@ def main():
     text = (
         "# The MRF's minimisers: TRW-S (numpy, the default) against alpha-expansion "
         "(PyMaxflow)\n\n"
-        f"Machine: {machine()}\n\n"
+        f"Machine: {machine()}; load average {load[0]:.1f} at the start, {os.getloadavg()[0]:.1f} "
+        "at the end (a shared machine: the times grow with it).\n\n"
         f"Smoothness {DEFAULT_SMOOTHNESS} (the default), 4-connected grid, TRW-S "
         f"{DEFAULT_ITERATIONS} iterations, expansion until a cycle lowers the energy no "
         "more. Times: best of "
