@@ -44,10 +44,11 @@ DEFAULT_TRUNCATION = 3
 DEFAULT_ITERATIONS = 5
 """TRW-S iterations (a forward and a backward pass each); twice as many for a Potts cost,
 whose messages take a third of the time."""
-SEGMENT_ROUNDS = 3
-"""Rounds of moves of whole segments after TRW-S (fewer where one moves nothing)."""
-POLISH_SWEEPS = 3
-"""Sweeps of iterated conditional modes after them (fewer where one changes nothing)."""
+SEGMENT_ROUNDS = 2
+"""Rounds of moves of whole segments after TRW-S (fewer where one moves nothing); the
+first does most of the good."""
+POLISH_SWEEPS = 1
+"""Sweeps of iterated conditional modes after them."""
 SOLVERS = ("auto", "trws", "expansion")
 PAIRWISE_KINDS = ("potts", "linear")
 CONNECTIVITIES = (4, 8)
@@ -324,12 +325,13 @@ def _trws(unary, pairwise, weights, *, iterations):
     def run(steps, outgoing, other, label):
         for step in steps:
             block = step.block
-            # messages from the patches ahead (those the pass sends to), then all of them
-            from_ahead = flat_unary[:, block] + messages[outgoing, :, block].sum(axis=0)
-            if label:
+            if label:  # messages from the patches ahead (those the pass sends to)
+                from_ahead = flat_unary[:, block] + messages[outgoing, :, block].sum(axis=0)
                 choose(block, from_ahead, *((step.earlier, backward) if outgoing == forward
                                             else (step.later, forward)))
-            belief = from_ahead + messages[other, :, block].sum(axis=0)
+                belief = from_ahead + messages[other, :, block].sum(axis=0)
+            else:
+                belief = flat_unary[:, block] + messages[:, :, block].sum(axis=0)
             send(belief, block, outgoing,
                  step.to_later if outgoing == forward else step.to_earlier)
 
