@@ -315,6 +315,8 @@ def test_regularize_checks_its_inputs_before_any_work(raw_map):
         (ValueError, "pairwise must be zero on its diagonal", {"pairwise": np.ones((4, 4))}),
         (ValueError, r"image of shape \(30, 60\) is not the map's image \(30, 120\)",
          {"image": image[:, :60]}),
+        (ValueError, "image has NaN or infinite pixels", {"image": np.full(image.shape, np.nan)}),
+        (TypeError, "image must be an array", {"image": "photo.png"}),
         (ValueError, "solver must be one of auto, trws, expansion", {"solver": "icm"}),
         (ValueError, "connectivity must be 4 or 8", {"connectivity": 6}),
         (ValueError, "iterations must be a positive integer", {"iterations": 2.5}),
