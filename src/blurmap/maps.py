@@ -87,7 +87,7 @@ class BlurMap:
         if self.posterior is None:
             self.posterior = scores_posterior(self.scores)
         if self.value_refined is None:
-            self.value_refined = refined_values(self.scores, self.label, self.bank)
+            self.value_refined = refined_values(self.posterior, self.label, self.bank)
 
     # -- views on the scores and the grid -------------------------------------------------------
 

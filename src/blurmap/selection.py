@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from . import engine
+from . import engine, posterior
 from .grid import NOT_ESTIMATED
 from .maps import BlurMap
 
@@ -28,9 +28,11 @@ def select(scores, bank, *, mask=None, timings=None):
     Notes
     -----
     ``(k, alpha) = argmin log GL(H_k, alpha)`` (eq. 4), the minimum over alpha being the
-    scores' ``cost``. ``confidence = softmax(-(N-1)/2 * cost)`` at ``k``: the posterior
-    probability of ``k`` under a uniform prior over the bank, from the profile likelihood
-    ``GL^(-(N-1)/2)``.
+    scores' ``cost``. ``posterior``: the probability of each PSF under a uniform prior over
+    the bank, from the profile likelihood ``GL^(-(N-1)/2)`` tempered to the evidence a
+    natural patch really holds (:func:`blurmap.posterior.posterior`, calibrated on simulated
+    natural scenes); ``confidence`` is its value at ``k``. ``value_refined``: a value
+    between the bank's, from the costs of ``k``'s neighbours in its family.
 
     Examples
     --------
@@ -57,7 +59,7 @@ def select(scores, bank, *, mask=None, timings=None):
     def chosen(per_psf):
         return np.take_along_axis(per_psf, best[None], axis=0)[0]
 
-    posterior = scores_posterior(scores)
+    prob = scores_posterior(scores)
     label = np.where(estimated, best, NOT_ESTIMATED)
     nan = np.full(grid.shape, np.nan)
     return BlurMap(
@@ -66,22 +68,20 @@ def select(scores, bank, *, mask=None, timings=None):
         alpha=np.where(estimated, np.exp(chosen(scores.log_alpha)), nan),
         noise_sigma=np.where(estimated, engine.noise_sigma(chosen(scores.residual), grid.n_pixels),
                              nan),
-        confidence=np.where(estimated, chosen(posterior), nan),
+        confidence=np.where(estimated, chosen(prob), nan),
         alpha_at_edge=estimated & chosen(scores.at_edge),
-        timings=dict(timings or {}), posterior=posterior,
-        value_refined=refined_values(scores, label, bank))
+        timings=dict(timings or {}), posterior=prob,
+        value_refined=refined_values(prob, label, bank))
 
 
 def scores_posterior(scores):
-    """The probability of each PSF per patch (K, rows, cols) from the scores' costs; NaN
-    where not scored."""
+    """The calibrated probability of each PSF per patch (K, rows, cols) from the scores
+    (:func:`blurmap.posterior.posterior`); NaN where not scored."""
     cost = np.where(scores.scored, scores.cost, np.nan)
-    with np.errstate(invalid="ignore"):
-        least = np.nanmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
-        weights = np.exp(-0.5 * (scores.grid.n_pixels - 1) * (cost - least))
-        return weights / weights.sum(axis=0)
+    return posterior.posterior(cost, scores.grid, log_alpha=scores.log_alpha)
 
 
-def refined_values(scores, label, bank):
-    """A value between the bank's around each label (NaN where ``label`` < 0)."""
-    return np.where(label >= 0, bank.values[np.maximum(label, 0)], np.nan)
+def refined_values(prob, label, bank):
+    """A value between the bank's for each label: the posterior mean of the value within
+    the label's family (:func:`blurmap.posterior.refined_value`); NaN where ``label`` < 0."""
+    return posterior.refined_value(prob, label, bank)
