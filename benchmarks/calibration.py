@@ -157,26 +157,67 @@ def mean_nll(cells, constants):
                           for cell in cells]))
 
 
-def as_constants(theta, geometry):
-    if geometry == "1-D":  # the fit of BETA on 1-D patches gave -0.03: left out
-        theta = [theta[0], theta[1], 0.0, theta[2]]
-    return {"C": float(np.exp(theta[0])), "GAMMA": float(theta[1]), "BETA": float(theta[2]),
-            "SHAPE": float(np.exp(theta[3]))}
+VARIANTS = {  # name: (BETA fitted on 2-D patches, SHAPE fitted; else 0 and infinite)
+    "tempered, n_eff = C (N - 1)^GAMMA": (False, False),
+    "tempered, n_eff = C (N - 1)^GAMMA alpha^BETA": (True, False),
+    "Gamma-mixed, n_eff = C (N - 1)^GAMMA": (False, True),
+    "Gamma-mixed, n_eff = C (N - 1)^GAMMA alpha^BETA (blurmap's, hard-coded)": (True, True),
+}
+ADOPTED = "Gamma-mixed, n_eff = C (N - 1)^GAMMA alpha^BETA (blurmap's, hard-coded)"
 
 
-def fit_constants(cells):
+def as_constants(theta, geometry, variant=ADOPTED):
+    """The constants from the fitted parameters: log C, GAMMA[, BETA][, log SHAPE]."""
+    with_alpha, mixed = VARIANTS[variant]
+    theta = list(theta)
+    constants = {"C": float(np.exp(theta.pop(0))), "GAMMA": float(theta.pop(0))}
+    # the fit of BETA on 1-D patches gave -0.03: left out there
+    constants["BETA"] = float(theta.pop(0)) if with_alpha and geometry == "2-D" else 0.0
+    constants["SHAPE"] = float(np.exp(theta.pop(0))) if mixed else np.inf
+    return constants
+
+
+def fit_constants(cells, variant=ADOPTED):
     """The constants of :data:`blurmap.posterior.EFFECTIVE_PIXELS` per geometry, minimising
     the mean negative log-likelihood of the true label over ``cells``."""
+    with_alpha, mixed = VARIANTS[variant]
     fitted = {}
-    for geometry, start in (("1-D", [0.0, 0.7, 1.0]), ("2-D", [0.0, 0.7, 0.0, 1.0])):
-        mine = [c for c in cells if (min(c["patch"]) == 1) == (geometry == "1-D")]
+    for geometry in ("1-D", "2-D"):
+        mine = [c for c in cells if geometry_of(c) == geometry]
         if not mine:
             continue
+        start = [0.0, 0.7] + [0.0] * (with_alpha and geometry == "2-D") + [1.0] * mixed
         result = optimize.minimize(
-            lambda t, m=mine, g=geometry: mean_nll(m, as_constants(t, g)), x0=start,
+            lambda t, m=mine, g=geometry: mean_nll(m, as_constants(t, g, variant)), x0=start,
             method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 4000})
-        fitted[geometry] = as_constants(result.x, geometry)
+        fitted[geometry] = as_constants(result.x, geometry, variant)
     return fitted
+
+
+def variants_table(train, test):
+    """Each form of the posterior fitted on ``train`` (blurmap's: its hard-coded constants):
+    ECE per bank on ``test``."""
+    families = list(dict.fromkeys(c["family"] for c in test))
+    rows = []
+    for variant in VARIANTS:
+        fitted = EFFECTIVE_PIXELS if variant == ADOPTED else fit_constants(train, variant)
+        row = [variant]
+        for family in families:
+            mine = [c for c in test if c["family"] == family]
+            geometry = geometry_of(mine[0])
+            conf, right = zip(*[scored(c, fitted[geometry])[:2] for c in mine], strict=True)
+            pooled = expected_calibration_error(np.concatenate(conf), np.concatenate(right),
+                                                bins=BINS)
+            worst = max(expected_calibration_error(*scored(c, fitted[geometry])[:2],
+                                                   bins=BINS) for c in mine)
+            row.append(f"{pooled:.3f} ({worst:.3f})")
+        row.append(f"{np.mean([mean_nll([c], fitted[geometry_of(c)]) for c in test]):.4f}")
+        rows.append(row)
+    return markdown_table(["posterior"] + families + ["test NLL"], rows)
+
+
+def geometry_of(cell):
+    return "1-D" if min(cell["patch"]) == 1 else "2-D"
 
 
 # -- calibration report ---------------------------------------------------------------------
@@ -341,14 +382,24 @@ def constants_line(constants):
                      for g, c in constants.items())
 
 
-def report(tables, fitted, refine, settings, seconds):
+def report(tables, fitted, variants, refine, settings, seconds):
     return "\n".join([
         "# Calibrated posterior and sub-label values", "",
         f"Machine: {machine()}", "",
         f"Train scenes: {', '.join(TRAIN_SCENES)}. Held-out test scenes: "
         f"{', '.join(TEST_SCENES)} (scikit-image, grey). Tiles of {settings['stripe']} px, "
         f"one stripe of {settings['stripe']} px per PSF; step half the patch; noise "
-        f"{', '.join(f'{n:g}' for n in settings['noises'])}.", "",
+        f"{', '.join(f'{n:g}' for n in settings['noises'])}; banks: motion 1..10 px "
+        "(horizontal), Gaussian sigma 1..3.5 px by 0.5, disk radius 1..6 px, the paper's "
+        "coded aperture (15 depths 2.4..3.8 m).", "",
+        "The scenes are halved (2 x 2 block means) first: at their own scale the "
+        "photographs carry a blur of their own, about a Gaussian of 0.5 to 0.7 px (the "
+        "criterion picks that on the unblurred scenes), so that the label that made a patch "
+        "is not its blur and the smallest PSFs of a bank pass for their neighbours; no "
+        "posterior can be calibrated against such a truth (with Gaussians from 0.5 px on the "
+        "scenes at their own scale, even the best temperature per bank, noise and patch size "
+        "left ECEs of 0.05 to 0.25). The Gaussian bank starts at 1 px for the same reason.",
+        "",
         "Posterior (blurmap.posterior.posterior): ``p_k ~ (1 + n_eff d_k / (2 SHAPE))^-SHAPE``"
         " with ``d_k = cost_k - min_j cost_j`` (a tempered likelihood ``exp(-t d_k / 2)`` "
         "whose exponent ``t`` follows a Gamma law of mean ``n_eff`` and shape SHAPE) and "
@@ -366,6 +417,10 @@ def report(tables, fitted, refine, settings, seconds):
         tables["patch"], "",
         "Per cell:", "",
         tables["cell"], "",
+        "Forms of the posterior tried, each fitted on the train scenes the same way: ECE on "
+        "the held-out scenes pooled per bank (in brackets the worst cell of bank, noise and "
+        "patch size), and the mean negative log-likelihood of the true label over the cells:",
+        "", variants, "",
         "Sub-label values (noise 0.01, held-out scenes): RMSE against the true value of the "
         "PSF that made each patch, in the bank's unit:", "",
         refine, "",
@@ -388,8 +443,9 @@ def main():
         return
     test = calibration_data(TEST_SCENES, settings, seed=1000, cache=cache)
     tables = calibration_tables(test)
+    variants = variants_table(train, test)
     refine = refinement_table(refinement_cases(args.quick), settings, cache=cache)
-    text = report(tables, fitted, refine, settings, time.perf_counter() - started)
+    text = report(tables, fitted, variants, refine, settings, time.perf_counter() - started)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "calibration.md").write_text(text)
