@@ -708,8 +708,9 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     iterations : int, optional
         TRW-S iterations (default ``DEFAULT_ITERATIONS``, twice that for a Potts cost) or
         expansion cycles (default: until one lowers the energy no more). TRW-S converges more
-        slowly under a strong smoothness: about 20 iterations take it within 1 % of the graph
-        cut's energy at 8 times the default (see ``benchmarks/results/solvers.md``).
+        slowly under a strong smoothness: at 8 times the default it ends some 3 % above the
+        graph cut's energy after the default iterations, 1.3 % after 20 (at the default, 0.4
+        % and 0.02 %; see ``benchmarks/results/solvers.md``).
 
     Returns
     -------
