@@ -38,8 +38,9 @@ class BlurMap:
         The fitted noise standard deviation ``sqrt(S(alpha) / (N - 1))`` of the chosen
         PSF; NaN where not estimated.
     confidence : ndarray of float
-        ``posterior.max(axis=0)``: the probability of the chosen label. NaN where not
-        estimated.
+        The posterior at the chosen label: its maximum in a raw map (in a regularised map
+        the label minimises the MRF's energy, which its marginals may not peak at on a few
+        patches). NaN where not estimated.
     alpha_at_edge : ndarray of bool
         The optimum of the chosen PSF sat on an end of the searched alpha range. log GL has
         finite limits at both ends: at the low end the noise is below what the patch
