@@ -568,13 +568,7 @@ def conditional_posterior(labels, unary, pairwise, weights):
     >>> conditional_posterior(np.array([[0, 0]]), unary, 1 - np.eye(2), weights)[0].round(3)
     array([[0.731, 0.731]])
     """
-    local = np.array(unary, dtype=np.float64)
-    for k, offset in enumerate(_FORWARD_OFFSETS[:len(weights)]):
-        here, there = _pair_slices(labels.shape, offset)
-        w = weights[k][here]
-        local[(slice(None), *here)] += w * pairwise[:, labels[there]]
-        local[(slice(None), *there)] += w * pairwise[:, labels[here]]
-    return _softmax_of_negative(local)
+    return _softmax_of_negative(_local_energies(labels, unary, pairwise, weights))
 
 
 def _move_segments(labels, unary, pairwise, weights, *, rounds):
