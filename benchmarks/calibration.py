@@ -54,6 +54,7 @@ FULL = {"noises": NOISES, "stripe": 128, "tile": 64, "height_1d": 256, "height_2
 QUICK = {"noises": (0.01,), "stripe": 48, "tile": 48, "height_1d": 48, "height_2d": 48,
          "patches_1d": ((1, 31),), "patches_2d": ((15, 15),), "refine_height": 48}
 BINS = 10
+TEST_SEED, REPLICA_SEED = 1000, 2000
 
 
 def calibration_banks():
@@ -382,7 +383,7 @@ def constants_line(constants):
                      for g, c in constants.items())
 
 
-def report(tables, fitted, variants, refine, settings, seconds):
+def report(tables, fitted, variants, refine, settings, seconds, replica=None):
     return "\n".join([
         "# Calibrated posterior and sub-label values", "",
         f"Machine: {machine()}", "",
@@ -411,6 +412,9 @@ def report(tables, fitted, variants, refine, settings, seconds):
         "ECE (10 equal-width bins of the confidence, max posterior) on the held-out scenes, "
         "per bank:", "",
         tables["family"], "",
+        *([f"The same on a second draw of the held-out scenes (other tiles and noise, seed "
+           f"{REPLICA_SEED}): how much an ECE moves from one draw to the next:", "",
+           replica, ""] if replica else []),
         "Per bank and noise:", "",
         tables["noise"], "",
         "Per bank and patch size:", "",
@@ -441,11 +445,14 @@ def main():
     print("fitted on the train scenes:", constants_line(fitted), flush=True)
     if args.fit:
         return
-    test = calibration_data(TEST_SCENES, settings, seed=1000, cache=cache)
+    test = calibration_data(TEST_SCENES, settings, seed=TEST_SEED, cache=cache)
     tables = calibration_tables(test)
+    replica = None if args.quick else calibration_tables(
+        calibration_data(TEST_SCENES, settings, seed=REPLICA_SEED, cache=cache))["family"]
     variants = variants_table(train, test)
     refine = refinement_table(refinement_cases(args.quick), settings, cache=cache)
-    text = report(tables, fitted, variants, refine, settings, time.perf_counter() - started)
+    text = report(tables, fitted, variants, refine, settings, time.perf_counter() - started,
+                  replica)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "calibration.md").write_text(text)

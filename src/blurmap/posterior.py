@@ -19,8 +19,11 @@ from .bank import PSFBank
 from .grid import PatchGrid, as_pair
 
 # Fitted by ``python benchmarks/calibration.py --fit`` (the minimiser of the mean negative
-# log-likelihood of the true label over its TRAIN scenes, every bank, noise and patch size of
-# the study weighing the same; report in benchmarks/results/calibration.md), then hard-coded.
+# log-likelihood of the true label over its TRAIN scenes: camera, coffee, rocket, brick,
+# grass, moon, page of scikit-image, halved; banks of motion 1..10 px, Gaussian 1..3.5 px,
+# disk 1..6 px and the paper's coded aperture; noise 0.003, 0.01, 0.03; patches 1 x 15 to
+# 1 x 61 and 15 x 15 to 31 x 31, every cell weighing the same; report in
+# benchmarks/results/calibration.md, tested on other scenes), then hard-coded.
 # Per patch geometry: C, GAMMA, BETA of n_eff = C (N - 1)^GAMMA alpha^BETA and the SHAPE of
 # the Gamma law of the per-patch exponent. 1-D: BETA fitted at -0.03, set to 0.
 EFFECTIVE_PIXELS = {"1-D": {"C": 1.588, "GAMMA": 0.8071, "BETA": 0.0, "SHAPE": 6.260},
