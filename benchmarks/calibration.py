@@ -388,7 +388,7 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None):
         "# Calibrated posterior and sub-label values", "",
         f"Machine: {machine()}", "",
         f"Train scenes: {', '.join(TRAIN_SCENES)}. Held-out test scenes: "
-        f"{', '.join(TEST_SCENES)} (scikit-image, grey). Tiles of {settings['stripe']} px, "
+        f"{', '.join(TEST_SCENES)} (scikit-image, grey). Tiles of {settings['tile']} px, "
         f"one stripe of {settings['stripe']} px per PSF; step half the patch; noise "
         f"{', '.join(f'{n:g}' for n in settings['noises'])}; banks: motion 1..10 px "
         "(horizontal), Gaussian sigma 1..3.5 px by 0.5, disk radius 1..6 px, the paper's "
