@@ -339,12 +339,16 @@ def test_minimise_energy_checks_its_inputs():
         minimise_energy(unary, pairwise, weights, iterations=0)
 
 
-def test_refined_values_are_kept_where_the_label_is(raw_map):
+def test_refined_values_are_the_posterior_mean_within_the_family(raw_map):
     _, bmap = raw_map
     smooth = regularize(bmap, smoothness=2.0)
-    kept = smooth.label == bmap.label
-    np.testing.assert_array_equal(smooth.value_refined[kept], bmap.value_refined[kept])
-    np.testing.assert_array_equal(smooth.value_refined[~kept], smooth.value[~kept])
+    family = np.array(bmap.bank.families)
+    prob = smooth.posterior
+    i, j = np.unravel_index(np.argmax(prob.max(axis=0) < 0.9), smooth.label.shape)
+    members = family == family[smooth.label[i, j]]
+    expected = (prob[members, i, j] @ bmap.bank.values[members]) / prob[members, i, j].sum()
+    assert smooth.value_refined[i, j] == pytest.approx(expected, rel=1e-12)
+    assert np.all(np.isfinite(smooth.value_refined))  # every patch, holes included
 
 
 def test_a_regularised_map_keeps_its_record_in_its_file(raw_map, tmp_path):

@@ -35,6 +35,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from . import engine
+from .posterior import refined_value
 
 DEFAULT_SMOOTHNESS = 4.0
 """Weight of a full change of label between two neighbouring patches, in nats of the
@@ -713,7 +714,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     -------
     BlurMap
         A new map, every patch labelled: ``label``, ``value`` (``bank.values[label]``),
-        ``value_refined`` (the raw one where the raw label is kept, else ``value``),
+        ``value_refined`` (the posterior mean of the value within the label's family, as
+        in a raw map, under the regularised ``posterior``),
         ``posterior`` (TRW-S: its approximate marginals; expansion: the posterior of each
         patch given its neighbours' labels, see :func:`conditional_posterior`),
         ``confidence`` (the posterior of the label), ``alpha``, ``noise_sigma`` and
@@ -797,7 +799,9 @@ def _fields_of_labels(bmap, labels, posterior):
     scored = scores.scored
     nan = np.full(labels.shape, np.nan)
     value = bank.values[labels]
-    refined = np.where(bmap.label == labels, bmap.value_refined, value)
+    # the posterior mean within the label's family, as in a raw map, under the regularised
+    # posterior: on depth stripes it halves the RMSE left by the bank values of the labels
+    refined = refined_value(posterior, labels, bank)
     return {
         "label": labels.astype(np.int64),
         "value": value,
