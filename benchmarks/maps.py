@@ -34,7 +34,6 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.plot import save_figure
-from blurmap.posterior import refined_value
 from blurmap.regularize import DEFAULT_SMOOTHNESS
 from blurmap.simulation import patch_truth
 from common import (
@@ -131,21 +130,18 @@ def run_stripes(settings):
         truth_grid = patch_truth(truth, raw.grid)
         raw_value, raw_refined = value_errors(raw, truth_grid, every=False)
         reg_value, reg_refined = value_errors(smooth, truth_grid, every=True)
-        inside = truth_grid >= 0
-        marginal_mean = rmse(refined_value(smooth.posterior, smooth.label, bank)[inside],
-                             bank.values[truth_grid[inside]])
         rows.append([index, int((truth_grid >= 0).sum()),
                      int(((truth_grid >= 0) & raw.estimated).sum()),
                      f"{100 * raw_value:.1f} cm", f"{100 * raw_refined:.1f} cm",
                      f"{100 * reg_value:.1f} cm", f"{100 * reg_refined:.1f} cm",
-                     f"{100 * marginal_mean:.1f} cm",
-                     f"{reg_value / raw_value:.2f}" if raw_value else "-",
+                     f"{reg_value / raw_value:.2f}, {reg_refined / raw_value:.2f}"
+                     if raw_value else "-",
                      f"{identify_s:.2f} s",
                      f"{regularize_s:.2f} s"])
         shown = shown or (image, truth, raw, smooth)
     header = ["scene", "patches in one stripe", "estimated", "raw RMSE (estimated)",
               "raw refined", "regularised RMSE (every patch)", "regularised refined",
-              "regularised, marginal mean", "regularised / raw", "identify", "regularize"]
+              "regularised / raw (value, refined)", "identify", "regularize"]
     return markdown_table(header, rows), shown
 
 
