@@ -33,7 +33,7 @@ from matplotlib.figure import Figure
 from scipy import optimize
 
 from blurmap import DecompositionCache, PSFBank, identify, simulate
-from blurmap.plot import save_figure
+from blurmap.plot import draw_reliability, save_figure
 from blurmap.posterior import (
     EFFECTIVE_PIXELS,
     LOG_ALPHA_RANGE,
@@ -266,26 +266,18 @@ def calibration_tables(cells):
 
 def reliability_figure(cells):
     families = list(dict.fromkeys(c["family"] for c in cells))
-    fig = Figure(figsize=(3.2 * len(families), 3.6), layout="constrained")
+    fig = Figure(figsize=(3.4 * len(families), 3.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(families)))
     for ax, family in zip(axes, families, strict=True):
         mine = [c for c in cells if c["family"] == family]
-        for name, constants, colour in (("before (eq. 3)", "untempered", "tab:red"),
-                                        ("after (calibrated)", None, "tab:blue")):
+        curves = {}
+        for name, constants in (("before (eq. 3)", "untempered"), ("after (calibrated)", None)):
             conf, right = zip(*[scored(c, constants)[:2] for c in mine], strict=True)
             conf, right = np.concatenate(conf), np.concatenate(right)
             table = reliability(conf, right, bins=BINS)
-            used = table.count > 0
-            ece = expected_calibration_error(conf, right, bins=BINS)
-            ax.plot(table.confidence[used], table.accuracy[used], "o-", color=colour,
-                    label=f"{name}: ECE {ece:.3f}")
-        ax.plot([0, 1], [0, 1], ":", color="grey")
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.set_xlabel("confidence (max posterior)")
-        ax.set_title(f"{family} (held-out scenes)", fontsize=10)
-        ax.legend(fontsize=7, loc="upper left")
-    axes[0].set_ylabel("share of correct labels")
+            curves[name] = (table.confidence, table.accuracy, table.count,
+                            expected_calibration_error(conf, right, bins=BINS))
+        draw_reliability(ax, curves, title=f"{family} (held-out scenes)")
     return fig
 
 

@@ -205,7 +205,12 @@ def reliability_figure(curves, *, title="reliability"):
     'confidence (probability of the chosen PSF)'
     """
     fig = Figure(figsize=(5.2, 5.0), layout="constrained")
-    ax = fig.add_subplot()
+    draw_reliability(fig.add_subplot(), curves, title=title)
+    return fig
+
+
+def draw_reliability(ax, curves, *, title="reliability"):
+    """Draw the reliability diagrams of :func:`reliability_figure` on the axes ``ax``."""
     ax.plot([0, 1], [0, 1], color="0.6", linestyle="--", linewidth=1, label="calibrated")
     for name, curve in curves.items():
         confidence, accuracy, count = (np.asarray(v) for v in curve[:3])
@@ -218,7 +223,6 @@ def reliability_figure(curves, *, title="reliability"):
     ax.set_ylabel("share of correct labels")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left")
-    return fig
 
 
 def patch_figure(bmap, image, row, col):
