@@ -32,7 +32,7 @@ def test_identify_writes_all_outputs(tmp_path, image_file, capsys, monkeypatch):
                           "--patch", "12x12", "--step", "6", "--quiet", "--out", out)
     assert code == 0 and "patches estimated" in stdout
     assert {p.name for p in out.iterdir()} == {"blurmap.npz", "label.png", "overlay.png",
-                                               "confidence.png", "summary.json"}
+                                               "confidence.png", "overview.png", "summary.json"}
     bmap = BlurMap.load(out / "blurmap.npz")
     assert bmap.patch == (12, 12) and bmap.step == (6, 6) and len(bmap.bank) == 6
     summary = json.loads((out / "summary.json").read_text())

@@ -2,6 +2,7 @@
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 from matplotlib.colors import rgb_to_hsv
 
 from blurmap import PSFBank, identify
@@ -13,6 +14,7 @@ from blurmap.plot import (
     confidence_figure,
     map_figure,
     overlay_figure,
+    overview_figure,
     patch_figure,
     reliability_figure,
     save_figure,
@@ -51,9 +53,22 @@ def test_figures_render_to_png_files(tmp_path):
     for name, fig in (("map", map_figure(bmap, title="t")), ("bank", bank_figure(bank)),
                       ("overlay", overlay_figure(image, bmap)),
                       ("confidence", confidence_figure(bmap)),
+                      ("overview", overview_figure(image, bmap)),
                       ("pair", before_after_figure(bmap, bmap)),
                       ("reliability", reliability_figure({"one": curve})),
                       ("patch", patch_figure(bmap, image, 20, 30))):
         save_figure(fig, tmp_path / f"{name}.png")
         picture = iio.imread(tmp_path / f"{name}.png")
         assert picture.ndim == 3 and picture.shape[0] > 100 and picture[..., :3].std() > 0
+
+
+@pytest.mark.parametrize("shape", [(60, 400), (300, 200), (100, 100), (432, 645)])
+def test_the_label_map_fills_its_figure(shape):
+    image = np.random.default_rng(1).random(shape)
+    bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(1, 15), step=(5, 5), cache=False)
+    fig = map_figure(bmap)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    ax.apply_aspect()
+    box = ax.get_position()  # the image's own box, in figure fractions
+    assert box.width * box.height > 0.55  # was 0.36 to 0.58: margins a third of the width

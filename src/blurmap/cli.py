@@ -166,10 +166,10 @@ def _summary(args_used, image_path, bmap, seconds):
 
 
 def write_results(out_dir, image, bmap, summary):
-    """``blurmap.npz``, ``label.png``, ``confidence.png``, ``overlay.png`` and
-    ``summary.json`` in ``out_dir``; for a regularised map also ``label_raw.png`` and
-    ``before_after.png`` (``blurmap.npz`` holds both maps: the raw one is rebuilt from the
-    scores it keeps, :meth:`BlurMap.raw`)."""
+    """``blurmap.npz``, ``label.png``, ``confidence.png``, ``overlay.png``, ``overview.png``
+    (image, map, confidence) and ``summary.json`` in ``out_dir``; for a regularised map also
+    ``label_raw.png`` and ``before_after.png`` (``blurmap.npz`` holds both maps: the raw one
+    is rebuilt from the scores it keeps, :meth:`BlurMap.raw`)."""
     out_dir = Path(out_dir)
     bmap.save(out_dir / "blurmap.npz")
     plot.save_figure(plot.map_figure(bmap), out_dir / "label.png")
@@ -180,6 +180,7 @@ def write_results(out_dir, image, bmap, summary):
         plot.save_figure(plot.before_after_figure(raw, bmap), out_dir / "before_after.png")
     if image is not None:
         plot.save_figure(plot.overlay_figure(image, bmap), out_dir / "overlay.png")
+        plot.save_figure(plot.overview_figure(image, bmap), out_dir / "overview.png")
     io.write_json(out_dir / "summary.json", summary)
 
 

@@ -70,9 +70,13 @@ def _colorbar(fig, mappable, ax, bank):
     return bar
 
 
-def _figure_for(shape, scale=6.0):
-    aspect = shape[0] / shape[1]
-    return Figure(figsize=(scale * 1.45, max(2.5, scale * aspect)), layout="constrained")
+def _figure_for(shape, *, height=6.0, extra_width=2.2, max_width=14.0):
+    """A figure sized to one image of ``shape`` plus a colour bar: no empty margins."""
+    aspect = shape[1] / shape[0]
+    width = height * aspect + extra_width
+    if width > max_width:  # a wide image: as wide as allowed, less tall
+        height, width = (max_width - extra_width) / aspect, max_width
+    return Figure(figsize=(max(width, 4.0), max(height + 0.7, 2.5)), layout="constrained")
 
 
 def map_figure(bmap, *, title=None):
@@ -136,6 +140,56 @@ def overlay_figure(image, bmap, *, opacity=0.55, title=None):
     _colorbar(fig, shown, ax, bmap.bank)
     ax.set_title(title or "blur map over the image")
     ax.set_axis_off()
+    return fig
+
+
+def overview_figure(image, bmap, *, title=None):
+    """The photograph, its map in the bank's unit and the confidence, side by side (one
+    above the other for wide images): a map that reads at a glance beside its photo.
+
+    The map shows ``value_refined`` where the bank is one ordered family (in the bank's
+    unit), else the labels in the colours of :func:`map_figure`; grey: not estimated.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((20, 40))
+    >>> bmap = identify(img, PSFBank.motion([1, 2, 3]), patch=(1, 10), cache=False)
+    >>> len(overview_figure(img, bmap).axes)
+    5
+    """
+    image = np.asarray(image, dtype=np.float64)
+    aspect = image.shape[1] / image.shape[0]
+    wide = aspect > 1.3
+    panel = 4.2
+    size = (panel * aspect + 1.6, 3 * panel + 0.8) if wide else (3 * (panel * aspect + 1.2),
+                                                                 panel + 0.8)
+    fig = Figure(figsize=(min(size[0], 16.0), min(size[1], 16.0)), layout="constrained")
+    axes = fig.subplots(3, 1) if wide else fig.subplots(1, 3)
+    axes[0].imshow(image, cmap="gray", interpolation="nearest")
+    axes[0].set_title(title or "image")
+    bank = bmap.bank
+    if len(set(bank.families)) == 1 and len(np.unique(bank.values)) == len(bank):
+        cmap = colormaps["viridis"].with_extremes(bad=NOT_ESTIMATED_GREY)
+        shown = axes[1].imshow(bmap.to_pixels("value_refined"), cmap=cmap,
+                               vmin=bank.values.min(), vmax=bank.values.max(),
+                               interpolation="nearest")
+        label = f"{bank.name or 'value'} ({bank.unit})" if bank.unit else (bank.name or "value")
+        fig.colorbar(shown, ax=axes[1], shrink=0.9).set_label(label)
+        axes[1].set_title("blur (refined values)")
+    else:
+        cmap, norm = _label_colormap(bank)
+        shown = axes[1].imshow(_label_image(bmap), cmap=cmap, norm=norm,
+                               interpolation="nearest")
+        _colorbar(fig, shown, axes[1], bank)
+        axes[1].set_title("blur (labels)")
+    cmap = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
+    shown = axes[2].imshow(bmap.to_pixels("confidence"), cmap=cmap, vmin=1.0 / len(bank),
+                           vmax=1.0, interpolation="nearest")
+    fig.colorbar(shown, ax=axes[2], shrink=0.9).set_label("confidence")
+    axes[2].set_title("confidence" + (" (regularised)" if bmap.regularization else ""))
+    for ax in axes:
+        ax.set_axis_off()
     return fig
 
 
