@@ -67,7 +67,7 @@ def test_the_label_map_fills_its_figure(shape):
     image = np.random.default_rng(1).random(shape)
     bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(1, 15), step=(5, 5), cache=False)
     fig = map_figure(bmap)
-    fig.canvas.draw()
+    fig.draw_without_rendering()  # runs the constrained layout
     ax = fig.axes[0]
     ax.apply_aspect()
     box = ax.get_position()  # the image's own box, in figure fractions
