@@ -42,7 +42,7 @@ DEFAULT_SMOOTHNESS = 4.0
 calibrated log posterior. Chosen by the sweep of ``benchmarks/maps.py`` (c) and a sweep over
 steps of 7, 14 and 21 px: on coded-aperture depth stripes, Gaussian defocus stripes, 1-D
 motion and the two-object scene the error of the map at 4 is within 0 to 20 % of that at the
-best weight of each (0.5 to 16 tried), where 1 or 16 would miss some by 30 to 60 %."""
+best weight of each (0.25 to 64 tried), where 1 or 16 would miss some by 30 to 60 %."""
 DEFAULT_TRUNCATION = 3
 """Rank difference within a family at which the linear pairwise cost stops growing."""
 DEFAULT_ITERATIONS = 5
