@@ -39,10 +39,10 @@ from .posterior import refined_value
 
 DEFAULT_SMOOTHNESS = 4.0
 """Weight of a full change of label between two neighbouring patches, in nats of the
-calibrated log posterior. Chosen by the sweep of ``benchmarks/maps.py`` (c) and a sweep over
-steps of 7, 14 and 21 px: on coded-aperture depth stripes, Gaussian defocus stripes, 1-D
-motion and the two-object scene the error of the map at 4 is within 0 to 20 % of that at the
-best weight of each (0.25 to 64 tried), where 1 or 16 would miss some by 30 to 60 %."""
+calibrated log posterior. Chosen by the sweep of ``benchmarks/maps.py`` (c) (weights 1 to 64)
+and a sweep over steps of 7, 14 and 21 px: on coded-aperture depth stripes, Gaussian defocus
+stripes and 1-D motion the error of the map at 4 is within 0 to 20 % of that at the best
+weight of each, where 1 or 16 miss some by 30 to 80 %."""
 DEFAULT_TRUNCATION = 3
 """Rank difference within a family at which the linear pairwise cost stops growing."""
 DEFAULT_ITERATIONS = 5
