@@ -17,14 +17,18 @@ Options compared, none of which changes the library (preprocessing or other argu
   sqrt(sigma^2 + 1);
 - ``dither``: white Gaussian noise of sigma 0.005 added before scoring (the model's white
   noise then dominates the block-quantisation error);
-- ``down 2`` / ``down 4``: scoring on 2 x 2 / 4 x 4 block means
-  (``skimage.transform.downscale_local_mean``) with the bank sigma / 2 (sigma / 4), patches
+- ``down 2`` / ``down 4`` / ``down 8``: scoring on 2 x 2 / 4 x 4 / 8 x 8 block means
+  (``skimage.transform.downscale_local_mean``; 8 x 8 are JPEG's blocks, whose means carry
+  only the quantisation of the DC coefficient) with the bank sigma / 2 (/ 4, / 8), patches
   21 x 21 and step 10 of the small image, values in full-resolution px;
-- ``cascade``: the three scales merged on the full-resolution grid: at each full-resolution
-  patch centre the value of the 4 x 4 scale where it reads at least 1.5 of its own px
-  (6 px), else that of the 2 x 2 scale where it reads at least 1.5 of its px (3 px), else the
-  full-resolution value;
-- ``cascade + dither``: the same on the dithered image.
+- ``cascade 4/2``: three scales merged on the full-resolution grid, coarsest first: at each
+  full-resolution patch centre the value of the 4 x 4 scale where it reads at least 6 px,
+  else that of the 2 x 2 scale where it reads at least 3 px, else the full-resolution value
+  (thresholds set by eye on camera, which is in the evaluation set);
+- ``cascade 8/4/2``: the same with four scales, 8 x 8 where it reads >= 7 px, 4 x 4 where
+  >= 4 px, 2 x 2 where >= 2 px (thresholds chosen on brick, grass and coins, the tuning
+  scenes, reported apart);
+- ``cascade 8/4/2 + dither``: the same on the dithered image.
 
 Writes ``jpeg.md`` (and ``jpeg.png``: share within one step against sigma, per option, at
 JPEG 75 and PNG) under ``--out`` (default ``benchmarks/results``). ``--quick``: one scene,
@@ -57,11 +61,15 @@ PATCH, STEP = 21, 10
 PREFILTER = 1.0
 DITHER = 0.005
 FLOOR = 1e-2
-CASCADE_MIN = 1.5  # a coarse scale is trusted where it reads at least this many of its own px
-OPTIONS = ("plain", "alpha floor", "pre-filter", "dither", "down 2", "down 4", "cascade",
-           "cascade + dither")
+# (factor, minimum): the scale ``factor`` trusted where it reads at least ``minimum`` px
+CASCADES = {"cascade 4/2": ((4, 6.0), (2, 3.0)),
+            "cascade 8/4/2": ((8, 7.0), (4, 4.0), (2, 2.0))}
+OPTIONS = ("plain", "alpha floor", "pre-filter", "dither", "down 2", "down 4", "down 8",
+           "cascade 4/2", "cascade 8/4/2", "cascade 8/4/2 + dither")
+TUNING_SCENES = ("brick", "grass", "coins")  # where the cascade 8/4/2 thresholds were chosen
+TUNING_FORMATS = ("PNG", 75)
 QUICK = {"scenes": ("camera",), "sigmas": (2, 6), "formats": ("PNG", 75),
-         "options": ("plain", "cascade")}
+         "options": ("plain", "cascade 8/4/2")}
 
 
 def codec(image, fmt):
@@ -75,11 +83,19 @@ def codec(image, fmt):
 
 
 class Scorer:
-    """The identify calls of the options, one shared decomposition cache, timed."""
+    """The identify calls of the options, one shared decomposition cache, timed.
+
+    ``new_image`` forgets the maps of the previous image; the maps of one image at each
+    scale are computed once and shared by the options that use them (the times of the
+    options that share them are each counted as if computed alone: see ``run``)."""
 
     def __init__(self):
         self.cache = DecompositionCache(disk=False)
         self.banks = {}
+        self.maps = {}
+
+    def new_image(self):
+        self.maps = {}
 
     def bank(self, sigmas):
         key = tuple(np.round(sigmas, 9))
@@ -91,33 +107,40 @@ class Scorer:
         return blurmap.identify(image, self.bank(sigmas), patch=PATCH, step=STEP,
                                 cache=self.cache, **kwargs)
 
-    def at_scale(self, image, factor):
-        """Value map (full-resolution px) at the pixels of the ``factor``-downsampled image."""
-        small = downscale_local_mean(image, (factor, factor)) if factor > 1 else image
-        bmap = self.identify(small, BANK_SIGMAS / factor)
-        return bmap, bmap.to_pixels("value") * factor
+    def at_scale(self, image, factor, key):
+        """The map of the ``factor``-downsampled image (block means, bank sigma / factor) and
+        its value per pixel of that image (full-resolution px), with its seconds."""
+        if (key, factor) not in self.maps:
+            started = time.perf_counter()
+            small = downscale_local_mean(image, (factor, factor)) if factor > 1 else image
+            bmap = self.identify(small, BANK_SIGMAS / factor)
+            pixels = bmap.to_pixels("value") * factor
+            self.maps[key, factor] = bmap, pixels, time.perf_counter() - started
+        return self.maps[key, factor]
 
 
 def estimated_values(bmap, scale=1.0):
     return bmap.value[bmap.estimated] * scale
 
 
-def cascade(image, scorer):
-    """Full, 2 x 2 and 4 x 4 scales merged at the full-resolution patch centres."""
-    full, _ = scorer.at_scale(image, 1)
+def cascade(image, scorer, rules, key):
+    """Scales merged at the full-resolution patch centres, coarsest first: the value of scale
+    ``factor`` where it reads at least ``minimum`` px, else the next; full resolution last."""
+    full, _, seconds = scorer.at_scale(image, 1, key)
     rows, cols = full.grid.centres()
     rows, cols = np.round(rows).astype(int), np.round(cols).astype(int)
     merged = np.where(full.estimated, full.value, np.nan)
     decided = np.zeros(merged.shape, bool)
-    for factor in (4, 2):
-        _, pixels = scorer.at_scale(image, factor)
+    for factor, minimum in rules:
+        _, pixels, spent = scorer.at_scale(image, factor, key)
+        seconds += spent
         r = np.minimum(rows // factor, pixels.shape[0] - 1)
         c = np.minimum(cols // factor, pixels.shape[1] - 1)
         coarse = pixels[np.ix_(r, c)]
-        take = ~decided & np.isfinite(coarse) & (coarse >= CASCADE_MIN * factor)
+        take = ~decided & np.isfinite(coarse) & (coarse >= minimum)
         merged[take] = coarse[take]
         decided |= take
-    return merged[np.isfinite(merged)]
+    return merged[np.isfinite(merged)], seconds
 
 
 def dithered(image, seed):
@@ -125,26 +148,31 @@ def dithered(image, seed):
 
 
 def run_option(option, image, scorer, seed):
-    """Estimated values (full-resolution px) of ``option`` on ``image``."""
+    """Estimated values (full-resolution px) of ``option`` on ``image``, and seconds."""
+    started = time.perf_counter()
     if option == "plain":
-        return estimated_values(scorer.identify(image, BANK_SIGMAS))
-    if option == "alpha floor":
-        return estimated_values(scorer.identify(image, BANK_SIGMAS, alpha_range=(FLOOR, 1e4)))
-    if option == "pre-filter":
+        values = estimated_values(scorer.identify(image, BANK_SIGMAS))
+    elif option == "alpha floor":
+        values = estimated_values(scorer.identify(image, BANK_SIGMAS,
+                                                  alpha_range=(FLOOR, 1e4)))
+    elif option == "pre-filter":
         smooth = ndimage.gaussian_filter(image, PREFILTER, mode="reflect")
         values = estimated_values(scorer.identify(smooth, np.hypot(BANK_SIGMAS, PREFILTER)))
-        return np.sqrt(np.maximum(values ** 2 - PREFILTER ** 2, 0))
-    if option == "dither":
-        return estimated_values(scorer.identify(dithered(image, seed), BANK_SIGMAS))
-    if option in ("down 2", "down 4"):
-        factor = int(option[-1])
-        bmap, _ = scorer.at_scale(image, factor)
-        return estimated_values(bmap, factor)
-    if option == "cascade":
-        return cascade(image, scorer)
-    if option == "cascade + dither":
-        return cascade(dithered(image, seed), scorer)
-    raise ValueError(option)
+        values = np.sqrt(np.maximum(values ** 2 - PREFILTER ** 2, 0))
+    elif option == "dither":
+        values = estimated_values(scorer.identify(dithered(image, seed), BANK_SIGMAS))
+    elif option.startswith("down "):
+        factor = int(option.split()[1])
+        bmap, _, seconds = scorer.at_scale(image, factor, "raw")
+        return estimated_values(bmap, factor), seconds
+    elif option.startswith("cascade"):
+        dither = option.endswith("+ dither")
+        source = dithered(image, seed) if dither else image
+        return cascade(source, scorer, CASCADES[option.removesuffix(" + dither")],
+                       "dithered" if dither else "raw")
+    else:
+        raise ValueError(option)
+    return values, time.perf_counter() - started
 
 
 def run(scenes, sigmas, formats, options, seed):
@@ -158,10 +186,10 @@ def run(scenes, sigmas, formats, options, seed):
             blurred = blur(scene, gaussian_psf(sigma)) + NOISE * noise
             for fmt in formats:
                 image = codec(blurred, fmt)
+                scorer.new_image()
                 for option in options:
-                    started = time.perf_counter()
-                    found = run_option(option, image, scorer, seed + 1000 * i + j)
-                    seconds.setdefault((option, fmt), []).append(time.perf_counter() - started)
+                    found, spent = run_option(option, image, scorer, seed + 1000 * i + j)
+                    seconds.setdefault((option, fmt), []).append(spent)
                     values.setdefault((option, fmt, sigma), []).append(found)
         print(f"{name} done", flush=True)
     values = {key: np.concatenate(v) for key, v in values.items()}
@@ -209,7 +237,7 @@ def best_option(values, fmt, sigmas, options):
     return max(options, key=lambda o: min(within(values[o, fmt, s], s) for s in sigmas))
 
 
-def report(values, seconds, scenes, sigmas, formats, options, seed):
+def report(values, seconds, scenes, sigmas, formats, options, seed, tuning=None):
     target_fmt = 75 if 75 in formats else formats[-1]
     best = best_option(values, target_fmt, sigmas, options)
     worst = min(within(values[best, target_fmt, s], s) for s in sigmas)
@@ -229,6 +257,13 @@ def report(values, seconds, scenes, sigmas, formats, options, seed):
     for fmt in ([target_fmt] + [f for f in formats if f != target_fmt]):
         lines += [f"## Options, {fmt_name(fmt)}", "",
                   option_table(values, seconds, fmt, sigmas, options), ""]
+    if tuning is not None:
+        t_values, t_seconds = tuning
+        lines += [f"## The tuning scenes ({', '.join(TUNING_SCENES)}: textures, not in the "
+                  "set above)", ""]
+        for fmt in TUNING_FORMATS:
+            lines += [f"{fmt_name(fmt)}:", "",
+                      option_table(t_values, t_seconds, fmt, sigmas, options), ""]
     lines += [
         f"Best option at {fmt_name(target_fmt)} (largest worst-sigma share): **{best}**, "
         f"worst sigma {percent(worst)}; target (>= 80 % for every sigma 1 to 8 px at JPEG "
@@ -246,9 +281,12 @@ OPTION_NOTES = {
     "dither": f"dither: white noise {DITHER:g} added",
     "down 2": "down 2: 2 x 2 block means, bank sigma / 2",
     "down 4": "down 4: 4 x 4 block means, bank sigma / 4",
-    "cascade": f"cascade: 4 x 4 where it reads >= {4 * CASCADE_MIN:g} px, else 2 x 2 where "
-               f">= {2 * CASCADE_MIN:g} px, else full resolution",
-    "cascade + dither": "cascade + dither: the cascade on the dithered image",
+    "down 8": "down 8: 8 x 8 block means (JPEG's blocks), bank sigma / 8",
+    "cascade 4/2": "cascade 4/2: 4 x 4 where it reads >= 6 px, else 2 x 2 where >= 3 px, "
+                   "else full resolution",
+    "cascade 8/4/2": "cascade 8/4/2: 8 x 8 where it reads >= 7 px, else 4 x 4 where >= 4 px, "
+                     "else 2 x 2 where >= 2 px, else full resolution",
+    "cascade 8/4/2 + dither": "cascade 8/4/2 + dither: the same on the dithered image",
 }
 
 
@@ -282,7 +320,9 @@ def main():
     if args.scenes:
         scenes = tuple(args.scenes.split(","))
     values, seconds = run(scenes, sigmas, formats, options, args.seed)
-    text = report(values, seconds, scenes, sigmas, formats, options, args.seed)
+    tuning = None if args.quick else run(TUNING_SCENES, sigmas, TUNING_FORMATS, options,
+                                         args.seed)
+    text = report(values, seconds, scenes, sigmas, formats, options, args.seed, tuning)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "jpeg.md").write_text(text)
