@@ -268,7 +268,15 @@ def report(values, seconds, scenes, sigmas, formats, options, seed, tuning=None)
         f"Best option at {fmt_name(target_fmt)} (largest worst-sigma share): **{best}**, "
         f"worst sigma {percent(worst)}; target (>= 80 % for every sigma 1 to 8 px at JPEG "
         f"75): {'met' if worst >= 0.8 else 'not met'} with it.", "",
-        "Options: " + "; ".join(OPTION_NOTES[o] for o in options) + ".",
+        "Options: " + "; ".join(OPTION_NOTES[o] for o in options) + ".", "",
+        "Notes. Sigma 8 is the top of the bank: no reading can lie above it, so its share is "
+        "flattered; sigma 6 is the hardest case inside the bank. The cascade thresholds "
+        "depend on the scenes: those of cascade 4/2 were set on camera, those of cascade "
+        "8/4/2 on the tuning scenes (compare the two sets at sigma 6). The pre-filter also "
+        "smooths the white noise, which the model then explains as scene detail under a "
+        "narrower PSF, so the smallest PSFs win even on PNG; the alpha floor forces a noise "
+        "level that the smallest PSFs explain best. Dithering: the noise is drawn once per "
+        "image (seeded), so its shares move by a few % with the seed.",
     ]
     return "\n".join(lines) + "\n"
 
