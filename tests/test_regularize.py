@@ -357,3 +357,13 @@ def test_a_regularised_map_keeps_its_record_in_its_file(raw_map, tmp_path):
     smooth.save(tmp_path / "map.npz")
     loaded = BlurMap.load(tmp_path / "map.npz")
     assert loaded == smooth and loaded.regularization == smooth.regularization
+
+
+def test_regularizing_a_regularised_map_starts_again_from_its_raw_labels(raw_map):
+    _, bmap = raw_map
+    once = regularize(bmap, smoothness=2.0)
+    again = regularize(once, smoothness=2.0)
+    np.testing.assert_array_equal(again.label, once.label)
+    np.testing.assert_array_equal(again.posterior, once.posterior)
+    zero = regularize(once, smoothness=0.0)  # the raw labels where estimated, not once's
+    np.testing.assert_array_equal(zero.label[bmap.estimated], bmap.label[bmap.estimated])

@@ -265,10 +265,9 @@ def _result_image(given, summary, bmap, *, required):
 
 def _cmd_regularize(args):
     bmap, summary = _result(args.dir)
-    raw = bmap.raw()
-    image = None if args.no_contrast else _result_image(args.image, summary, raw,
+    image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
-    regularized = _regularized(raw, image, args.smoothness)
+    regularized = _regularized(bmap, image, args.smoothness)
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))

@@ -34,8 +34,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from . import engine
 from .posterior import refined_value
+from .selection import label_fields
 
 DEFAULT_SMOOTHNESS = 4.0
 """Weight of a full change of label between two neighbouring patches, in nats of the
@@ -772,8 +772,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     image = None if image is None else _check_image(image, bmap.grid)
     started = time.perf_counter()
 
-    estimated = bmap.label >= 0
-    unary = unary_from_posterior(bmap.posterior, where=estimated)
+    bmap = bmap.raw()  # a regularised map again: from its raw labels, not its marginals
+    unary = unary_from_posterior(bmap.posterior, where=bmap.estimated)
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
     solution = minimise_energy(unary, cost_matrix, weights, solver=solver,
                                iterations=iterations)
@@ -791,28 +791,12 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
 
 
 def _fields_of_labels(bmap, labels, posterior):
-    bank, scores = bmap.bank, bmap.scores
-
-    def at_label(per_psf):
-        return np.take_along_axis(per_psf, labels[None], axis=0)[0]
-
-    scored = scores.scored
-    nan = np.full(labels.shape, np.nan)
-    value = bank.values[labels]
+    fields = label_fields(bmap.scores, bmap.bank, labels, labelled=np.ones(labels.shape, bool))
     # the posterior mean within the label's family, as in a raw map, under the regularised
     # posterior: on depth stripes it halves the RMSE left by the bank values of the labels
-    refined = refined_value(posterior, labels, bank)
-    return {
-        "label": labels.astype(np.int64),
-        "value": value,
-        "alpha": np.where(scored, np.exp(at_label(scores.log_alpha)), nan),
-        "noise_sigma": np.where(scored, engine.noise_sigma(at_label(scores.residual),
-                                                           bmap.grid.n_pixels), nan),
-        "confidence": at_label(posterior),
-        "alpha_at_edge": scored & at_label(scores.at_edge),
-        "posterior": posterior,
-        "value_refined": refined,
-    }
+    return {**fields, "confidence": np.take_along_axis(posterior, labels[None], axis=0)[0],
+            "posterior": posterior,
+            "value_refined": refined_value(posterior, labels, bmap.bank)}
 
 
 # -- checks at the door ------------------------------------------------------------------------
