@@ -8,6 +8,7 @@ import numpy as np
 from . import io
 from .bank import PSFBank
 from .grid import NOT_COVERED, PatchGrid
+from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
 FILE_VERSION = 3
@@ -52,9 +53,9 @@ class BlurMap:
         to 1 elsewhere. In a regularised map, the MRF's marginals (see
         :func:`blurmap.regularize`).
     value_refined : ndarray of float
-        A value between those of the bank, from the costs around the chosen PSF within its
-        family (:func:`blurmap.posterior.refined_value`); ``value`` where the bank has no
-        order. NaN where not estimated.
+        A value between those of the bank: the posterior mean of the value over the PSFs of
+        the label's family (:func:`blurmap.posterior.refined_value`); ``value`` where the
+        family has fewer than 3 PSFs. NaN where not estimated.
     regularization : dict or None
         None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
     timings : dict
@@ -83,12 +84,12 @@ class BlurMap:
     regularization: dict | None = None
 
     def __post_init__(self):
-        from .selection import refined_values, scores_posterior  # selection builds maps
+        from .selection import scores_posterior  # selection builds maps
 
         if self.posterior is None:
             self.posterior = scores_posterior(self.scores)
         if self.value_refined is None:
-            self.value_refined = refined_values(self.posterior, self.label, self.bank)
+            self.value_refined = refined_value(self.posterior, self.label, self.bank)
 
     # -- views on the scores and the grid -------------------------------------------------------
 

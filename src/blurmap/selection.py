@@ -55,23 +55,31 @@ def select(scores, bank, *, mask=None, timings=None):
     estimated = mask & scores.scored
     cost = scores.cost
     best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
+    prob = scores_posterior(scores)
+    fields = label_fields(scores, bank, best, labelled=estimated)
+    confidence = np.where(estimated, np.take_along_axis(prob, best[None], axis=0)[0], np.nan)
+    return BlurMap(scores=scores, bank=bank, mask=mask, **fields, confidence=confidence,
+                   timings=dict(timings or {}), posterior=prob,
+                   value_refined=posterior.refined_value(prob, fields["label"], bank))
 
+
+def label_fields(scores, bank, best, *, labelled):
+    """``label``, ``value``, ``alpha``, ``noise_sigma`` and ``alpha_at_edge`` of the PSF
+    ``best`` (rows, cols) of each patch: labels where ``labelled`` (else ``NOT_ESTIMATED``),
+    the fitted alpha and noise where the patch is also scored (else NaN, False)."""
     def chosen(per_psf):
         return np.take_along_axis(per_psf, best[None], axis=0)[0]
 
-    prob = scores_posterior(scores)
-    label = np.where(estimated, best, NOT_ESTIMATED)
-    nan = np.full(grid.shape, np.nan)
-    return BlurMap(
-        scores=scores, bank=bank, mask=mask, label=label,
-        value=np.where(estimated, bank.values[best], nan),
-        alpha=np.where(estimated, np.exp(chosen(scores.log_alpha)), nan),
-        noise_sigma=np.where(estimated, engine.noise_sigma(chosen(scores.residual), grid.n_pixels),
-                             nan),
-        confidence=np.where(estimated, chosen(prob), nan),
-        alpha_at_edge=estimated & chosen(scores.at_edge),
-        timings=dict(timings or {}), posterior=prob,
-        value_refined=refined_values(prob, label, bank))
+    fitted = labelled & scores.scored
+    nan = np.full(best.shape, np.nan)
+    return {
+        "label": np.where(labelled, best, NOT_ESTIMATED).astype(np.int64),
+        "value": np.where(labelled, bank.values[best], nan),
+        "alpha": np.where(fitted, np.exp(chosen(scores.log_alpha)), nan),
+        "noise_sigma": np.where(fitted, engine.noise_sigma(chosen(scores.residual),
+                                                           scores.grid.n_pixels), nan),
+        "alpha_at_edge": fitted & chosen(scores.at_edge),
+    }
 
 
 def scores_posterior(scores):
@@ -79,9 +87,3 @@ def scores_posterior(scores):
     (:func:`blurmap.posterior.posterior`); NaN where not scored."""
     cost = np.where(scores.scored, scores.cost, np.nan)
     return posterior.posterior(cost, scores.grid, log_alpha=scores.log_alpha)
-
-
-def refined_values(prob, label, bank):
-    """A value between the bank's for each label: the posterior mean of the value within
-    the label's family (:func:`blurmap.posterior.refined_value`); NaN where ``label`` < 0."""
-    return posterior.refined_value(prob, label, bank)
