@@ -143,6 +143,14 @@ def overlay_figure(image, bmap, *, opacity=0.55, title=None):
     return fig
 
 
+def _show_confidence(fig, ax, bmap):
+    """The confidence map on ``ax``, from 1/K to 1, grey where not estimated."""
+    cmap = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
+    shown = ax.imshow(bmap.to_pixels("confidence"), cmap=cmap, vmin=1.0 / len(bmap.bank),
+                      vmax=1.0, interpolation="nearest")
+    fig.colorbar(shown, ax=ax, shrink=0.85).set_label("probability of the chosen PSF")
+
+
 def overview_figure(image, bmap, *, title=None):
     """The photograph, its map in the bank's unit and the confidence, side by side (one
     above the other for wide images): a map that reads at a glance beside its photo.
@@ -183,10 +191,7 @@ def overview_figure(image, bmap, *, title=None):
                                interpolation="nearest")
         _colorbar(fig, shown, axes[1], bank)
         axes[1].set_title("blur (labels)")
-    cmap = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
-    shown = axes[2].imshow(bmap.to_pixels("confidence"), cmap=cmap, vmin=1.0 / len(bank),
-                           vmax=1.0, interpolation="nearest")
-    fig.colorbar(shown, ax=axes[2], shrink=0.9).set_label("confidence")
+    _show_confidence(fig, axes[2], bmap)
     axes[2].set_title("confidence" + (" (regularised)" if bmap.regularization else ""))
     for ax in axes:
         ax.set_axis_off()
@@ -207,10 +212,7 @@ def confidence_figure(bmap, *, title=None):
     """
     fig = _figure_for(bmap.image_shape)
     ax = fig.add_subplot()
-    cmap = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
-    shown = ax.imshow(bmap.to_pixels("confidence"), cmap=cmap, vmin=1.0 / len(bmap.bank),
-                      vmax=1.0, interpolation="nearest")
-    fig.colorbar(shown, ax=ax, shrink=0.85).set_label("probability of the chosen PSF")
+    _show_confidence(fig, ax, bmap)
     ax.set_title(title or "confidence (grey: not estimated)")
     ax.set_xlabel("column (px)")
     ax.set_ylabel("row (px)")
