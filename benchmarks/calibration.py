@@ -375,7 +375,23 @@ def constants_line(constants):
                      for g, c in constants.items())
 
 
-def report(tables, fitted, variants, refine, settings, seconds, replica=None):
+def slice_table(train, test):
+    """The worst ECE of a noise level or patch size of each bank, on the held-out scenes
+    and on the train scenes the constants were fitted on (in-sample)."""
+    rows = []
+    for family in dict.fromkeys(c["family"] for c in test):
+        row = [family]
+        for cells in (test, train):
+            mine = [c for c in cells if c["family"] == family]
+            for key in (lambda c: c["noise"], lambda c: describe_patch(c["patch"])):
+                ece, where = max((float(r[-1]), r[0]) for r in ece_rows(mine, key))
+                row.append(f"{ece:.3f} ({where})")
+        rows.append(row)
+    return markdown_table(["bank", "held-out: worst noise", "held-out: worst patch",
+                           "train: worst noise", "train: worst patch"], rows)
+
+
+def report(tables, fitted, variants, refine, settings, seconds, replica=None, slices=None):
     return "\n".join([
         "# Calibrated posterior and sub-label values", "",
         f"Machine: {machine()}", "",
@@ -413,6 +429,12 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None):
         tables["patch"], "",
         "Per cell:", "",
         tables["cell"], "",
+        *(["The worst slice (one noise level or one patch size, scenes pooled) of each "
+           "bank, on the held-out scenes and on the train scenes the constants were fitted "
+           "on (in-sample). Where the worst slices are the same on both and as far off "
+           "in-sample, the constants are not overfitted: one law n_eff(N, alpha) with one "
+           "Gamma shape per geometry cannot follow every bank at every noise level.", "",
+           slices, ""] if slices else []),
         "Forms of the posterior tried, each fitted on the train scenes the same way: ECE on "
         "the held-out scenes pooled per bank (in brackets the worst cell of bank, noise and "
         "patch size), and the mean negative log-likelihood of the true label over the cells:",
@@ -442,9 +464,10 @@ def main():
     replica = None if args.quick else calibration_tables(
         calibration_data(TEST_SCENES, settings, seed=REPLICA_SEED, cache=cache))["family"]
     variants = variants_table(train, test)
+    slices = slice_table(train, test)
     refine = refinement_table(refinement_cases(args.quick), settings, cache=cache)
     text = report(tables, fitted, variants, refine, settings, time.perf_counter() - started,
-                  replica)
+                  replica, slices)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "calibration.md").write_text(text)
