@@ -1,6 +1,7 @@
 """On-disk cache of the per-PSF decompositions of the engine.
 
-A decomposition depends only on the PSF, the patch shape and the method; it is reused by every
+A decomposition depends only on the PSF, the patch shape, the method and the prior's scene
+blur; it is reused by every
 patch of every image. Files are keyed by a hash of those and of :data:`FORMAT_VERSION`, and
 carry a checksum of their content: a damaged or truncated file is detected, reported by a
 warning, recomputed and rewritten, never trusted.
@@ -34,7 +35,7 @@ def _checksum(g, basis):
 
 
 class DecompositionCache:
-    """Decompositions by PSF content, patch shape and method, in memory and on disk.
+    """Decompositions by PSF content, patch shape, method and scene blur, in memory and on disk.
 
     Parameters
     ----------
@@ -60,27 +61,30 @@ class DecompositionCache:
         self.misses = 0
 
     @staticmethod
-    def key(psf, patch_shape, method):
-        """Hex digest naming one decomposition."""
+    def key(psf, patch_shape, method, scene_blur=0.0):
+        """Hex digest naming one decomposition (the paper's prior keeps its old names)."""
         psf = np.ascontiguousarray(psf, dtype=np.float64)
         digest = hashlib.sha256()
-        digest.update(f"v{FORMAT_VERSION}|{method}|{tuple(patch_shape)}|{psf.shape}|".encode())
+        prior = f"|blur{float(scene_blur)!r}" if scene_blur else ""
+        digest.update(f"v{FORMAT_VERSION}|{method}{prior}|{tuple(patch_shape)}|{psf.shape}|"
+                      .encode())
         digest.update(psf.tobytes())
         return digest.hexdigest()
 
     def path(self, key):
         return self.directory / f"{key}.npz"
 
-    def get(self, psf, patch_shape, method):
+    def get(self, psf, patch_shape, method, scene_blur=0.0):
         """The decomposition of ``psf`` for ``patch_shape``, computed only when not cached."""
-        key = self.key(psf, patch_shape, method)
+        key = self.key(psf, patch_shape, method, scene_blur)
         if key in self._memory:
             self.hits += 1
             return self._memory[key]
         decomposition = self._read(key, patch_shape) if self.disk else None
         if decomposition is None:
             self.misses += 1
-            decomposition = engine.decompose(psf, patch_shape, method=method)
+            decomposition = engine.decompose(psf, patch_shape, method=method,
+                                             scene_blur=scene_blur)
             if self.disk:
                 self._write(key, decomposition)
         else:
@@ -88,29 +92,31 @@ class DecompositionCache:
         self._memory[key] = decomposition
         return decomposition
 
-    def get_many(self, psfs, patch_shape, method):
+    def get_many(self, psfs, patch_shape, method, scene_blur=0.0):
         """Decompositions of several PSFs; missing ones are computed in parallel threads.
 
         ``eigh`` is partly memory-bound: one PSF per core with one BLAS thread each is about
         twice as fast as one PSF at a time with all BLAS threads.
         """
-        keys = [self.key(p, patch_shape, method) for p in psfs]
+        keys = [self.key(p, patch_shape, method, scene_blur) for p in psfs]
         missing = [p for p, k in zip(psfs, keys, strict=True)
                    if k not in self._memory and not (self.disk and self.path(k).exists())]
         workers = min(len(missing), blas_threads())
         if workers > 1:
             with blas_limit(1), ThreadPoolExecutor(max_workers=workers) as pool:
-                list(pool.map(lambda p: self.get(p, patch_shape, method), missing))
-        return [self.get(p, patch_shape, method) for p in psfs]
+                list(pool.map(lambda p: self.get(p, patch_shape, method, scene_blur),
+                              missing))
+        return [self.get(p, patch_shape, method, scene_blur) for p in psfs]
 
-    def scorer(self, psf, patch_shape, method, log_alpha_grid, *, mode_tol=0.0):
+    def scorer(self, psf, patch_shape, method, log_alpha_grid, *, mode_tol=0.0,
+               scene_blur=0.0):
         """The :class:`engine.Scorer` of a decomposition on an alpha grid, kept in memory."""
         grid = np.ascontiguousarray(log_alpha_grid, dtype=np.float64)
-        decomposition_key = self.key(psf, patch_shape, method)
+        decomposition_key = self.key(psf, patch_shape, method, scene_blur)
         key = (decomposition_key, hashlib.sha256(grid.tobytes()).hexdigest(), mode_tol)
         if key not in self._scorers:
             decomposition = (self._memory.get(decomposition_key)
-                             or self.get(psf, patch_shape, method))
+                             or self.get(psf, patch_shape, method, scene_blur))
             self._scorers[key] = engine.Scorer(decomposition.g, grid, mode_tol=mode_tol)
         return self._scorers[key]
 

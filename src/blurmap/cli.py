@@ -85,6 +85,9 @@ def _parser():
     grid.add_argument("--step", type=parse_pair, help="grid step, N or ROWSxCOLS")
     grid.add_argument("--overlap", type=float, help="overlap share in [0, 1)")
     p.add_argument("--method", choices=("exact", "fourier"), default="exact")
+    p.add_argument("--scene-blur", default="0", metavar="S|auto",
+                   help="blur of the sharp scene under the prior, px (default 0: the "
+                        "paper's prior); 'auto' fits it to the image (photographs)")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -196,6 +199,18 @@ def _smoothness(text):
     return value
 
 
+def _scene_blur(text):
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = np.nan
+    if not (np.isfinite(value) and value >= 0):
+        raise CommandError(f"--scene-blur takes a number >= 0 or 'auto', got {text!r}")
+    return value
+
+
 def _regularized(bmap, image, smoothness):
     from .regularize import regularize
 
@@ -220,9 +235,11 @@ def _cmd_identify(args):
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
-                    method=args.method, cache=not args.no_cache, progress=not args.quiet)
+                    method=args.method, scene_blur=_scene_blur(args.scene_blur),
+                    cache=not args.no_cache, progress=not args.quiet)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
-                "method": args.method, "texture": args.texture,
+                "method": args.method, "scene_blur": bmap.scene_blur,
+                "scene_blur_option": args.scene_blur, "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
     summary = _summary(settings, args.image, bmap, time.perf_counter() - started)

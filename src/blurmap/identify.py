@@ -13,9 +13,10 @@ import numpy as np
 from .bank import PSFBank
 from .cache import resolve_cache
 from .checks import as_float_image, check_choice
-from .engine import METHODS
+from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
+from .prior import fit_scene_blur
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
     DEFAULT_ALPHA_RANGE,
@@ -31,7 +32,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
-             method="exact", channel_axis=None, alpha_range=DEFAULT_ALPHA_RANGE,
+             method="exact", scene_blur=0.0, channel_axis=None, alpha_range=DEFAULT_ALPHA_RANGE,
              alpha_per_decade=DEFAULT_ALPHA_PER_DECADE, refine_alpha=True, mode_tol=1e-7,
              dtype="float64", projection="auto", workers=None, cache=True, chunk_size=4096,
              progress=False, texture=_UNSET, min_edges=_UNSET, canny_sigma=_UNSET,
@@ -68,6 +69,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     method : {"exact", "fourier"}, optional
         "exact": valid convolution, no boundary assumption. "fourier": the same criterion
         under a periodic model of the patch (the paper's comparison).
+    scene_blur : float or "auto", optional
+        The blur (px, a Gaussian's sigma) of the sharp scene under the prior: 0, the
+        default, is the paper's prior (white first-order differences); ``"auto"`` fits it to
+        the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
+        photographs, whose sharpest parts are never sharp to the pixel. Blur values are
+        then relative to that sharpest level. Recorded in ``bmap.scene_blur``.
     channel_axis : int, optional
         Axis of the colour channels; the image is converted to luminance.
     alpha_range : (float, float), optional
@@ -153,6 +160,11 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
+    if isinstance(scene_blur, str):
+        if scene_blur != "auto":
+            raise ValueError(f"scene_blur must be a number of px or 'auto', got {scene_blur!r}")
+    else:
+        scene_blur = check_scene_blur(scene_blur)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
     search = AlphaSearch(alpha_range, alpha_per_decade, refine_alpha, mode_tol)
     execution = Execution(workers=workers, dtype=dtype, projection=projection,
@@ -171,11 +183,17 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                 else edge_mask(image, grid, min_edges=min_edges, sigma=sigma))
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
+    if scene_blur == "auto":
+        scene_blur = fit_scene_blur(image, bank, patch=grid.patch, method=method,
+                                    cache=cache).scene_blur
+    fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
     scored = np.ones(grid.shape, dtype=bool) if score_all else mask
     scores = score_checked(image, bank, grid, scored, method=method, search=search,
-                           execution=execution, cache=cache)
+                           execution=execution, cache=cache, scene_blur=scene_blur)
     score_s = time.perf_counter() - t0 - scores.timings["decompose_s"]
-    timings = {"texture_s": texture_s, "score_s": score_s, **scores.timings,
+    timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
+               **scores.timings,
                "cache_hits": cache.hits, "cache_misses": cache.misses}
     bmap = select(scores, bank, mask=mask, timings=timings)
     bmap.timings["total_s"] = time.perf_counter() - started

@@ -7,11 +7,12 @@ import numpy as np
 
 from . import io
 from .bank import PSFBank
+from .engine import check_scene_blur
 from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 3
+FILE_VERSION = 4
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -118,6 +119,11 @@ class BlurMap:
         return self.scores.method
 
     @property
+    def scene_blur(self):
+        """The prior's scene blur in px (0: the paper's prior), fitted or given."""
+        return self.scores.scene_blur
+
+    @property
     def rows(self):
         return self.grid.rows
 
@@ -152,7 +158,7 @@ class BlurMap:
             return NotImplemented
         mine, theirs = self._arrays(), other._arrays()
         return (self.grid == other.grid and self.bank == other.bank
-                and self.method == other.method
+                and self.method == other.method and self.scene_blur == other.scene_blur
                 and self.regularization == other.regularization
                 and mine.keys() == theirs.keys()
                 and all(_same(mine[k], theirs[k]) for k in mine))
@@ -248,7 +254,8 @@ class BlurMap:
             path, **self._arrays(), rows=grid.rows, cols=grid.cols,
             patch=np.array(grid.patch), step=np.array(grid.step),
             image_shape=np.array(grid.image_shape), method=np.str_(self.method),
-            log_alpha_grid=self.scores.log_alpha_grid, version=np.int64(FILE_VERSION),
+            scene_blur=np.float64(self.scene_blur), log_alpha_grid=self.scores.log_alpha_grid,
+            version=np.int64(FILE_VERSION),
             regularization=np.str_(io.json_text(self.regularization)),
             **io.bank_arrays(self.bank, prefix="bank_"))
 
@@ -292,6 +299,7 @@ def _from_arrays(data):
         residual=_real(data, "residual", missing),
         at_edge=data.get("at_edge", np.zeros(cost.shape, dtype=bool)),
         scored=data.get("scored", np.isfinite(cost).all(axis=0)), method=str(data["method"]),
+        scene_blur=_scene_blur(data),
         log_alpha_grid=data.get("log_alpha_grid", AlphaSearch().log_grid))
     mask = data["mask"] if "mask" in data else data["textured"]
     optional = ("value_refined",)  # absent from files of version 2 and before
@@ -306,6 +314,16 @@ def _from_arrays(data):
         raise ValueError(f"posterior {posterior.shape} does not match the costs {cost.shape}")
     return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_,
                    posterior=posterior, regularization=_settings(data))
+
+
+def _scene_blur(data):
+    """The prior's scene blur: 0 in files of version 3 and before."""
+    if "scene_blur" not in data:
+        return 0.0
+    value = np.asarray(data["scene_blur"])
+    if value.shape != () or value.dtype.kind not in "fiu":
+        raise ValueError("scene_blur must be one number")
+    return check_scene_blur(value.item())
 
 
 def _settings(data):

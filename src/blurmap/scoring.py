@@ -116,6 +116,9 @@ class GridScores:
         has ``S = 0`` for every PSF: no likelihood at all).
     method : str
         "exact" or "fourier".
+    scene_blur : float
+        The prior's scene blur in px (0: the paper's prior; see
+        :mod:`blurmap.engine.decomposition`).
     log_alpha_grid : ndarray
         The grid of the search.
     timings : dict
@@ -130,6 +133,7 @@ class GridScores:
     at_edge: np.ndarray
     scored: np.ndarray
     method: str = "exact"
+    scene_blur: float = 0.0
     log_alpha_grid: np.ndarray = field(default_factory=lambda: AlphaSearch().log_grid)
     timings: dict = field(default_factory=dict)
 
@@ -149,8 +153,8 @@ class GridScores:
         self.scored[rows][selected] = True
 
 
-def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, execution=None,
-               cache=True):
+def score_grid(image, bank, grid, *, mask=None, method="exact", scene_blur=0.0, search=None,
+               execution=None, cache=True):
     """Eq. (3) minimised over alpha, for every patch of ``grid`` in ``mask`` and every PSF.
 
     Parameters
@@ -162,6 +166,8 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, exe
     mask : ndarray of bool, grid shape, optional
         Patches to score; default all.
     method : {"exact", "fourier"}, optional
+    scene_blur : float, optional
+        The prior's scene blur in px; 0 (the default) is the paper's prior.
     search : AlphaSearch, optional
     execution : Execution, optional
     cache : bool, path or DecompositionCache, optional
@@ -186,10 +192,12 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", search=None, exe
         raise ValueError("grid must be a PatchGrid of the image's shape")
     check_choice(method, "method", engine.METHODS)
     mask = check_patch_mask(mask, grid)
+    scene_blur = engine.check_scene_blur(scene_blur)
     execution = execution or Execution()
     check_route(execution.projection, grid)
     return score_checked(image, bank, grid, mask, method=method, search=search or AlphaSearch(),
-                         execution=execution, cache=resolve_cache(cache))
+                         execution=execution, cache=resolve_cache(cache),
+                         scene_blur=scene_blur)
 
 
 def check_patch_mask(mask, grid):
@@ -215,14 +223,16 @@ def check_route(projection, grid):
         raise ValueError("projection='fft' needs a dense grid (step 1)")
 
 
-def score_checked(image, bank, grid, mask, *, method, search, execution, cache):
+def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
+                  scene_blur=0.0):
     """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache)."""
     started = time.perf_counter()
-    decompositions = cache.get_many(bank.psfs, grid.patch, method)
-    scorers = [cache.scorer(psf, grid.patch, method, search.log_grid, mode_tol=search.mode_tol)
-               for psf in bank]
+    decompositions = cache.get_many(bank.psfs, grid.patch, method, scene_blur)
+    scorers = [cache.scorer(psf, grid.patch, method, search.log_grid, mode_tol=search.mode_tol,
+                            scene_blur=scene_blur) for psf in bank]
     decompose_s = time.perf_counter() - started
-    out = GridScores.empty(grid, len(bank), method=method, log_alpha_grid=search.log_grid)
+    out = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
+                           log_alpha_grid=search.log_grid)
     context = _Context(image, grid, decompositions, scorers, mask, search.refine,
                        execution.dtype)
     tiles = [t for t in grid.tiles(max(1, execution.chunk_size // len(grid.cols)))

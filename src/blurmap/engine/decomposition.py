@@ -4,6 +4,14 @@ For a patch of N pixels, a PSF with "valid" convolution matrix ``H`` (N x M) and
 ``R = D^T D`` of the first-order differences on the scene grid, let ``Q`` be an orthonormal
 basis of the complement of the constant vector and ``G = Q^T H R^+ H^T Q = V diag(g) V^T``.
 :func:`decompose` returns ``g`` and ``U = Q V``: everything eq. (3) needs of the PSF.
+
+The prior family. ``R^+`` is the covariance of the paper's prior (white first-order
+differences), diagonal in the DCT-II basis of the scene grid with the spectrum ``1 / lambda``.
+With a scene blur ``s`` (px) the spectrum is ``exp(-s^2 omega^2) / lambda``, ``omega`` the
+frequency of each DCT mode: the scene is that random field seen through a Gaussian of
+``s`` px, the blur a photograph carries at its sharpest (optics, sensor, demosaicing). It has
+the same eigenbasis and null space (the constant), so everything else is unchanged and
+exact; ``s = 0`` is the paper's prior.
 """
 
 from dataclasses import dataclass
@@ -87,6 +95,30 @@ def _laplacian_eigenvalues(grid_shape, axes, periodic):
     return eig
 
 
+def _prior_spectrum(grid_shape, axes, periodic, scene_blur):
+    """The prior covariance in the grid's DCT-II (or DFT) basis: ``exp(-s^2 omega^2) / lambda``
+    off the null space, 0 on it."""
+    spectrum = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, periodic), axes)
+    if scene_blur > 0:
+        spectrum = spectrum * np.exp(-scene_blur ** 2 * _squared_frequencies(grid_shape, axes,
+                                                                            periodic))
+    return spectrum
+
+
+def _squared_frequencies(grid_shape, axes, periodic):
+    """``omega^2`` (rad^2 per px^2, summed over the prior axes) of each basis mode; the DFT's
+    folded into [-pi, pi]."""
+    squared = np.zeros(grid_shape)
+    for axis in axes:
+        m = grid_shape[axis]
+        k = np.arange(m)
+        omega = 2 * np.pi * np.minimum(k, m - k) / m if periodic else np.pi * k / m
+        shape = [1, 1]
+        shape[axis] = m
+        squared = squared + (omega ** 2).reshape(shape)
+    return squared
+
+
 def _pseudo_inverse(eigenvalues, axes):
     """``1 / lambda`` off the null space (all frequencies 0 along the prior axes), else 0."""
     null = np.ones(eigenvalues.shape, dtype=bool)
@@ -100,14 +132,15 @@ def _pseudo_inverse(eigenvalues, axes):
     return inverse
 
 
-def _exact_prior_covariance(psf, patch_shape):
-    """``H R^+ H^T`` (N x N) under the valid model: R^+ costs one DCT per unit vector."""
+def _exact_prior_covariance(psf, patch_shape, scene_blur):
+    """``H C H^T`` (N x N) under the valid model, ``C`` the prior covariance (``R^+`` for
+    the paper's prior): C costs one DCT per unit vector."""
     axes = prior_axes(patch_shape)
     grid_shape = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
     adjoint = valid_convolution_matrix(psf, patch_shape).reshape(-1, *grid_shape)
     spectra = fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes])
     spectra = spectra.reshape(len(adjoint), -1)
-    weights = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, False), axes).ravel()
+    weights = _prior_spectrum(grid_shape, axes, False, scene_blur).ravel()
     return (spectra * weights) @ spectra.T
 
 
@@ -119,11 +152,11 @@ def _wrap_onto(psf, shape):
     return wrapped
 
 
-def _periodic_prior_covariance(psf, patch_shape):
-    """``H R^+ H^T`` (N x N) under the circulant model of the patch (paper's Fourier route)."""
+def _periodic_prior_covariance(psf, patch_shape, scene_blur):
+    """``H C H^T`` (N x N) under the circulant model of the patch (paper's Fourier route)."""
     axes = prior_axes(patch_shape)
     transfer = np.abs(fft.fft2(_wrap_onto(psf, patch_shape))) ** 2
-    weights = _pseudo_inverse(_laplacian_eigenvalues(patch_shape, axes, True), axes)
+    weights = _prior_spectrum(patch_shape, axes, True, scene_blur)
     kernel = fft.ifft2(transfer * weights).real
     rows, cols = np.divmod(np.arange(patch_shape[0] * patch_shape[1]), patch_shape[1])
     return kernel[(rows[None, :] - rows[:, None]) % patch_shape[0],
@@ -158,7 +191,20 @@ def _complement_times(vectors):
     return padded - np.outer(u, beta * (u[1:] @ vectors))
 
 
-def decompose(psf, patch_shape, *, method="exact"):
+def check_scene_blur(scene_blur):
+    """``scene_blur`` as a float, finite and non-negative (px), or a ValueError."""
+    if isinstance(scene_blur, (bool, np.bool_)):
+        raise TypeError(f"scene_blur must be a number of px, got {scene_blur!r}")
+    try:
+        value = float(scene_blur)
+    except (TypeError, ValueError):
+        raise TypeError(f"scene_blur must be a number of px, got {scene_blur!r:.60}") from None
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"scene_blur must be finite and >= 0 px, got {scene_blur!r}")
+    return value
+
+
+def decompose(psf, patch_shape, *, method="exact", scene_blur=0.0):
     """Decompose one PSF for one patch shape: the off-line step of the paper (sec. 2.3).
 
     Parameters
@@ -171,6 +217,9 @@ def decompose(psf, patch_shape, *, method="exact"):
         "exact": valid convolution, the prior on the whole enlarged scene grid, no
         boundary assumption (the paper's GSVD route). "fourier": the same criterion under a
         periodic (circulant) model of the patch, as the paper's comparison.
+    scene_blur : float, optional
+        The prior's scene blur ``s`` in px (see the module's notes); 0, the default, is the
+        paper's prior.
 
     Returns
     -------
@@ -186,10 +235,11 @@ def decompose(psf, patch_shape, *, method="exact"):
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     psf = np.asarray(psf, dtype=np.float64)
+    scene_blur = check_scene_blur(scene_blur)
     if method == "exact":
-        covariance = _exact_prior_covariance(psf, patch_shape)
+        covariance = _exact_prior_covariance(psf, patch_shape, scene_blur)
     else:
-        covariance = _periodic_prior_covariance(psf, patch_shape)
+        covariance = _periodic_prior_covariance(psf, patch_shape, scene_blur)
     g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
                              check_finite=False, driver="evd")
     return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))

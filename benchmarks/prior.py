@@ -1,0 +1,249 @@
+"""The scene prior fitted per image (issue 10, requirement 2): ``scene_blur="auto"`` against 0.
+
+The prior of eq. (3) with a scene blur ``s`` (``blurmap.prior``): the scene's spectrum
+``exp(-s^2 omega^2) / lambda`` instead of the paper's ``1 / lambda``, ``s`` fitted per image
+by maximum likelihood over its textured patches (``identify(..., scene_blur="auto")``).
+Each part compares the paper's prior (``s = 0``) with the fitted one on the same images.
+
+(a) Moving objects over natural backgrounds: the Fig. 4 scene (``fig4_objects``: a tall
+    object moving 8 px horizontally, a wide one 4 px vertically, the paper's 19-PSF bank,
+    25 x 25 patches, step 5, noise 0.01) with the static background cut from each of several
+    scikit-image photographs. Reported: the fitted ``s``; the share of the background's
+    estimated patches labelled "no motion" (raw) and of all its patches after
+    ``regularize(..., image=)`` (default smoothness); each object's IoU after it (patches of
+    its direction against those whose centre lies in it).
+(b) The paper's figures: Fig. 1 (1-D motion 1..10 px, 1 x 45 patches, the camera scene in
+    rows, noise 0.01: share of correct labels), Fig. 2 (coded aperture, 15 depths 2.4..3.8 m,
+    21 x 21 patches, natural scenes in stripes: correct labels and mean depth error) and
+    Gaussian defocus stripes (sigma 1..3.5 px by 0.5, 21 x 21: correct and within one step).
+(c) Real defocus (``../shared/data/dfd_indoor_train``, read only by this benchmark, skipped
+    when absent): every fourth photograph, the Gaussian bank of ``real_data.py``; Spearman
+    of the refined raw values (estimated patches) and of the regularised map (every patch
+    with a depth), the focus fitted per photograph.
+
+Writes ``prior.md`` (and ``prior.png``: the Fig. 4 scene on one background, raw and
+regularised labels for both priors) to ``--out``. ``--quick``: small images, one background,
+part (c) on two photographs at half size (seconds).
+
+Usage: python prior.py [--quick] [--out DIR] [--data DIR]
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from skimage import color
+
+import fig1_motion
+import fig4_objects
+import real_data
+from blurmap import PSFBank, identify, regularize, simulate
+from blurmap.plot import save_figure
+from blurmap.simulation import accuracy, patch_truth
+from common import benchmark_parser, coded_aperture_bank, machine, markdown_table
+from fig23_coded import natural_strip
+from maps import object_iou
+
+BACKGROUNDS = ("gravel", "brick", "grass", "rocket", "coffee", "chelsea")
+PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
+NOISE = 0.01
+FULL = {"backgrounds": BACKGROUNDS, "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH,
+        "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5, "stripe": 63,
+        "height": 189, "step2": 7, "photos_every": 4, "downsample": 1}
+QUICK = {"backgrounds": ("gravel",), "shape": (120, 112), "patch": (15, 15), "step": 5,
+         "seeds": 1, "fig1_scale": 0.25, "stripe": 30, "height": 63, "step2": 14,
+         "photos_every": 40, "downsample": 2}
+
+
+# -- (a) moving objects over natural backgrounds --------------------------------------------
+
+def objects_scene(background, shape, bank):
+    """The Fig. 4 scene over ``background``: the sharp scene, pixel labels, object masks."""
+    scene = fig4_objects.texture(background, shape)
+    labels = np.full(shape, fig4_objects.label_of(bank, "none", 1), dtype=np.int64)
+    masks = {}
+    for obj in fig4_objects.OBJECTS:
+        mask = fig4_objects.superellipse(shape, obj["centre"], obj["half"])
+        scene[mask] = fig4_objects.texture(obj["texture"], shape, obj["offset"])[mask]
+        labels[mask] = fig4_objects.label_of(bank, obj["direction"], obj["length"])
+        masks[obj["name"]] = mask
+    return scene, labels, masks
+
+
+def objects_row(image, truth, masks, bank, settings, prior):
+    bmap = identify(image, bank, patch=settings["patch"], step=settings["step"],
+                    scene_blur=prior)
+    smooth = regularize(bmap, image=image)
+    true = patch_truth(truth, bmap.grid)
+    static = true == fig4_objects.label_of(bank, "none", 1)
+    iou = object_iou(smooth, masks, bank, every=True)
+    return {"s": bmap.scene_blur, "none raw": np.mean(bmap.label[static & bmap.estimated] == 0),
+            "none regularised": np.mean(smooth.label[static] == 0),
+            **{name: value for name, value in iou.items()},
+            "seconds": bmap.timings["total_s"], "maps": (bmap, smooth)}
+
+
+def run_objects(settings):
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    rows, shown = [], None
+    for background in settings["backgrounds"]:
+        scene, labels, masks = objects_scene(background, settings["shape"], bank)
+        for seed in range(settings["seeds"]):
+            image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
+            found = {name: objects_row(image, truth, masks, bank, settings, prior)
+                     for name, prior in PRIORS.items()}
+            for name, r in found.items():
+                rows.append([background, seed, name, f"{r['s']:.1f}",
+                             f"{100 * r['none raw']:.0f} %",
+                             f"{100 * r['none regularised']:.0f} %",
+                             *(f"{r[o['name']]:.2f}" for o in fig4_objects.OBJECTS),
+                             f"{r['seconds']:.2f}"])
+            if shown is None:
+                shown = (background, image, {n: r["maps"] for n, r in found.items()})
+    header = ["background", "seed", "prior", "s (px)", "background 'no motion' raw",
+              "background 'no motion' regularised",
+              *(f"IoU {o['name']} ({o['direction']} {o['length']} px)"
+                for o in fig4_objects.OBJECTS), "identify s"]
+    return markdown_table(header, rows), shown
+
+
+# -- (b) the paper's figures ------------------------------------------------------------------
+
+def fig1_rows(settings):
+    bank = PSFBank.motion(range(1, 11))
+    scene = fig1_motion.scene_image("camera", settings["fig1_scale"])
+    image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
+    rows = []
+    for name, prior in PRIORS.items():
+        bmap = identify(image, bank, patch=(1, 45), step=(1, 45), scene_blur=prior)
+        score = accuracy(bmap, truth)
+        rows.append(["Fig. 1: motion 1..10 px, 1 x 45", name, f"{bmap.scene_blur:.1f}",
+                     f"{100 * score['correct']:.1f} %", f"{100 * score['within_one']:.1f} %",
+                     "", f"{bmap.timings['total_s']:.2f}"])
+    return rows
+
+
+def stripes_rows(title, bank, settings, *, depth):
+    scene = natural_strip(settings["height"], settings["stripe"] * len(bank))
+    image, truth = simulate(scene, bank, layout="cols", noise=NOISE, seed=2)
+    rows = []
+    for name, prior in PRIORS.items():
+        bmap = identify(image, bank, patch=(21, 21), step=settings["step2"], scene_blur=prior)
+        score = accuracy(bmap, truth)
+        true = patch_truth(truth, bmap.grid)
+        used = (true >= 0) & bmap.estimated
+        error = np.abs(bank.values[bmap.label[used]] - bank.values[true[used]]).mean()
+        rows.append([title, name, f"{bmap.scene_blur:.1f}", f"{100 * score['correct']:.1f} %",
+                     f"{100 * score['within_one']:.1f} %",
+                     f"{100 * error:.1f} cm" if depth else f"{error:.2f} px",
+                     f"{bmap.timings['total_s']:.2f}"])
+    return rows
+
+
+def run_figures(settings):
+    rows = fig1_rows(settings)
+    rows += stripes_rows("Fig. 2: coded aperture, 21 x 21", coded_aperture_bank(), settings,
+                         depth=True)
+    rows += stripes_rows("Gaussian sigma 1..3.5 px, 21 x 21",
+                         PSFBank.gaussian(np.arange(1.0, 3.51, 0.5)), settings, depth=False)
+    return markdown_table(["scene", "prior", "s (px)", "correct", "within one step",
+                           "mean error", "identify s"], rows)
+
+
+# -- (c) real defocus -----------------------------------------------------------------------
+
+def run_real(settings, data):
+    folder = data / "dfd_indoor_train"
+    if not folder.is_dir():
+        print(f"no real defocus data at {folder} (give --data): part (c) skipped")
+        return None
+    indices = sorted(int(p.name[:3]) for p in folder.glob("*_f2.8.jpg"))
+    indices = indices[::settings["photos_every"]]
+    bank = PSFBank.from_spec(real_data.DFD_BANKS["blurmap Gaussian"])
+    patch, step = real_data.DFD_PATCH, real_data.DFD_STEP
+    found = {name: {"raw": [], "regularised": [], "s": [], "seconds": []} for name in PRIORS}
+    for index in indices:
+        photo, depth_mm = real_data.read_photo(folder, index, settings["downsample"])
+        grey = color.rgb2gray(photo)
+        for name, prior in PRIORS.items():
+            raw = identify(photo, bank, patch=patch, step=step, channel_axis=-1,
+                           scene_blur=prior)
+            smooth = regularize(raw, image=grey)
+            depth = real_data.patch_depths(depth_mm, raw.rows, raw.cols, patch)
+            known = np.isfinite(depth)
+            for part, bmap, used in (("raw", raw, known & raw.estimated),
+                                     ("regularised", smooth, known)):
+                found[name][part].append(
+                    real_data.fit_focus(bmap.value_refined[used], depth[used])[1])
+            found[name]["s"].append(raw.scene_blur)
+            found[name]["seconds"].append(raw.timings["total_s"])
+    rows = [[name, f"{np.mean(f['s']):.2f} ({np.min(f['s']):.1f}..{np.max(f['s']):.1f})",
+             f"{np.mean(f['raw']):.3f} ({np.median(f['raw']):.3f})",
+             f"{np.mean(f['regularised']):.3f} ({np.median(f['regularised']):.3f})",
+             f"{np.median(f['seconds']):.2f}"] for name, f in found.items()]
+    return (f"Photographs {', '.join(f'{i:03d}' for i in indices)} ({len(indices)}).\n\n"
+            + markdown_table(["prior", "s (px): mean (range)",
+                              "Spearman, refined raw values: mean (median)",
+                              "Spearman, regularised, every patch with a depth",
+                              "identify s per photo"], rows))
+
+
+# -- the report -----------------------------------------------------------------------------
+
+def figure(shown):
+    background, image, maps = shown
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    directions = fig4_objects.direction_of(bank)
+    code_of = np.array([{"none": 0.0, "horizontal": 1.0, "vertical": 2.0}[d]
+                        for d in directions])
+    fig = Figure(figsize=(12, 4.2), layout="constrained")
+    axes = fig.subplots(1, 5)
+    axes[0].imshow(image, cmap="gray")
+    axes[0].set_title(f"Fig. 4 scene over {background}")
+    panels = [(name, kind, m) for name, pair in maps.items()
+              for kind, m in zip(("raw", "regularised"), pair, strict=True)]
+    for ax, (name, kind, bmap) in zip(axes[1:], panels, strict=True):
+        code = np.where(bmap.label >= 0, code_of[np.maximum(bmap.label, 0)], np.nan)
+        pixels = bmap.grid.to_pixels(code, uncovered=np.nan)
+        ax.imshow(pixels, cmap="viridis", vmin=0, vmax=2, interpolation="nearest")
+        ax.set_title(f"{name}, {kind}\n(s = {bmap.scene_blur:.1f} px)", fontsize=9)
+    for ax in axes:
+        ax.set_axis_off()
+    fig.suptitle("Direction of the label: none (dark), horizontal, vertical (yellow); "
+                 "white: not estimated", fontsize=9)
+    return fig
+
+
+def main():
+    parser = benchmark_parser(__doc__)
+    parser.add_argument("--data", type=Path, default=real_data.DATA,
+                        help="the shared data folder (part c)")
+    args = parser.parse_args()
+    settings = QUICK if args.quick else FULL
+    started = time.perf_counter()
+    objects, shown = run_objects(settings)
+    print(objects, flush=True)
+    figures = run_figures(settings)
+    print(figures, flush=True)
+    real = run_real(settings, args.data)
+    text = "\n".join([
+        "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
+        "Prior of eq. (3) with a scene blur s (spectrum exp(-s^2 omega^2) / lambda; s = 0 is "
+        "the paper's), fitted per image by maximum likelihood over its textured patches "
+        "(`identify(..., scene_blur=\"auto\")`, candidates 0..2 px by 0.1).", "",
+        "## (a) Two moving objects over natural backgrounds (Fig. 4 scene)", "",
+        objects, "",
+        "## (b) The paper's figures and Gaussian defocus", "", figures, "",
+        "## (c) Real defocus (DFD indoor photographs)", "",
+        real or "skipped (no data).", "",
+        f"Total time {time.perf_counter() - started:.0f} s.",
+    ]) + "\n"
+    print(real or "", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "prior.md").write_text(text)
+    save_figure(figure(shown), args.out / "prior.png")
+
+
+if __name__ == "__main__":
+    main()

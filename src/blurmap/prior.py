@@ -1,0 +1,168 @@
+"""The scene prior of eq. (3), fitted to the image: its scene blur, by maximum likelihood.
+
+The paper's prior takes the sharp scene's first-order differences as white: a spectrum
+``1 / lambda`` that natural photographs do not reach at pixel scale, where their own optics,
+sensor and demosaicing have already smoothed them. The likelihood then explains the missing
+fine detail by a blur, and a static region of a photograph reads as slightly moved or
+defocused. The prior family of :mod:`blurmap.engine.decomposition` adds a scene blur ``s``
+(the spectrum ``exp(-s^2 omega^2) / lambda``, the same eigenbasis, exact); here it is fitted
+once per image: the ``s`` of a fixed grid of candidates that maximises the profile
+likelihood of the image's textured patches, each at its best PSF and alpha.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from .bank import PSFBank
+from .cache import resolve_cache
+from .checks import as_float_image, check_count
+from .engine import check_scene_blur
+from .execution import Execution
+from .grid import PatchGrid, as_pair
+from .scoring import AlphaSearch, check_patch_mask, score_checked
+from .texture import edge_mask
+
+SCENE_BLURS = tuple(round(0.1 * i, 1) for i in range(21))
+"""The candidates of the fit, px: a fixed grid, so that the decompositions of each are
+computed once and cached for every image."""
+FIT_PATCHES = 400
+"""Textured patches the fit uses at most, evenly spread over the image."""
+FIT_MAX_PIXELS = 256
+"""Larger patches are fitted on 15 x 15 ones: a decomposition costs ``N^3``, and the scene
+blur is a property of the image, not of the patch size."""
+
+SceneBlurFit = namedtuple("SceneBlurFit", "scene_blur candidates log_likelihood patches")
+SceneBlurFit.__doc__ = """The fitted scene blur (px), the candidates evaluated (ascending),
+the profile log-likelihood of each (nats, summed over the fit's patches) and the count of
+patches."""
+
+
+def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
+                   max_patches=FIT_PATCHES, method="exact", cache=True):
+    """The prior's scene blur that makes the image most likely under the bank.
+
+    Parameters
+    ----------
+    image : array_like, 2-D
+        See :func:`blurmap.checks.as_float_image`.
+    bank : PSFBank
+    patch : int or (int, int)
+        The patch shape of the identification; 2-D patches of more than
+        :data:`FIT_MAX_PIXELS` pixels are fitted on 15 x 15 ones.
+    mask : ndarray of bool, image shape, optional
+        Pixels the fit may use (patches wholly inside); default: the texture test's patches.
+    candidates : sequence of float, optional
+        Scene blurs tried, px (default :data:`SCENE_BLURS`, 0 to 2 px by 0.1).
+    max_patches : int, optional
+        Patches used at most, evenly spread over those of the mask.
+    method : {"exact", "fourier"}, optional
+    cache : bool, path or DecompositionCache, optional
+
+    Returns
+    -------
+    SceneBlurFit
+
+    Raises
+    ------
+    ValueError
+        No textured patch to fit on, a bad candidate, a mask of another shape.
+
+    Notes
+    -----
+    The profile likelihood of a patch is ``GL^(-(N-1)/2)`` at its best PSF and alpha
+    (eq. 3); the sum of its log over the patches is maximised over the candidates by a
+    coarse-to-fine search (every fourth, then the neighbours of the best at 2 and 1 steps),
+    which evaluates about 10 of the 21 default candidates. Each candidate is a proper prior
+    (the same data, the variance of the scene absorbed in alpha), so the likelihoods compare.
+
+    Examples
+    --------
+    >>> from blurmap.simulation import blur
+    >>> from blurmap.bank import gaussian_psf
+    >>> rng = np.random.default_rng(0)
+    >>> scene = blur(np.cumsum(np.cumsum(rng.normal(size=(140, 140)), 0), 1),
+    ...              gaussian_psf(0.8))
+    >>> fit = fit_scene_blur(scene, PSFBank.motion([1, 3, 5]), patch=(1, 31), cache=False)
+    >>> 0.5 <= fit.scene_blur <= 1.1
+    True
+    """
+    image = as_float_image(image)
+    if not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    candidates = _checked_candidates(candidates)
+    check_count(max_patches, "max_patches", minimum=1)
+    grid = PatchGrid.for_image(image.shape, fit_patch_shape(patch))
+    chosen = _spread(_fit_mask(image, grid, mask), max_patches)
+    if not chosen.any():
+        raise ValueError("no textured patch to fit the scene blur on")
+    cache = resolve_cache(cache)
+    search, execution = AlphaSearch(), Execution()
+
+    def log_likelihood(scene_blur):
+        scores = score_checked(image, bank, grid, chosen, method=method, search=search,
+                               execution=execution, cache=cache, scene_blur=scene_blur)
+        best = np.nanmin(scores.cost[:, scores.scored], axis=0)
+        return float(-0.5 * (grid.n_pixels - 1) * best.sum())
+
+    found = _coarse_to_fine(log_likelihood, len(candidates), candidates)
+    order = sorted(found)
+    best = max(order, key=lambda i: found[i])
+    return SceneBlurFit(scene_blur=candidates[best],
+                        candidates=np.array([candidates[i] for i in order]),
+                        log_likelihood=np.array([found[i] for i in order]),
+                        patches=int(chosen.sum()))
+
+
+def fit_patch_shape(patch):
+    """The patch shape of the fit for an identification with ``patch``."""
+    shape = as_pair(patch, "patch")
+    if min(shape) > 1 and shape[0] * shape[1] > FIT_MAX_PIXELS:
+        return (15, 15)
+    return shape
+
+
+def _checked_candidates(candidates):
+    values = [check_scene_blur(c) for c in np.atleast_1d(np.asarray(candidates, dtype=object))]
+    if not values:
+        raise ValueError("candidates must hold at least one scene blur")
+    return sorted(set(values))
+
+
+def _fit_mask(image, grid, mask):
+    if mask is None:
+        return edge_mask(image, grid, min_edges=None, sigma=1.0)
+    mask = np.asarray(mask)
+    if mask.shape != grid.image_shape:
+        raise ValueError(f"mask of shape {mask.shape} is not a pixel mask of the image "
+                         f"{grid.image_shape}")
+    return check_patch_mask(mask, grid)
+
+
+def _spread(mask, count):
+    """At most ``count`` of the True patches of ``mask``, evenly spread in raster order."""
+    where = np.flatnonzero(mask)
+    if len(where) > count:
+        where = where[np.unique(np.linspace(0, len(where) - 1, count).round().astype(int))]
+    out = np.zeros(mask.shape, dtype=bool)
+    out.flat[where] = True
+    return out
+
+
+def _coarse_to_fine(evaluate, size, candidates):
+    """``{index: evaluate(candidates[index])}`` over every fourth index, then the neighbours
+    of the best at distances 2 and 1."""
+    found = {}
+
+    def visit(index):
+        if 0 <= index < size and index not in found:
+            found[index] = evaluate(candidates[index])
+
+    for index in range(0, size, 4):
+        visit(index)
+    visit(size - 1)
+    for distance in (2, 1):
+        best = max(found, key=found.get)
+        visit(best - distance)
+        visit(best + distance)
+    return found

@@ -1,0 +1,6 @@
+"""Lets test modules share helpers (``from test_engine import ...``) under importlib mode."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))

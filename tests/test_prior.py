@@ -1,0 +1,226 @@
+"""The prior's scene blur: exact against a dense evaluation, fitted per image, recorded."""
+
+import numpy as np
+import pytest
+from scipy import fft, ndimage, signal
+
+from blurmap import BlurMap, DecompositionCache, PSFBank, identify
+from blurmap.bank import gaussian_psf
+from blurmap.cli import main
+from blurmap.engine import decompose, log_gl_grid, prior_axes
+from blurmap.prior import SCENE_BLURS, fit_patch_shape, fit_scene_blur
+from blurmap.simulation import patch_truth, simulate
+from test_engine import convolution_matrix, difference_operator
+
+
+def dct_basis(m):
+    """Orthonormal DCT-II basis vectors (columns) of length ``m``, built from unit vectors."""
+    return fft.dct(np.eye(m), type=2, norm="ortho", axis=0).T
+
+
+def scene_blur_spectrum(grid_shape, axes, scene_blur, power):
+    """``Phi diag((lambda exp(s^2 omega^2))^power) Phi^T`` built densely (0 on the null
+    space): the prior precision (power 1) or covariance (-1). The eigenbasis of ``D^T D`` is
+    checked and each mode's frequency read off its eigenvalue."""
+    laplacian = difference_operator(grid_shape, axes).T @ difference_operator(grid_shape, axes)
+    bases = [dct_basis(m) if a in axes else np.eye(m) for a, m in enumerate(grid_shape)]
+    phi = np.kron(bases[0], bases[1])
+    eigenvalues = np.diag(phi.T @ laplacian @ phi)
+    assert np.allclose(phi.T @ laplacian @ phi, np.diag(eigenvalues), atol=1e-10)
+    squared = np.zeros(grid_shape)
+    for axis in axes:
+        m = grid_shape[axis]
+        per_axis = 2 - 2 * np.cos(np.pi * np.arange(m) / m)  # eigenvalues along the axis
+        omega = np.arccos(1 - per_axis / 2)
+        shape = [1, 1]
+        shape[axis] = m
+        squared = squared + (omega ** 2).reshape(shape)
+    spectrum = eigenvalues * np.exp(scene_blur ** 2 * squared.ravel())
+    null = eigenvalues < 1e-12
+    spectrum = np.where(null, 0.0, np.where(null, 1.0, spectrum) ** power)
+    return phi @ np.diag(spectrum) @ phi.T
+
+
+def dense_log_gl(y, psf, patch_shape, log_alpha, scene_blur, *, form):
+    """log GL from explicit matrices: the paper's precision form, ``I - B`` with
+    ``B = H (H^T H + alpha R_s)^-1 H^T``, or (stable where ``R_s`` is ill-conditioned) the
+    covariance form, ``Q^T (I - B) Q = (I + Q^T H C_s H^T Q / alpha)^-1``."""
+    h, grid = convolution_matrix(psf, patch_shape)
+    axes = prior_axes(patch_shape)
+    n = len(y)
+    ones = np.ones(n) / np.sqrt(n)
+    complement = np.linalg.svd(np.eye(n) - np.outer(ones, ones))[0][:, : n - 1]
+    alpha = np.exp(log_alpha)
+    if form == "precision":
+        precision = scene_blur_spectrum(grid, axes, scene_blur, 1)
+        b = h @ np.linalg.solve(h.T @ h + alpha * precision, h.T)
+        reduced = complement.T @ (np.eye(n) - b) @ complement
+    else:
+        covariance = complement.T @ h @ scene_blur_spectrum(grid, axes, scene_blur, -1) \
+            @ h.T @ complement
+        reduced = np.linalg.inv(np.eye(n - 1) + covariance / alpha)
+    z = complement.T @ y
+    return np.log(z @ reduced @ z) - np.log(np.linalg.eigvalsh(reduced)).mean()
+
+
+@pytest.mark.parametrize("patch_shape, psf", [
+    ((4, 5), gaussian_psf(0.8)),
+    ((1, 9), np.ones((1, 3)) / 3),
+    ((5, 1), np.array([[0.2], [0.5], [0.3]])),
+])
+@pytest.mark.parametrize("scene_blur", [0.0, 0.6, 1.3])
+def test_scene_blur_prior_matches_the_dense_formula(patch_shape, psf, scene_blur):
+    rng = np.random.default_rng(3)
+    y = rng.normal(size=patch_shape[0] * patch_shape[1])
+    d = decompose(psf, patch_shape, scene_blur=scene_blur)
+    # R_s = R exp(s^2 Omega^2) grows to e^33 at s = 1.3: its dense solve loses digits there
+    forms = ("precision", "covariance") if scene_blur < 1 else ("covariance",)
+    for log_alpha in (-6.0, -1.0, 2.0):
+        engine, _ = log_gl_grid((y @ d.basis)[None] ** 2, d.g, np.array([log_alpha]))
+        for form in forms:
+            assert engine[0, 0] == pytest.approx(
+                dense_log_gl(y, psf, patch_shape, log_alpha, scene_blur, form=form), abs=1e-8)
+
+
+def test_no_scene_blur_is_the_papers_prior_and_keeps_its_cache_names():
+    psf = gaussian_psf(1.0)
+    plain, zero = decompose(psf, (6, 6)), decompose(psf, (6, 6), scene_blur=0.0)
+    assert np.array_equal(plain.g, zero.g) and np.array_equal(plain.basis, zero.basis)
+    key = DecompositionCache.key
+    assert key(psf, (6, 6), "exact") == key(psf, (6, 6), "exact", 0.0)
+    assert key(psf, (6, 6), "exact", 0.5) != key(psf, (6, 6), "exact")
+    assert key(psf, (6, 6), "exact", 0.5) != key(psf, (6, 6), "fourier", 0.5)
+
+
+def test_periodic_route_takes_the_scene_blur():
+    psf = np.ones((1, 3)) / 3
+    sharp, smooth = (decompose(psf, (1, 12), method="fourier", scene_blur=s) for s in (0, 1))
+    # the prior's spectrum falls: the scene's high frequencies, and so g, shrink
+    assert smooth.g.sum() < sharp.g.sum()
+    assert np.allclose(smooth.basis.sum(axis=0), 0)
+
+
+@pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])
+def test_bad_scene_blur_is_refused(bad):
+    with pytest.raises(ValueError, match="scene_blur"):
+        decompose(np.ones((1, 2)) / 2, (1, 8), scene_blur=bad)
+
+
+def test_identify_refuses_an_unknown_scene_blur_before_any_work():
+    image = np.random.default_rng(0).random((8, 40))
+    with pytest.raises(ValueError, match="'auto'"):
+        identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur="fast", cache=False)
+    with pytest.raises(TypeError, match="scene_blur"):
+        identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur=[1], cache=False)
+
+
+def smooth_scene(shape, scene_blur, seed=0):
+    """Rows drawn from the paper's 1-D prior (independent random walks), blurred along the
+    rows by a Gaussian of ``scene_blur`` px: the scene a 1-row patch's prior with that scene
+    blur describes."""
+    rows = np.cumsum(np.random.default_rng(seed).normal(size=shape), axis=1)
+    if scene_blur > 0:
+        rows = ndimage.gaussian_filter1d(rows, scene_blur, axis=1, mode="nearest")
+    return rows
+
+
+def observed(scene, psf, seed=0):
+    """``scene`` blurred by ``psf`` (valid), with white noise of a third of the scene's
+    step."""
+    image = signal.convolve2d(scene, psf, mode="valid")
+    return image + 0.3 * np.random.default_rng(seed + 100).normal(size=image.shape)
+
+
+@pytest.mark.parametrize("truth", [0.0, 0.8])
+def test_the_fit_finds_the_scene_blur_of_the_scene(truth):
+    bank = PSFBank.motion([1, 3, 5])
+    image = observed(smooth_scene((150, 150), truth), bank[1])
+    fit = fit_scene_blur(image, bank, patch=(1, 31), cache=False)
+    assert abs(fit.scene_blur - truth) <= 0.25
+    assert fit.log_likelihood.max() == fit.log_likelihood[fit.candidates == fit.scene_blur]
+    assert len(fit.candidates) < len(SCENE_BLURS)  # coarse to fine, not every candidate
+
+
+def gaussian_free_field(shape, seed):
+    """A 2-D scene from the paper's prior (spectrum 1 / lambda of the grid Laplacian, by
+    periodic FFT), grey levels in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    w1, w2 = np.meshgrid(*(2 * np.pi * fft.fftfreq(n) for n in shape), indexing="ij")
+    laplacian = 4 - 2 * np.cos(w1) - 2 * np.cos(w2)
+    laplacian[0, 0] = np.inf
+    field = fft.ifft2(fft.fft2(rng.normal(size=shape)) / np.sqrt(laplacian)).real
+    return (field - field.min()) / np.ptp(field)
+
+
+def half_moving(scene_blur, seed=0):
+    """A scene of the prior blurred by ``scene_blur`` px: the left half static, the right
+    half moving 5 px horizontally; noise 0.005."""
+    bank = PSFBank.from_spec("box:1,3,5")
+    scene = ndimage.gaussian_filter(gaussian_free_field((96, 160), seed), scene_blur)
+    labels = np.zeros(scene.shape, dtype=np.int64)
+    labels[:, 80:] = 2
+    return (*simulate(scene, bank, labels=labels, noise=0.005, seed=seed), bank)
+
+
+def test_fitted_scene_blur_finds_the_static_half_again(tmp_path):
+    image, truth, bank = half_moving(0.8)
+    cache = DecompositionCache(disk=False)
+    fitted = identify(image, bank, patch=15, step=8, scene_blur="auto", cache=cache)
+    expected = fit_scene_blur(image, bank, patch=15, cache=cache).scene_blur
+    assert fitted.scene_blur == expected and abs(expected - 0.8) <= 0.3
+    assert identify(image, bank, patch=15, step=8, scene_blur=expected, cache=cache) == fitted
+    plain = identify(image, bank, patch=15, step=8, cache=cache)
+    assert plain.scene_blur == 0.0 and plain != fitted
+    true = patch_truth(truth, plain.grid)
+    static = (true == 0) & plain.estimated & fitted.estimated
+    # the paper's prior explains the scene's own smoothness by a motion; the fitted one not
+    assert np.mean(fitted.label[static] == 0) > np.mean(plain.label[static] == 0) + 0.3
+    moving = (true == 2) & fitted.estimated
+    assert np.mean(fitted.label[moving] == 2) > 0.6
+    fitted.save(tmp_path / "map.npz")
+    assert BlurMap.load(tmp_path / "map.npz").scene_blur == expected
+
+
+def test_maps_of_earlier_versions_have_the_papers_prior(tmp_path):
+    image = np.random.default_rng(0).random((8, 40))
+    bmap = identify(image, PSFBank.motion([1, 2]), patch=(1, 20), cache=False)
+    bmap.save(tmp_path / "map.npz")
+    with np.load(tmp_path / "map.npz") as data:
+        arrays = {k: data[k] for k in data.files if k != "scene_blur"}
+    np.savez(tmp_path / "old.npz", **arrays)
+    assert BlurMap.load(tmp_path / "old.npz").scene_blur == 0.0
+    arrays["scene_blur"] = np.array([1.0, 2.0])
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ValueError, match="scene_blur"):
+        BlurMap.load(tmp_path / "bad.npz")
+
+
+def test_fit_needs_textured_patches_and_a_pixel_mask():
+    image = np.random.default_rng(0).random((40, 40))
+    bank = PSFBank.motion([1, 2])
+    with pytest.raises(ValueError, match="no textured patch"):
+        fit_scene_blur(image, bank, patch=(1, 20), mask=np.zeros(image.shape, bool),
+                       cache=False)
+    with pytest.raises(ValueError, match="pixel mask"):
+        fit_scene_blur(image, bank, patch=(1, 20), mask=np.ones((3, 3), bool), cache=False)
+    with pytest.raises(ValueError, match="scene_blur"):
+        fit_scene_blur(image, bank, patch=(1, 20), candidates=[0.0, -1.0], cache=False)
+
+
+def test_large_patches_are_fitted_on_small_ones():
+    assert fit_patch_shape((25, 25)) == (15, 15)
+    assert fit_patch_shape((15, 15)) == (15, 15)
+    assert fit_patch_shape((1, 61)) == (1, 61)
+
+
+def test_cli_scene_blur(tmp_path):
+    image, _, _ = half_moving(0.8, seed=1)
+    np.save(tmp_path / "scene.npy", image)
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,5", "--patch",
+                 "15", "--scene-blur", "auto", "--no-cache", "--quiet", "--out",
+                 str(out)]) == 0
+    assert abs(BlurMap.load(out / "blurmap.npz").scene_blur - 0.8) <= 0.3
+    assert main(["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,5", "--patch",
+                 "15", "--scene-blur", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad" / "blurmap.npz").exists()
