@@ -88,6 +88,9 @@ def _parser():
     p.add_argument("--scene-blur", default="0", metavar="S|auto",
                    help="blur of the sharp scene under the prior, px (default 0: the "
                         "paper's prior); 'auto' fits it to the image (photographs)")
+    p.add_argument("--scales", default="1", metavar="auto|1,2,4",
+                   help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
+                        "bank needs, or the factors (default 1: full resolution only)")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -211,6 +214,16 @@ def _scene_blur(text):
     return value
 
 
+def _scales(text):
+    if text == "auto":
+        return text
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise CommandError(f"--scales takes 'auto' or factors such as 1,2,4, got {text!r}")\
+            from None
+
+
 def _regularized(bmap, image, smoothness):
     from .regularize import regularize
 
@@ -236,10 +249,12 @@ def _cmd_identify(args):
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
+                    scales=_scales(args.scales),
                     cache=not args.no_cache, progress=not args.quiet)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
-                "scene_blur_option": args.scene_blur, "texture": args.texture,
+                "scene_blur_option": args.scene_blur, "scales": args.scales,
+                "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
     summary = _summary(settings, args.image, bmap, time.perf_counter() - started)

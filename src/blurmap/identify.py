@@ -5,6 +5,7 @@ every PSF (:mod:`blurmap.scoring`) -> one label per patch (:mod:`blurmap.selecti
 :class:`BlurMap`.
 """
 
+import numbers
 import time
 import warnings
 
@@ -16,6 +17,7 @@ from .checks import as_float_image, check_choice
 from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
+from .multiscale import check_factors, identify_scales, scale_factors
 from .prior import fit_scene_blur
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
@@ -32,9 +34,10 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
-             method="exact", scene_blur=0.0, channel_axis=None, alpha_range=DEFAULT_ALPHA_RANGE,
-             alpha_per_decade=DEFAULT_ALPHA_PER_DECADE, refine_alpha=True, mode_tol=1e-7,
-             dtype="float64", projection="auto", workers=None, cache=True, chunk_size=4096,
+             method="exact", scene_blur=0.0, scales=1, channel_axis=None,
+             alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
+             refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
+             workers=None, cache=True, chunk_size=4096,
              progress=False, texture=_UNSET, min_edges=_UNSET, canny_sigma=_UNSET,
              score_rejected=_UNSET, n_jobs=_UNSET):
     """Identify, on each patch, the PSF of ``bank`` that best explains the image.
@@ -75,6 +78,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
         photographs, whose sharpest parts are never sharp to the pixel. Blur values are
         then relative to that sharpest level. Recorded in ``bmap.scene_blur``.
+    scales : 1, "auto" or sequence of int, optional
+        1 (the default): the image at full resolution only. ``"auto"``: also on images of
+        2 x 2, 4 x 4, ... block means, as many as the bank's widest PSF needs
+        (:func:`blurmap.multiscale.scale_factors`); a sequence gives the factors (1 first).
+        Blurs much wider than the patch, and JPEG's blocks, are then read where they fit;
+        see :mod:`blurmap.multiscale`. ``bmap.scale`` tells which scale decided each patch.
+        ``mask`` (default the texture test) chooses the patches at full resolution; no
+        ``score_all``.
     channel_axis : int, optional
         Axis of the colour channels; the image is converted to luminance.
     alpha_range : (float, float), optional
@@ -176,6 +187,21 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if mask is not None:
         mask = check_patch_mask(mask, grid)
     cache = resolve_cache(cache)
+    factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
+        scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
+        else check_factors(np.atleast_1d(scales)))
+    if len(factors) > 1:
+        if score_all:
+            raise ValueError("score_all needs scales=1")
+        options = {"method": method, "scene_blur": scene_blur, "alpha_range": alpha_range,
+                   "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
+                   "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
+                   "workers": workers, "cache": cache, "chunk_size": chunk_size,
+                   "progress": progress}
+        bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
+                               mask=mask, identify_options=options)
+        bmap.timings["total_s"] = time.perf_counter() - started
+        return bmap
 
     t0 = time.perf_counter()
     if mask is None:

@@ -59,6 +59,10 @@ class BlurMap:
         family has fewer than 3 PSFs. NaN where not estimated.
     regularization : dict or None
         None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
+    scale : ndarray of int or None
+        For a map of several scales (``identify(..., scales=...)``), the factor of the block
+        means whose image decided each patch (1: full resolution; 0 where none did); None
+        for a map of one scale.
     timings : dict
         Seconds per stage (``texture_s``, ``decompose_s``, ``score_s`` with its
         ``projection_s`` and ``search_s`` summed over threads, ``total_s``), the projection
@@ -83,6 +87,7 @@ class BlurMap:
     posterior: np.ndarray | None = None
     value_refined: np.ndarray | None = None
     regularization: dict | None = None
+    scale: np.ndarray | None = None
 
     def __post_init__(self):
         from .selection import scores_posterior  # selection builds maps
@@ -168,6 +173,8 @@ class BlurMap:
     def _arrays(self):
         arrays = {name: getattr(self, name) for name in _PATCH_FIELDS}
         arrays["posterior"] = self.posterior
+        if self.scale is not None:
+            arrays["scale"] = self.scale
         for score in ("cost", "log_alpha", "residual", "at_edge", "scored"):
             arrays[score] = getattr(self.scores, score)
         return arrays
@@ -231,7 +238,9 @@ class BlurMap:
 
         if self.regularization is None:
             return self
-        return select(self.scores, self.bank, mask=self.mask, timings=self.timings)
+        raw = select(self.scores, self.bank, mask=self.mask, timings=self.timings)
+        raw.scale = self.scale
+        return raw
 
     # -- files ----------------------------------------------------------------------------------
 
@@ -312,8 +321,14 @@ def _from_arrays(data):
     posterior = _real(data, "posterior") if "posterior" in data else None
     if posterior is not None and posterior.shape != cost.shape:
         raise ValueError(f"posterior {posterior.shape} does not match the costs {cost.shape}")
+    scale = None
+    if "scale" in data:
+        scale = np.asarray(data["scale"])
+        if scale.shape != grid.shape or scale.dtype.kind not in "iu" or np.any(scale < 0):
+            raise ValueError("scale must be a map of the grid of non-negative integers")
+        scale = scale.astype(np.int64)
     return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_,
-                   posterior=posterior, regularization=_settings(data))
+                   posterior=posterior, regularization=_settings(data), scale=scale)
 
 
 def _scene_blur(data):

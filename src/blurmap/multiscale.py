@@ -1,0 +1,226 @@
+"""Blurs wider than the patch: identification on a pyramid of block means, coarsest first.
+
+A PSF much wider than the patch leaves the patch little to tell it by: a 21 x 21 patch holds
+a few edges of a Gaussian blur of 6 px, and its neighbours in the bank explain them almost as
+well (the raw map of such images is biased and spread). On the image of ``f x f`` block means
+the same blur is ``f`` times narrower and the patch ``f`` times wider in scene terms; the
+8 x 8 blocks of JPEG, whose quantisation the model reads as sharp detail, shrink too.
+
+Every PSF has a range of scales where it is identified best: at scale ``f`` (the image of
+``f x f`` block means; 1, 2, 4, ...) the PSFs whose spread (the larger standard deviation of
+their marginals) lies between half of and once ``f * SPREAD_OF_PATCH * side`` px, the side
+being the patch's shorter one; the coarsest scale also takes every wider PSF, the finest every
+narrower one. :func:`identify_scales` reads the patches that pass the full-resolution texture
+test coarsest scale first, with the whole bank downscaled by area (the values keep their
+full-resolution meaning): a patch takes the label of the coarsest scale whose reading (at the
+coarse patch centred nearest) is a PSF of that scale's range and whose calibrated posterior
+puts more than half its mass on that range; the others are read at full resolution. Each
+decision compares the likelihoods of one image for every PSF of the bank, and the costs a
+map keeps are those of the scale that decided. The scales change how a patch is read, not
+which patches are: flat regions read as wide blurs at every coarse scale, so only the patches
+textured at full resolution are estimated.
+"""
+
+import numpy as np
+from skimage.transform import downscale_local_mean
+
+from .bank import PSFBank, _overlap_matrix
+from .grid import PatchGrid, as_pair
+from .scoring import GridScores
+from .selection import select
+from .texture import edge_mask
+
+SPREAD_OF_PATCH = 0.1
+"""The widest spread (px of the scale) a scale is trusted with, per pixel of the patch's
+shorter side (its length for a 1-row or 1-column patch): 2.1 px for 21 x 21 patches, where a
+Gaussian's 4-sigma support is the patch."""
+LADDER = 2
+"""Ratio of two successive scales."""
+
+
+def psf_spread(psf):
+    """The larger standard deviation (px) of a PSF's row and column marginals.
+
+    Examples
+    --------
+    >>> float(psf_spread(np.ones((1, 4)) / 4)) == float(np.std(np.arange(4)))
+    True
+    """
+    psf = np.asarray(psf, dtype=np.float64)
+    psf = psf / psf.sum()
+    spreads = []
+    for axis in (0, 1):
+        marginal = psf.sum(axis=1 - axis)
+        position = np.arange(len(marginal))
+        mean = marginal @ position
+        spreads.append(np.sqrt(marginal @ (position - mean) ** 2))
+    return float(max(spreads))
+
+
+def downscale_psf(psf, factor):
+    """``psf`` integrated over pixels ``factor`` times larger, centre on centre.
+
+    Examples
+    --------
+    >>> downscale_psf(np.ones((1, 4)) / 4, 2).round(3).tolist()
+    [[0.5, 0.5]]
+    """
+    psf = np.asarray(psf, dtype=np.float64)
+    if factor == 1:
+        return psf / psf.sum()
+    axes = []
+    for n in psf.shape:
+        width = int(np.ceil(n / factor - 1e-9))
+        size = max(width, 1)
+        edges = (np.arange(n + 1) - n / 2) / factor
+        axes.append(_overlap_matrix(size, (size - 1) / 2, edges))
+    small = axes[0] @ psf @ axes[1].T
+    return small / small.sum()
+
+
+def downscale_bank(bank, factor):
+    """The bank with every PSF downscaled by ``factor``; values, units and families kept."""
+    return PSFBank([downscale_psf(p, factor) for p in bank], bank.values, unit=bank.unit,
+                   name=bank.name, descriptions=bank.descriptions, families=bank.families)
+
+
+def widest_trusted(patch):
+    """:data:`SPREAD_OF_PATCH` times the patch's shorter side (its length if 1-D), px."""
+    rows, cols = as_pair(patch, "patch")
+    side = max(rows, cols) if min(rows, cols) == 1 else min(rows, cols)
+    return SPREAD_OF_PATCH * side
+
+
+def scale_factors(bank, patch):
+    """The scales ``1, 2, 4, ...`` the bank needs: up to the first whose trusted range holds
+    its widest PSF.
+
+    Examples
+    --------
+    >>> scale_factors(PSFBank.gaussian([1, 2, 4, 8]), 21)
+    (1, 2, 4)
+    """
+    widest = max(psf_spread(p) for p in bank)
+    factors = [1]
+    while widest > factors[-1] * widest_trusted(patch):
+        factors.append(factors[-1] * LADDER)
+    return tuple(factors)
+
+
+def check_factors(factors):
+    """Scales as increasing distinct ints >= 1 starting at 1, or a ValueError."""
+    try:
+        values = sorted({int(f) for f in factors})
+        exact = all(float(f) == int(f) for f in factors)
+    except (TypeError, ValueError):
+        raise ValueError(f"scales must be 'auto' or integers, got {factors!r:.60}") from None
+    if not exact or not values or values[0] != 1:
+        raise ValueError(f"scales must be integers starting at 1, got {factors!r:.60}")
+    return tuple(values)
+
+
+def identify_scales(image, bank, *, patch, step, factors, mask, identify_options):
+    """:func:`blurmap.identify` over the scales ``factors``, merged coarsest first.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D float (checked)
+    bank : PSFBank
+    patch, step : (int, int)
+        Of every scale, in its own pixels: a coarse scale's patches and steps are its factor
+        times larger in the image.
+    factors : tuple of int
+        Checked scales, 1 first.
+    mask : ndarray of bool (grid shape) or None
+        The full-resolution patches to estimate (checked); default the texture test.
+    identify_options : dict
+        The other options of :func:`blurmap.identify`, for every scale.
+
+    Returns
+    -------
+    BlurMap
+        On the full-resolution grid; ``scale`` gives the factor whose reading each patch
+        took (0 where it was not estimated). ``alpha``, ``noise_sigma`` and the costs are
+        those of that scale (``noise_sigma`` times the factor: the block mean of white noise
+        divides it by the factor).
+    """
+    from .identify import identify  # identify delegates here
+
+    grid = PatchGrid.for_image(image.shape, patch, step=step)
+    spread = np.array([psf_spread(p) for p in bank])
+    trusted = widest_trusted(patch)
+    textured = _full_resolution_mask(image, grid, mask)
+    merged = GridScores.empty(grid, len(bank))
+    scale = np.zeros(grid.shape, dtype=np.int64)
+    timings = {}
+    for factor in sorted(factors, reverse=True)[:-1]:
+        small = _downscaled(image, factor)
+        if min(s - p for s, p in zip(small.shape, patch, strict=True)) < 0:
+            continue
+        coarse_grid = PatchGrid.for_image(small.shape, patch, step=step)
+        index = _nearest_patches(coarse_grid, grid, factor)
+        coarse = identify(small, downscale_bank(bank, factor), patch=patch, step=step,
+                          mask=_needed(coarse_grid, index, textured & (scale == 0)),
+                          **identify_options)
+        timings[f"scale_{factor}_s"] = coarse.timings["total_s"]
+        # the PSFs this scale is trusted with: wider than the next finer scale's range, and
+        # within its own unless it is the coarsest
+        own = spread > factor / LADDER * trusted
+        if factor != max(factors):
+            own &= spread <= factor * trusted
+        label = coarse.label[index]
+        likely = np.nansum(coarse.posterior[own], axis=0)[index] > 0.5
+        claim = (scale == 0) & textured & (label >= 0) & own[np.maximum(label, 0)] & likely
+        _copy_scores(merged, coarse.scores, index, claim, factor)
+        scale[claim] = factor
+    fine = identify(image, bank, patch=patch, step=step, mask=textured & (scale == 0),
+                    **identify_options)
+    timings["scale_1_s"] = fine.timings["total_s"]
+    claim = fine.estimated
+    _copy_scores(merged, fine.scores, np.ix_(np.arange(len(grid.rows)),
+                                             np.arange(len(grid.cols))), claim, 1)
+    scale[claim] = 1
+    timings["total_s"] = sum(timings.values())
+    bmap = select(merged, bank, mask=scale > 0, timings=timings)
+    bmap.scale = scale
+    return bmap
+
+
+def _downscaled(image, factor):
+    """Block means of the image, cropped to whole blocks."""
+    rows, cols = (n // factor * factor for n in image.shape)
+    return downscale_local_mean(image[:rows, :cols], (factor, factor))
+
+
+def _needed(coarse_grid, index, wanted):
+    """The coarse patches nearest to the ``wanted`` full-resolution ones."""
+    needed = np.zeros(coarse_grid.shape, dtype=bool)
+    rows, cols = np.broadcast_arrays(*index)
+    needed[rows[wanted], cols[wanted]] = True
+    return needed
+
+
+def _nearest_patches(coarse_grid, grid, factor):
+    """Index (rows, cols; ``np.ix_`` form) of the coarse patch centred nearest each
+    full-resolution patch centre."""
+    index = []
+    for here, there in zip(grid.centres(), coarse_grid.centres(), strict=True):
+        in_coarse = (here - (factor - 1) / 2) / factor  # in coarse pixels
+        index.append(np.argmin(np.abs(in_coarse[:, None] - there[None, :]), axis=1))
+    return np.ix_(*index)
+
+
+def _copy_scores(merged, scores, index, claim, factor):
+    for name in ("cost", "log_alpha", "at_edge"):
+        getattr(merged, name)[:, claim] = getattr(scores, name)[(slice(None), *index)][:, claim]
+    # S is the squared residual: the noise of a block mean is the factor times smaller
+    merged.residual[:, claim] = scores.residual[(slice(None), *index)][:, claim] * factor ** 2
+    merged.scored[claim] = True
+    merged.method = scores.method
+    merged.scene_blur = scores.scene_blur
+    merged.log_alpha_grid = scores.log_alpha_grid
+
+
+def _full_resolution_mask(image, grid, mask):
+    """The texture test's patches, or ``mask``."""
+    return edge_mask(image, grid, min_edges=None, sigma=1.0) if mask is None else mask

@@ -1,0 +1,122 @@
+"""Several scales: wide blurs read on block means, merged into one full-resolution map."""
+
+import numpy as np
+import pytest
+from skimage import data
+
+from blurmap import BlurMap, DecompositionCache, PSFBank, identify, regularize
+from blurmap.bank import gaussian_psf
+from blurmap.cli import main
+from blurmap.multiscale import (
+    downscale_bank,
+    downscale_psf,
+    psf_spread,
+    scale_factors,
+    widest_trusted,
+)
+from blurmap.simulation import blur
+
+BANK = PSFBank.gaussian(np.arange(0.5, 8.01, 0.5))
+
+
+@pytest.fixture(scope="module")
+def cache():
+    return DecompositionCache(disk=False)
+
+
+def blurred_camera(sigma, seed=0):
+    scene = data.camera()[::2, ::2] / 255.0
+    noise = np.random.default_rng(seed).normal(size=scene.shape)
+    return np.clip(blur(scene, gaussian_psf(sigma)) + 0.003 * noise, 0, 1)
+
+
+def within_one_step(bmap, sigma):
+    return np.mean(np.abs(bmap.value[bmap.estimated] - sigma) <= 0.5 + 1e-9)
+
+
+def test_spread_and_downscaling_of_psfs():
+    assert psf_spread(gaussian_psf(3.0)) == pytest.approx(3.0, abs=0.02)
+    small = downscale_psf(gaussian_psf(4.0), 2)
+    assert small.sum() == pytest.approx(1.0)
+    # the block integration adds its own variance (2 x 2 box: 1/12 px^2 per coarse pixel)
+    assert psf_spread(small) == pytest.approx(np.sqrt(2.0 ** 2 + 1 / 12), abs=0.05)
+    line = downscale_psf(np.ones((1, 8)) / 8, 4)
+    assert line.shape == (1, 2) and np.allclose(line, 0.5)
+    coarse = downscale_bank(BANK, 2)
+    assert np.array_equal(coarse.values, BANK.values) and coarse.families == BANK.families
+
+
+def test_scales_follow_the_widest_psf_and_the_patch():
+    assert widest_trusted(21) == pytest.approx(2.1)
+    assert widest_trusted((1, 45)) == pytest.approx(4.5)
+    assert scale_factors(BANK, 21) == (1, 2, 4)
+    assert scale_factors(PSFBank.gaussian([0.5, 1, 2]), 21) == (1,)
+    assert scale_factors(BANK, 41) == (1, 2)
+
+
+def test_wide_blur_is_read_at_a_coarse_scale(cache):
+    image = blurred_camera(6.0)
+    one = identify(image, BANK, patch=21, step=10, cache=cache)
+    several = identify(image, BANK, patch=21, step=10, scales="auto", cache=cache)
+    assert np.array_equal(several.estimated, one.estimated)  # the same patches, read again
+    assert within_one_step(several, 6.0) >= 0.7
+    assert within_one_step(several, 6.0) > within_one_step(one, 6.0) + 0.1
+    assert set(np.unique(several.scale[several.estimated])) <= {1, 2, 4}
+    assert np.mean(several.scale[several.estimated] > 1) > 0.5
+
+
+def test_narrow_blur_stays_at_full_resolution(cache):
+    image = blurred_camera(1.0)
+    one = identify(image, BANK, patch=21, step=10, cache=cache)
+    several = identify(image, BANK, patch=21, step=10, scales="auto", cache=cache)
+    full = several.scale == 1
+    assert np.mean(full[several.estimated]) > 0.95
+    assert np.array_equal(several.label[full], one.label[full])
+    assert np.allclose(several.cost[:, full], one.cost[:, full])
+
+
+def test_a_map_of_several_scales_is_a_whole_map(cache, tmp_path):
+    image = blurred_camera(4.0)
+    bmap = identify(image, BANK, patch=21, step=10, scales=(1, 2, 4), cache=cache)
+    cost = np.where(np.isnan(bmap.cost), np.inf, bmap.cost)
+    assert np.array_equal(bmap.label[bmap.estimated], np.argmin(cost, 0)[bmap.estimated])
+    assert np.allclose(np.nansum(bmap.posterior, 0)[bmap.estimated], 1)
+    assert np.array_equal(bmap.scale > 0, bmap.estimated)
+    smooth = regularize(bmap)
+    assert (smooth.label >= 0).all() and np.array_equal(smooth.scale, bmap.scale)
+    assert smooth.raw() == bmap
+    bmap.save(tmp_path / "map.npz")
+    loaded = BlurMap.load(tmp_path / "map.npz")
+    assert loaded == bmap and np.array_equal(loaded.scale, bmap.scale)
+    assert identify(image, BANK, patch=21, step=10, cache=cache).scale is None
+
+
+def test_one_scale_is_the_single_scale_map(cache):
+    image = blurred_camera(2.0)
+    assert identify(image, BANK, patch=21, step=10, scales=(1,), cache=cache) == \
+        identify(image, BANK, patch=21, step=10, cache=cache)
+
+
+@pytest.mark.parametrize("scales, match", [((2, 4), "starting at 1"), ("fast", "'auto'"),
+                                           ((1, 2.5), "integers")])
+def test_bad_scales_are_refused(scales, match):
+    with pytest.raises(ValueError, match=match):
+        identify(blurred_camera(1.0), BANK, patch=21, scales=scales, cache=False)
+
+
+def test_score_all_needs_one_scale():
+    with pytest.raises(ValueError, match="score_all"):
+        identify(blurred_camera(1.0), BANK, patch=21, scales="auto", score_all=True,
+                 cache=False)
+
+
+def test_cli_scales(tmp_path):
+    np.save(tmp_path / "wide.npy", blurred_camera(6.0)[:160, :160])
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "wide.npy"), "--bank", "gaussian:0.5-8:0.5",
+                 "--patch", "21", "--step", "10", "--scales", "auto", "--no-cache", "--quiet",
+                 "--out", str(out)]) == 0
+    assert BlurMap.load(out / "blurmap.npz").scale is not None
+    assert main(["identify", str(tmp_path / "wide.npy"), "--bank", "gaussian:0.5-8:0.5",
+                 "--patch", "21", "--scales", "two", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
