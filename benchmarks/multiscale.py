@@ -102,11 +102,11 @@ def figure(found, formats, blurs):
     fig = Figure(figsize=(10, 3.8), layout="constrained")
     axes = fig.subplots(1, len(FAMILIES))
     for ax, (family, spec) in zip(axes, FAMILIES.items(), strict=True):
-        for fmt in formats:
+        for colour, fmt in enumerate(formats):
             for way, style in zip(WAYS, ("--", "-"), strict=True):
                 shares = [100 * within(found[family, fmt, way, b], b, spec["step"])
                           for b in blurs[family]]
-                ax.plot(blurs[family], shares, style, marker="o",
+                ax.plot(blurs[family], shares, style, marker="o", color=f"C{colour}",
                         label=f"{fmt if isinstance(fmt, str) else f'JPEG {fmt}'}, {way}")
         ax.set_xlabel(f"true {spec['name']} (px)")
         ax.set_ylabel("within one bank step (%)")

@@ -45,6 +45,28 @@ def as_float_image(image, *, channel_axis=None):
     return image
 
 
+def as_float_channels(image, *, channel_axis):
+    """The colour channels of an image as 2-D float arrays (alpha dropped), each checked.
+
+    A constant channel is kept (its patches carry no likelihood and are left out where the
+    channels are combined); the image as a whole must not be constant.
+
+    Examples
+    --------
+    >>> rgb = np.zeros((4, 5, 3), dtype=np.uint8); rgb[1, 2] = (255, 0, 10)
+    >>> [c.shape for c in as_float_channels(rgb, channel_axis=-1)]
+    [(4, 5), (4, 5), (4, 5)]
+    """
+    as_float_image(image, channel_axis=channel_axis)  # the luminance's checks
+    image = np.moveaxis(_as_numeric_array(image), channel_axis, -1)
+    image = image[..., :3] if image.shape[-1] == 4 else image
+    channels = [_native_float(image[..., c]) for c in range(image.shape[-1])]
+    for channel in channels:
+        if not np.isfinite(channel).all():
+            raise ValueError("image has NaN or infinite pixels")
+    return channels
+
+
 def _as_numeric_array(image):
     if isinstance(image, (str, bytes)):
         raise TypeError(f"image must be an array, got {type(image).__name__}")

@@ -13,7 +13,8 @@ import numpy as np
 
 from .bank import PSFBank
 from .cache import resolve_cache
-from .checks import as_float_image, check_choice
+from .channels import CHANNEL_MODES, joint_scores
+from .checks import as_float_channels, as_float_image, check_choice
 from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
@@ -35,6 +36,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
              method="exact", scene_blur=0.0, scales=1, channel_axis=None,
+             channels="luminance",
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -87,7 +89,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         ``mask`` (default the texture test) chooses the patches at full resolution; no
         ``score_all``.
     channel_axis : int, optional
-        Axis of the colour channels; the image is converted to luminance.
+        Axis of the colour channels.
+    channels : {"luminance", "joint"}, optional
+        With ``channel_axis``: "luminance" (the default) scores the luminance; "joint"
+        scores every channel with a shared PSF and adds their evidence
+        (:mod:`blurmap.channels`; three times the scoring). The texture test reads the
+        luminance either way. No effect on a grey image.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -168,6 +175,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     legacy = _deprecated_options(mask, texture, min_edges, canny_sigma, score_rejected, n_jobs)
     score_all = legacy.pop("score_all", score_all)
     workers = legacy.pop("workers", workers)
+    check_choice(channels, "channels", CHANNEL_MODES)
+    colour = (as_float_channels(image, channel_axis=channel_axis)
+              if channels == "joint" and channel_axis is not None else None)
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
@@ -191,8 +201,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
     if len(factors) > 1:
-        if score_all:
-            raise ValueError("score_all needs scales=1")
+        if score_all or colour is not None:
+            raise ValueError("score_all and channels='joint' need scales=1")
         options = {"method": method, "scene_blur": scene_blur, "alpha_range": alpha_range,
                    "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
                    "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
@@ -215,8 +225,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     scored = np.ones(grid.shape, dtype=bool) if score_all else mask
-    scores = score_checked(image, bank, grid, scored, method=method, search=search,
-                           execution=execution, cache=cache, scene_blur=scene_blur)
+    scores = [score_checked(channel, bank, grid, scored, method=method, search=search,
+                            execution=execution, cache=cache, scene_blur=scene_blur)
+              for channel in (colour or [image])]
+    scores = joint_scores(scores) if colour is not None else scores[0]
     score_s = time.perf_counter() - t0 - scores.timings["decompose_s"]
     timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
                **scores.timings,

@@ -1,0 +1,118 @@
+"""Real defocus (issue 10, requirement 8): each option of identify on the DFD photographs.
+
+The 81 f/2.8 photographs of the ONERA DFD indoor training split (``../shared/data``, read only
+by this benchmark; skipped when absent) with their registered depth maps, at their stored
+size. Gaussian bank ``gaussian:0.2-2.5:0.1``, 21 x 21 patches, step 10, colour photographs.
+Per photograph: the Spearman correlation between the patch blur and ``|1/d - 1/d_focus|``,
+the focus fitted per photograph and method (``real_data.fit_focus``), over
+
+- the estimated patches (the raw map's refined values), for ``identify`` as it is
+  (luminance), with ``channels="joint"`` (requirement 3), ``scene_blur="auto"``
+  (requirement 2) and ``scales="auto"`` (requirements 1 and 4), and HiFST on the same
+  patches (those the plain map estimated);
+- every patch with a depth (the peers' setting): each option's map after
+  ``regularize(..., image=grey)`` (default smoothness), against HiFST.
+
+Writes ``real_options.md`` to ``--out``. ``--quick``: two photographs at half size.
+``--every K``: every K-th photograph (default all).
+
+Usage: python real_options.py [--quick] [--every K] [--out DIR] [--data DIR]
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+from skimage import color
+
+import real_data
+from blurmap import DecompositionCache, PSFBank, identify, regularize
+from common import benchmark_parser, machine, markdown_table
+
+OPTIONS = {"luminance (default)": {}, "channels joint": {"channels": "joint"},
+           "scene blur auto": {"scene_blur": "auto"}, "scales auto": {"scales": "auto"}}
+
+
+def score_photo(photo, depth_mm, bank, hifst, cache):
+    grey = color.rgb2gray(photo)
+    patch, step = real_data.DFD_PATCH, real_data.DFD_STEP
+    found, seconds, used = {}, {}, None
+    for name, options in OPTIONS.items():
+        started = time.perf_counter()
+        raw = identify(photo, bank, patch=patch, step=step, channel_axis=-1, cache=cache,
+                       **options)
+        seconds[name] = time.perf_counter() - started
+        depth = real_data.patch_depths(depth_mm, raw.rows, raw.cols, patch)
+        if used is None:
+            used = np.isfinite(depth) & raw.estimated
+            rows, cols = raw.rows, raw.cols
+        every = np.isfinite(depth)
+        estimated = every & raw.estimated
+        found[name, "estimated"] = _rho(raw.value_refined, depth, estimated)
+        smooth = regularize(raw, image=grey)
+        found[name, "every"] = _rho(smooth.value_refined, depth, every)
+    if hifst is not None:
+        sharp = real_data.hifst_sharpness(hifst, grey)
+        blur = -real_data.patch_windows(sharp, rows, cols, patch).mean(axis=(2, 3))
+        found["HiFST", "estimated"] = _rho(blur, depth, used)
+        found["HiFST", "every"] = _rho(blur, depth, np.isfinite(depth))
+    return found, seconds
+
+
+def _rho(blur, depth, used):
+    used = used & np.isfinite(blur)
+    return real_data.fit_focus(blur[used], depth[used])[1] if used.sum() > 10 else np.nan
+
+
+def main():
+    parser = benchmark_parser(__doc__, "two photographs at half size")
+    parser.add_argument("--every", type=int, default=1, help="every K-th photograph")
+    parser.add_argument("--data", type=Path, default=real_data.DATA)
+    args = parser.parse_args()
+    folder = args.data / "dfd_indoor_train"
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not folder.is_dir():
+        print(f"no real defocus data at {folder} (give --data): nothing measured")
+        (args.out / "real_options.md").write_text(
+            f"# Options on real defocus\n\nMachine: {machine()}\n\n| data |\n|---|\n"
+            f"| none at {folder} |\n")
+        return
+    indices = sorted(int(p.name[:3]) for p in folder.glob("*_f2.8.jpg"))
+    indices = indices[:2] if args.quick else indices[::args.every]
+    bank = PSFBank.from_spec(real_data.DFD_BANKS["blurmap Gaussian"])
+    hifst = real_data.load_hifst()
+    cache = DecompositionCache()
+    started = time.perf_counter()
+    results, times = [], []
+    for index in indices:
+        photo, depth_mm = real_data.read_photo(folder, index, 2 if args.quick else 1)
+        found, seconds = score_photo(photo, depth_mm, bank, hifst, cache)
+        results.append(found)
+        times.append(seconds)
+        print(f"photo {index:03d}: " + ", ".join(f"{k[0]} {k[1]} {v:.2f}"
+                                                 for k, v in found.items()), flush=True)
+    rows = []
+    for name in [*OPTIONS, "HiFST"]:
+        row = [name]
+        for part in ("estimated", "every"):
+            rho = np.array([r.get((name, part), np.nan) for r in results])
+            row.append(f"{np.nanmean(rho):.3f} ({np.nanmedian(rho):.3f})")
+        row.append(f"{np.median([t[name] for t in times]):.2f}" if name in OPTIONS else "")
+        rows.append(row)
+    text = "\n".join([
+        "# Options of identify on real defocus (DFD indoor photographs)", "",
+        f"Machine: {machine()}", "",
+        f"Photographs {', '.join(f'{i:03d}' for i in indices)} ({len(indices)}); Gaussian bank "
+        f"`{real_data.DFD_BANKS['blurmap Gaussian']}`, 21 x 21 patches, step 10; Spearman "
+        "against |1/d - 1/d_focus|, focus fitted per photograph and method: mean (median).", "",
+        markdown_table(["method", "estimated patches: raw refined values (HiFST: same "
+                        "patches)", "every patch with a depth: regularised",
+                        "identify s (median)"], rows), "",
+        f"Total time {time.perf_counter() - started:.0f} s.",
+    ]) + "\n"
+    print(text)
+    (args.out / "real_options.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
