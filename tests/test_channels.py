@@ -88,3 +88,21 @@ def test_channel_checks():
     with pytest.raises(ValueError, match="scales=1"):
         identify(colour_scene_moving(2), PSFBank.gaussian([1, 4, 8]), patch=21,
                  channel_axis=-1, channels="joint", scales="auto", cache=False)
+
+
+def test_cli_channels_joint(tmp_path):
+    import imageio.v3 as iio
+
+    from blurmap import BlurMap
+    from blurmap.cli import main
+
+    rgb = np.clip(colour_scene_moving(4)[:120, :160] * 255, 0, 255).astype(np.uint8)
+    iio.imwrite(tmp_path / "scene.png", rgb)
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "scene.png"), "--bank", "box:1-8", "--patch",
+                 "1x31", "--channels", "joint", "--no-cache", "--quiet", "--out",
+                 str(out)]) == 0
+    written = BlurMap.load(out / "blurmap.npz")
+    expected = identify(rgb, PSFBank.from_spec("box:1-8"), patch=(1, 31), channel_axis=-1,
+                        channels="joint", mask=written.mask, cache=False)
+    assert np.array_equal(written.label, expected.label)

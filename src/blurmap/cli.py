@@ -91,6 +91,9 @@ def _parser():
     p.add_argument("--scales", default="1", metavar="auto|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, or the factors (default 1: full resolution only)")
+    p.add_argument("--channels", choices=("luminance", "joint"), default="luminance",
+                   help="colour images: score the luminance, or every channel with a shared "
+                        "PSF (joint evidence, three times the scoring)")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -136,14 +139,19 @@ def _parser():
     return parser
 
 
-def _load_grey(path_or_name):
+def _load_image(path_or_name):
+    """The image as stored (grey or colour), and its channel axis (None if grey)."""
     if path_or_name in SKIMAGE_SCENES and not Path(path_or_name).exists():
         from skimage import data
 
         image = getattr(data, path_or_name)()
     else:
         image = io.read_image(path_or_name)
-    channel_axis = -1 if image.ndim == 3 and image.shape[-1] in (3, 4) else None
+    return image, (-1 if image.ndim == 3 and image.shape[-1] in (3, 4) else None)
+
+
+def _load_grey(path_or_name):
+    image, channel_axis = _load_image(path_or_name)
     return as_float_image(image, channel_axis=channel_axis)
 
 
@@ -247,13 +255,17 @@ def _cmd_identify(args):
         mask = np.ones(grid.shape, dtype=bool)
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
-    bmap = identify(image, bank, patch=grid.patch, step=grid.step, mask=mask,
+    colour, channel_axis = (_load_image(args.image) if args.channels == "joint"
+                            else (image, None))
+    bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
+                    channel_axis=channel_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=_scales(args.scales),
                     cache=not args.no_cache, progress=not args.quiet)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur, "scales": args.scales,
+                "channels": args.channels,
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
