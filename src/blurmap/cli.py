@@ -198,28 +198,26 @@ def write_results(out_dir, image, bmap, summary):
     io.write_json(out_dir / "summary.json", summary)
 
 
-def _smoothness(text):
-    if text in (None, "default"):
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = np.nan
-    if not value >= 0 or not np.isfinite(value):
-        raise CommandError(f"--regularize takes a number >= 0, got {text!r}")
-    return value
-
-
-def _scene_blur(text):
-    if text == "auto":
-        return text
+def _non_negative(text, option, *, keywords):
+    """``text`` as a finite number >= 0, or the value a keyword stands for."""
+    if text in keywords:
+        return keywords[text]
     try:
         value = float(text)
     except ValueError:
         value = np.nan
     if not (np.isfinite(value) and value >= 0):
-        raise CommandError(f"--scene-blur takes a number >= 0 or 'auto', got {text!r}")
+        words = "".join(f" or {k!r}" for k in keywords if k is not None and k != "default")
+        raise CommandError(f"{option} takes a number >= 0{words}, got {text!r}")
     return value
+
+
+def _smoothness(text):
+    return _non_negative(text, "--regularize", keywords={None: None, "default": None})
+
+
+def _scene_blur(text):
+    return _non_negative(text, "--scene-blur", keywords={"auto": "auto"})
 
 
 def _scales(text):
