@@ -9,7 +9,8 @@ the focus fitted per photograph and method (``real_data.fit_focus``), over
 - the estimated patches (the raw map's refined values), for ``identify`` as it is
   (luminance), with ``channels="joint"`` (requirement 3), ``scene_blur="auto"``
   (requirement 2) and ``scales="auto"`` (requirements 1 and 4), and HiFST on the same
-  patches (those the plain map estimated);
+  patches (those the plain map estimated), and the edge-based peer of ``edge_peer.py``
+  (after Zhuo and Sim 2011 and Karaali and Jung 2018, simplified: see there);
 - every patch with a depth (the peers' setting): each option's map after
   ``regularize(..., image=grey)`` (default smoothness), against HiFST.
 
@@ -28,6 +29,7 @@ from skimage import color
 import real_data
 from blurmap import DecompositionCache, PSFBank, identify, regularize
 from common import benchmark_parser, machine, markdown_table
+from edge_peer import edge_blur_map
 
 OPTIONS = {"luminance (default)": {}, "channels joint": {"channels": "joint"},
            "scene blur auto": {"scene_blur": "auto"}, "scales auto": {"scales": "auto"}}
@@ -51,11 +53,15 @@ def score_photo(photo, depth_mm, bank, hifst, cache):
         found[name, "estimated"] = _rho(raw.value_refined, depth, estimated)
         smooth = regularize(raw, image=grey)
         found[name, "every"] = _rho(smooth.value_refined, depth, every)
+    peers = {"edge-based peer (ours)": lambda: edge_blur_map(grey)}
     if hifst is not None:
-        sharp = real_data.hifst_sharpness(hifst, grey)
-        blur = -real_data.patch_windows(sharp, rows, cols, patch).mean(axis=(2, 3))
-        found["HiFST", "estimated"] = _rho(blur, depth, used)
-        found["HiFST", "every"] = _rho(blur, depth, np.isfinite(depth))
+        peers["HiFST"] = lambda: -real_data.hifst_sharpness(hifst, grey)
+    for name, blur_map in peers.items():
+        started = time.perf_counter()
+        blur = real_data.patch_windows(blur_map(), rows, cols, patch).mean(axis=(2, 3))
+        seconds[name] = time.perf_counter() - started
+        found[name, "estimated"] = _rho(blur, depth, used)
+        found[name, "every"] = _rho(blur, depth, np.isfinite(depth))
     return found, seconds
 
 
@@ -92,12 +98,13 @@ def main():
         print(f"photo {index:03d}: " + ", ".join(f"{k[0]} {k[1]} {v:.2f}"
                                                  for k, v in found.items()), flush=True)
     rows = []
-    for name in [*OPTIONS, "HiFST"]:
+    for name in [*OPTIONS, "edge-based peer (ours)", "HiFST"]:
         row = [name]
         for part in ("estimated", "every"):
             rho = np.array([r.get((name, part), np.nan) for r in results])
             row.append(f"{np.nanmean(rho):.3f} ({np.nanmedian(rho):.3f})")
-        row.append(f"{np.median([t[name] for t in times]):.2f}" if name in OPTIONS else "")
+        spent = [t[name] for t in times if name in t]
+        row.append(f"{np.median(spent):.2f}" if spent else "")
         rows.append(row)
     text = "\n".join([
         "# Options of identify on real defocus (DFD indoor photographs)", "",
@@ -107,7 +114,7 @@ def main():
         "against |1/d - 1/d_focus|, focus fitted per photograph and method: mean (median).", "",
         markdown_table(["method", "estimated patches: raw refined values (HiFST: same "
                         "patches)", "every patch with a depth: regularised",
-                        "identify s (median)"], rows), "",
+                        "seconds per photo (median)"], rows), "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(text)
