@@ -8,7 +8,8 @@ import imageio.v3 as iio
 import pytest
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
-SCRIPTS = sorted(p.name for p in BENCHMARKS.glob("*.py") if p.name != "common.py")
+# the scripts (helpers such as common.py and edge_peer.py are modules they import)
+SCRIPTS = sorted(p.name for p in BENCHMARKS.glob("*.py") if "__main__" in p.read_text())
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
