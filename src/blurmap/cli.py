@@ -4,6 +4,7 @@ Bad input ends with one line on stderr and exit code 2; outputs are written atom
 """
 
 import argparse
+import glob
 import json
 import sys
 import time
@@ -133,6 +134,15 @@ def _parser():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, type=Path, help="output directory")
 
+    p = sub.add_parser("calibrate", help="estimate a PSF bank from sharp and blurred photos")
+    p.add_argument("sharp", help="sharp image file, or a quoted glob pattern of them")
+    p.add_argument("blurred", help="blurred image file(s), paired with SHARP in sorted order")
+    p.add_argument("--depth", help="depth map file(s) paired the same way: integers are "
+                                   "millimetres (0 = none), floats metres; one PSF per bin")
+    p.add_argument("--bins", help="depth bin edges in metres, START-STOP:STEP (e.g. "
+                                  "0.5-5:0.25) or a comma-separated list")
+    p.add_argument("--size", type=int, default=21, help="PSF side, odd (default 21)")
+    p.add_argument("--out", required=True, type=Path, help="bank file to write (.npz)")
     p = sub.add_parser("demo", help="simulate, identify and score on a built-in scene")
     p.add_argument("--out", type=Path, default=Path("blurmap_demo"), help="output directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -340,6 +350,46 @@ def _cmd_bank(args):
     print(f"{len(bank)} PSFs ({bank.name}) written to {args.out}")
 
 
+def _files(pattern):
+    matches = sorted(glob.glob(pattern))
+    if not matches:
+        raise CommandError(f"no file matches {pattern!r}")
+    return matches
+
+
+def _bins(text):
+    try:
+        if "-" in text and ":" in text:
+            span, step = text.split(":")
+            start, stop = (float(v) for v in span.split("-"))
+            return np.arange(start, stop + float(step) / 2, float(step))
+        return np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise CommandError(f"--bins takes START-STOP:STEP or a list of depths, got "
+                           f"{text!r}") from None
+
+
+def _depth_metres(path):
+    depth = io.read_image(path)
+    if depth.ndim != 2:
+        raise CommandError(f"{path}: a depth map must be one channel")
+    return depth / 1000.0 if depth.dtype.kind in "ui" else depth.astype(np.float64)
+
+
+def _cmd_calibrate(args):
+    from .calibrate import calibrate
+
+    if args.out.suffix.lower() != ".npz":
+        raise CommandError(f"--out must name a .npz file, got {str(args.out)!r}")
+    sharp, blurred = _files(args.sharp), _files(args.blurred)
+    depth = [_depth_metres(p) for p in _files(args.depth)] if args.depth else None
+    bins = _bins(args.bins) if args.bins else None
+    images = [[_load_grey(p) for p in paths] for paths in (sharp, blurred)]
+    bank = calibrate(*images, depth=depth, bins=bins, size=args.size)
+    bank.save(args.out)
+    print(f"{len(bank)} PSFs from {len(sharp)} pairs written to {args.out}")
+
+
 def _cmd_simulate(args):
     bank = PSFBank.from_spec(args.bank)
     scene = _load_grey(args.scene)
@@ -374,7 +424,8 @@ def _cmd_demo(args):
 
 
 COMMANDS = {"identify": _cmd_identify, "regularize": _cmd_regularize,
-            "inspect": _cmd_inspect, "bank": _cmd_bank, "simulate": _cmd_simulate,
+            "inspect": _cmd_inspect, "bank": _cmd_bank, "calibrate": _cmd_calibrate,
+            "simulate": _cmd_simulate,
             "demo": _cmd_demo}
 
 
