@@ -22,6 +22,7 @@ __version__ = "0.1.0"
 
 from .bank import PSFBank, thin_lens_blur_diameter
 from .cache import DecompositionCache
+from .calibrate import calibrate
 from .execution import Execution
 from .grid import PatchGrid
 from .identify import identify
@@ -33,5 +34,5 @@ from .simulation import simulate
 from .texture import texture_mask
 
 __all__ = ["AlphaSearch", "BlurMap", "DecompositionCache", "Execution", "GridScores",
-           "PSFBank", "PatchGrid", "identify", "regularize", "score_grid", "select", "simulate",
-           "texture_mask", "thin_lens_blur_diameter", "__version__"]
+           "PSFBank", "PatchGrid", "calibrate", "identify", "regularize", "score_grid",
+           "select", "simulate", "texture_mask", "thin_lens_blur_diameter", "__version__"]

@@ -158,6 +158,7 @@ def _psf_of_bin(pairs, low, high, size, smoothness):
     """The PSF from the pixels whose depth is in [low, high) (all pixels if ``low`` is
     None), or None where too few."""
     radius = size // 2
+    budget = max(1, 2 * MAX_PIXELS // len(pairs))
     rows, targets = [], []
     for x, y, d in pairs:
         inner = np.zeros(x.shape, dtype=bool)
@@ -165,19 +166,18 @@ def _psf_of_bin(pairs, low, high, size, smoothness):
         if low is not None:
             with np.errstate(invalid="ignore"):
                 inner &= (d >= low) & (d < high)
-        where = np.flatnonzero(inner)
+        where = _most_textured(x, np.flatnonzero(inner), budget)
         if where.size == 0:
             continue
         windows = sliding_window_view(x, (size, size))
         r, c = np.unravel_index(where, x.shape)
         rows.append(windows[r - radius, c - radius].reshape(len(where), -1))
         targets.append(y[r, c])
-    if not rows:
+    if not rows or sum(len(t) for t in targets) < MIN_PIXELS_PER_UNKNOWN * size * size:
         return None
     design, target = np.concatenate(rows), np.concatenate(targets)
-    if len(target) < MIN_PIXELS_PER_UNKNOWN * size * size:
-        return None
-    design, target = _most_textured(design, target)
+    keep = _most_varied(design, MAX_PIXELS)
+    design, target = design[keep], target[keep]
     design = design - design.mean(axis=0)  # the offset c
     target = target - target.mean()
     normal = design.T @ design
@@ -192,13 +192,19 @@ def _psf_of_bin(pairs, low, high, size, smoothness):
     return (weights / weights.sum()).reshape(size, size)[::-1, ::-1]
 
 
-def _most_textured(design, target):
-    """At most :data:`MAX_PIXELS` rows, those whose windows vary most."""
-    if len(target) <= MAX_PIXELS:
-        return design, target
-    spread = design.std(axis=1)
-    keep = np.argpartition(spread, -MAX_PIXELS)[-MAX_PIXELS:]
-    return design[keep], target[keep]
+def _most_textured(image, where, count):
+    """At most ``count`` of the flat indices ``where``, those of largest gradient."""
+    if where.size <= count:
+        return where
+    gradient = np.hypot(ndimage.sobel(image, axis=0), ndimage.sobel(image, axis=1)).ravel()
+    return where[np.argpartition(gradient[where], -count)[-count:]]
+
+
+def _most_varied(design, count):
+    """Indices of at most ``count`` rows, those whose windows vary most."""
+    if len(design) <= count:
+        return np.arange(len(design))
+    return np.argpartition(design.std(axis=1), -count)[-count:]
 
 
 def _difference_penalty(size):
