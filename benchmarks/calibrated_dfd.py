@@ -17,7 +17,9 @@ The two sides of the focus plane are told apart only by the shapes of the calibr
 (at f/2.8 the blur grows on both sides); the report gives the share of the patches whose
 estimated depth is on the true side of the focus depth (the bin of the least spread PSF).
 
-Writes ``calibrated_dfd.md`` and ``calibrated_dfd.png`` (the bank of one half) to ``--out``.
+Two smoothness weights of the PSFs: blurmap's default and ten times it (no other setting
+was tried on these photographs). Writes ``calibrated_dfd.md`` and ``calibrated_dfd.png``
+(the bank of the even half at the default) to ``--out``.
 ``--quick``: 4 photographs at half size.
 
 Usage: python calibrated_dfd.py [--quick] [--out DIR] [--data DIR]
@@ -39,6 +41,7 @@ from common import benchmark_parser, machine, markdown_table
 
 BINS = np.r_[np.arange(1.0, 4.01, 0.25), 4.5, 5.0, 6.0, 7.0, 8.5]
 SIZE = 11
+SMOOTHNESS = (0.01, 0.1)  # blurmap's default, and ten times it: how much the choice matters
 
 
 def read_pair(folder, index, downsample):
@@ -122,17 +125,20 @@ def main():
     cache = DecompositionCache(disk=False)
     started = time.perf_counter()
     table, banks = [], {}
-    for name, parity in (("even photographs", 0), ("odd photographs", 1)):
-        train = {i: p for i, p in photos.items() if i % 2 == parity}
-        test = {i: p for i, p in photos.items() if i % 2 != parity}
-        t0 = time.perf_counter()
-        bank = calibrate([p[0] for p in train.values()], [p[1] for p in train.values()],
-                         depth=[p[2] for p in train.values()], bins=BINS, size=SIZE)
-        calibrate_s = time.perf_counter() - t0
-        banks[name] = bank
-        rows, focus = evaluate(bank, test, gaussian, cache)
-        table.append(summary_row(name, rows, focus, bank))
-        print(f"{name}: {len(bank)} PSFs in {calibrate_s:.1f} s", flush=True)
+    for smoothness in SMOOTHNESS:
+        for name, parity in (("even photographs", 0), ("odd photographs", 1)):
+            train = {i: p for i, p in photos.items() if i % 2 == parity}
+            test = {i: p for i, p in photos.items() if i % 2 != parity}
+            t0 = time.perf_counter()
+            bank = calibrate([p[0] for p in train.values()], [p[1] for p in train.values()],
+                             depth=[p[2] for p in train.values()], bins=BINS, size=SIZE,
+                             smoothness=smoothness)
+            calibrate_s = time.perf_counter() - t0
+            banks.setdefault(name, bank)
+            rows, focus = evaluate(bank, test, gaussian, cache)
+            table.append(summary_row(f"{name}, smoothness {smoothness:g}", rows, focus, bank))
+            print(f"{name}, smoothness {smoothness:g}: {len(bank)} PSFs in "
+                  f"{calibrate_s:.1f} s", flush=True)
     text = "\n".join([
         "# A PSF bank calibrated on real photographs, identified on others", "",
         f"Machine: {machine()}", "",
