@@ -6,10 +6,11 @@ image is quantised to 8 bits and written and read back as PNG or JPEG (qualities
 50; ``jpeg.codec``). Banks: Gaussians 0.5 .. 8 px by 0.5, disks 1 .. 12 px by 1; 21 x 21
 patches, step 10, the texture test of each scale. ``identify`` at full resolution only
 (``scales=1``) against ``scales="auto"`` (``blurmap.multiscale``: 2 x 2 and 4 x 4 block means
-as the bank needs, coarsest first). Cells: the share of the estimated patches whose value is
-within one bank step of the truth, all scenes pooled (and, for the time, the median ratio of
-the seconds per image of ``auto`` to one scale, with the ratio of the patches each
-estimated: the coarse scales find texture where full resolution sees too little).
+as the bank needs, coarsest first), and that with ``scene_blur="auto"`` too (the prior's
+scene blur fitted to each scale's image, ``blurmap.prior``). Cells: the share of the
+estimated patches whose value is within one bank step of the truth, all scenes pooled (and,
+for the time, the median ratio of the seconds per image to one scale's, with the ratio of the
+patches each estimated).
 
 Writes ``multiscale.md`` and ``multiscale.png`` (share within one step against the blur, per
 format, both ways) to ``--out``. ``--quick``: one scene, two blurs of each family, PNG and
@@ -39,7 +40,8 @@ FAMILIES = {
              "blurs": (1, 2, 4, 6, 8, 10, 12), "step": 1.0, "name": "radius"},
 }
 FORMATS = ("PNG", 90, 75, 50)
-WAYS = {"one scale": 1, "scales auto": "auto"}
+WAYS = {"one scale": {"scales": 1}, "scales auto": {"scales": "auto"},
+        "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto"}}
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
          "blurs": {"gaussian": (1, 6), "disk": (2, 10)}}
 
@@ -56,10 +58,10 @@ def run(scenes, formats, blurs):
                 blurred = blur(scene, spec["psf"](size)) + NOISE * noise
                 for fmt in formats:
                     image = codec(blurred, fmt)
-                    for way, scales in WAYS.items():
+                    for way, options in WAYS.items():
                         started = time.perf_counter()
                         bmap = identify(image, spec["bank"], patch=PATCH, step=STEP,
-                                        scales=scales, cache=cache)
+                                        cache=cache, **options)
                         seconds[way].append(time.perf_counter() - started)
                         values = bmap.value[bmap.estimated]
                         patches[way].append(values.size)
@@ -88,14 +90,17 @@ def table(found, family, formats, blurs):
 
 
 def timing_line(seconds, patches):
-    ratio = np.array(seconds["scales auto"]) / np.array(seconds["one scale"])
-    more = np.array(patches["scales auto"]) / np.maximum(np.array(patches["one scale"]), 1)
-    return (f"Seconds per image: one scale {np.median(seconds['one scale']):.2f}, scales auto "
-            f"{np.median(seconds['scales auto']):.2f}; ratio per image median "
-            f"{np.median(ratio):.2f} (quartiles {np.quantile(ratio, 0.25):.2f} .. "
-            f"{np.quantile(ratio, 0.75):.2f}), while estimating {np.median(more):.2f} times "
-            "as many patches (median per image); decompositions cached in memory, the first "
-            "image of each bank excluded from neither.")
+    lines = []
+    for way in list(WAYS)[1:]:
+        ratio = np.array(seconds[way]) / np.array(seconds["one scale"])
+        more = np.array(patches[way]) / np.maximum(np.array(patches["one scale"]), 1)
+        lines.append(f"{way}: {np.median(seconds[way]):.2f} s per image against "
+                     f"{np.median(seconds['one scale']):.2f}, ratio per image median "
+                     f"{np.median(ratio):.2f} (quartiles {np.quantile(ratio, 0.25):.2f} .. "
+                     f"{np.quantile(ratio, 0.75):.2f}), estimating {np.median(more):.2f} "
+                     "times as many patches (median per image).")
+    return " ".join(lines) + (" Decompositions cached in memory; the first image of each "
+                              "bank, which computes them, counts too.")
 
 
 def figure(found, formats, blurs):
@@ -103,7 +108,7 @@ def figure(found, formats, blurs):
     axes = fig.subplots(1, len(FAMILIES))
     for ax, (family, spec) in zip(axes, FAMILIES.items(), strict=True):
         for colour, fmt in enumerate(formats):
-            for way, style in zip(WAYS, ("--", "-"), strict=True):
+            for way, style in zip(WAYS, ("--", "-", ":"), strict=True):
                 shares = [100 * within(found[family, fmt, way, b], b, spec["step"])
                           for b in blurs[family]]
                 ax.plot(blurs[family], shares, style, marker="o", color=f"C{colour}",
