@@ -104,7 +104,7 @@ def timing_line(seconds, patches):
 
 
 def figure(found, formats, blurs):
-    fig = Figure(figsize=(10, 3.8), layout="constrained")
+    fig = Figure(figsize=(10, 4.8), layout="constrained")
     axes = fig.subplots(1, len(FAMILIES))
     for ax, (family, spec) in zip(axes, FAMILIES.items(), strict=True):
         for colour, fmt in enumerate(formats):
@@ -118,7 +118,8 @@ def figure(found, formats, blurs):
         ax.set_ylim(0, 102)
         ax.set_title(f"{family} bank, 21 x 21 patches")
         ax.grid(alpha=0.3)
-    axes[-1].legend(fontsize=7, ncol=2)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(formats), fontsize=7)
     return fig
 
 
