@@ -79,7 +79,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         default, is the paper's prior (white first-order differences); ``"auto"`` fits it to
         the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
         photographs, whose sharpest parts are never sharp to the pixel. Blur values are
-        then relative to that sharpest level. Recorded in ``bmap.scene_blur``.
+        then relative to that sharpest level: with Gaussian PSFs the scene blur and the
+        defocus are the same thing, and on an image blurred everywhere the fit takes part
+        of the blur as the scene's own (see the README). Recorded in ``bmap.scene_blur``.
     scales : 1, "auto" or sequence of int, optional
         1 (the default): the image at full resolution only. ``"auto"``: also on images of
         2 x 2, 4 x 4, ... block means, as many as the bank's widest PSF needs
