@@ -86,9 +86,10 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
         pairs = [_registered(x, y, d, size, smoothness) for x, y, d in pairs]
     groups = ([(None, None)] if edges is None else
               [(low, high) for low, high in zip(edges[:-1], edges[1:], strict=True)])
+    gradients = [_gradient(x) for x, _, _ in pairs]  # once per image, not once per bin
     psfs, values = [], []
     for low, high in groups:
-        psf = _psf_of_bin(pairs, low, high, size, smoothness)
+        psf = _psf_of_bin(pairs, gradients, low, high, size, smoothness)
         if psf is not None:
             psfs.append(psf)
             values.append(0.0 if low is None else (low + high) / 2)
@@ -146,7 +147,8 @@ def _registered(sharp, blurred, depth, size, smoothness):
     total = np.asarray(shift, dtype=np.float64)
     moved = ndimage.shift(sharp, total, order=3, mode="nearest")
     for _ in range(REGISTRATION_ROUNDS):
-        psf = _psf_of_bin([(moved, blurred, depth)], None, None, size, smoothness)
+        psf = _psf_of_bin([(moved, blurred, depth)], [_gradient(moved)], None, None, size,
+                          smoothness)
         if psf is None:
             break
         total = total + np.array(ndimage.center_of_mass(psf)) - (size - 1) / 2
@@ -154,19 +156,19 @@ def _registered(sharp, blurred, depth, size, smoothness):
     return moved, blurred, depth
 
 
-def _psf_of_bin(pairs, low, high, size, smoothness):
+def _psf_of_bin(pairs, gradients, low, high, size, smoothness):
     """The PSF from the pixels whose depth is in [low, high) (all pixels if ``low`` is
-    None), or None where too few."""
+    None), or None where too few; ``gradients`` (of the sharp images) rank the pixels."""
     radius = size // 2
     budget = max(1, 2 * MAX_PIXELS // len(pairs))
     rows, targets = [], []
-    for x, y, d in pairs:
+    for (x, y, d), gradient in zip(pairs, gradients, strict=True):
         inner = np.zeros(x.shape, dtype=bool)
         inner[radius:x.shape[0] - radius, radius:x.shape[1] - radius] = True
         if low is not None:
             with np.errstate(invalid="ignore"):
                 inner &= (d >= low) & (d < high)
-        where = _most_textured(x, np.flatnonzero(inner), budget)
+        where = _most_textured(gradient, np.flatnonzero(inner), budget)
         if where.size == 0:
             continue
         windows = sliding_window_view(x, (size, size))
@@ -192,11 +194,15 @@ def _psf_of_bin(pairs, low, high, size, smoothness):
     return (weights / weights.sum()).reshape(size, size)[::-1, ::-1]
 
 
-def _most_textured(image, where, count):
-    """At most ``count`` of the flat indices ``where``, those of largest gradient."""
+def _gradient(image):
+    """Sobel gradient magnitude, flattened."""
+    return np.hypot(ndimage.sobel(image, axis=0), ndimage.sobel(image, axis=1)).ravel()
+
+
+def _most_textured(gradient, where, count):
+    """At most ``count`` of the flat indices ``where``, those of largest ``gradient``."""
     if where.size <= count:
         return where
-    gradient = np.hypot(ndimage.sobel(image, axis=0), ndimage.sobel(image, axis=1)).ravel()
     return where[np.argpartition(gradient[where], -count)[-count:]]
 
 
