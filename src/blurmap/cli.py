@@ -257,13 +257,14 @@ def _cmd_identify(args):
     started = time.perf_counter()
     smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
-    image = _load_grey(args.image)
+    stored, stored_axis = _load_image(args.image)  # read once: grey for the maps, colour
+    image = as_float_image(stored, channel_axis=stored_axis)  # for --channels joint
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
     if args.texture == "none":
         mask = np.ones(grid.shape, dtype=bool)
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
-    colour, channel_axis = (_load_image(args.image) if args.channels == "joint"
+    colour, channel_axis = ((stored, stored_axis) if args.channels == "joint"
                             else (image, None))
     bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=channel_axis, channels=args.channels,
