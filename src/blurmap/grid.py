@@ -251,10 +251,27 @@ class PatchGrid:
         """
         mask = np.asarray(mask)
         self._check_image(mask, "mask")
+        return self._sums(mask != 0, np.int64)
+
+    def sum_in_patches(self, values):
+        """Sum of a float image ``values`` over each patch (float64, grid shape).
+
+        Examples
+        --------
+        >>> grid = PatchGrid.for_image((2, 4), (2, 2), step=(2, 2))
+        >>> grid.sum_in_patches(np.arange(8.0).reshape(2, 4)).tolist()
+        [[10.0, 18.0]]
+        """
+        values = np.asarray(values, dtype=np.float64)
+        self._check_image(values, "values")
+        return self._sums(values, np.float64)
+
+    def _sums(self, values, dtype):
         rows, cols, patch = self.rows, self.cols, self.patch
         row_edges = np.union1d(rows, rows + patch[0])
         col_edges = np.union1d(cols, cols + patch[1])
-        table = _prefix_sums_at(_prefix_sums_at(mask != 0, row_edges, 0), col_edges, 1)
+        table = _prefix_sums_at(_prefix_sums_at(values, row_edges, 0, dtype), col_edges, 1,
+                                dtype)
         r0, r1 = np.searchsorted(row_edges, rows), np.searchsorted(row_edges, rows + patch[0])
         c0, c1 = np.searchsorted(col_edges, cols), np.searchsorted(col_edges, cols + patch[1])
         r0, r1 = r0[:, None], r1[:, None]
@@ -369,11 +386,11 @@ class PatchGrid:
                              f"{self.image_shape}")
 
 
-def _prefix_sums_at(values, edges, axis):
+def _prefix_sums_at(values, edges, axis, dtype):
     """Sums of ``values`` over ``[0, e)`` along ``axis``, for each of the sorted ``edges``."""
     starts = np.union1d([0], edges)
     starts = starts[starts < values.shape[axis]]
-    strips = np.add.reduceat(values, starts, axis=axis, dtype=np.int64)
+    strips = np.add.reduceat(values, starts, axis=axis, dtype=dtype)
     sums = np.cumsum(strips, axis=axis)  # sums over [0, end of strip i)
     ends = np.append(starts[1:], values.shape[axis])
     zero = np.zeros_like(np.take(sums, [0], axis=axis))

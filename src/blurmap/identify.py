@@ -5,12 +5,16 @@ every PSF (:mod:`blurmap.scoring`) -> one label per patch (:mod:`blurmap.selecti
 :class:`BlurMap`.
 """
 
+import dataclasses
+import functools
 import numbers
 import time
 import warnings
 
 import numpy as np
 
+from .aperture import aperture_evidence
+from .aperture import applies as aperture_applies
 from .bank import PSFBank
 from .cache import resolve_cache
 from .channels import CHANNEL_MODES, joint_scores
@@ -36,7 +40,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
              method="exact", scene_blur=0.0, scales=1, channel_axis=None,
-             channels="luminance",
+             channels="luminance", aperture="auto",
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -97,6 +101,16 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         scores every channel with a shared PSF and adds their evidence
         (:mod:`blurmap.channels`; three times the scoring). The texture test reads the
         luminance either way. No effect on a grey image.
+    aperture : {"auto", True, False}, optional
+        The aperture problem (:mod:`blurmap.aperture`): a patch with one dominant
+        orientation cannot tell apart the PSFs whose projections across it are alike (a
+        motion along its edges and no motion), and eq. (3) on the whole patch reads its
+        lack of variation along the edges as blur along them. Such patches of the mask are
+        scored on their profile across the orientation instead (``bmap.ambiguous``), where
+        those PSFs tie. ``"auto"`` (the default): where it applies, 2-D patches of at least 3
+        x 3 at one scale and a bank with PSFs alike along some direction (motion; not
+        Gaussian or disk defocus, which are never affected); True: the same, an error where
+        it cannot apply; False: never.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -202,6 +216,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
+    if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
+        raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
+    if aperture is True and (len(factors) > 1 or min(grid.patch) < 3):
+        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3 and scales=1")
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
@@ -235,7 +253,15 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
                **scores.timings,
                "cache_hits": cache.hits, "cache_misses": cache.misses}
-    bmap = select(scores, bank, mask=mask, timings=timings)
+    t0 = time.perf_counter()
+    evidence = None
+    if aperture and aperture_applies(bank, grid):
+        score = functools.partial(
+            score_checked, method=method, search=search, cache=cache, scene_blur=scene_blur,
+            execution=dataclasses.replace(execution, projection="auto", progress=False))
+        evidence = aperture_evidence(image, bank, grid, mask & scores.scored, score=score)
+    timings["aperture_s"] = time.perf_counter() - t0
+    bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
     bmap.timings["total_s"] = time.perf_counter() - started
     return bmap
 

@@ -6,13 +6,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import io
+from .aperture import ApertureEvidence
 from .bank import PSFBank
 from .engine import check_scene_blur
 from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 4
+FILE_VERSION = 5
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -59,6 +60,10 @@ class BlurMap:
         family has fewer than 3 PSFs. NaN where not estimated.
     regularization : dict or None
         None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
+    aperture : ApertureEvidence or None
+        The orientation of every patch and the profile scores of the ambiguous ones
+        (:mod:`blurmap.aperture`); None where not computed (1-D patches, several scales, a
+        bank whose PSFs differ along every direction, ``identify(..., aperture=False)``).
     scale : ndarray of int or None
         For a map of several scales (``identify(..., scales=...)``), the factor of the block
         means whose image decided each patch (1: full resolution; 0 where none did); None
@@ -88,12 +93,13 @@ class BlurMap:
     value_refined: np.ndarray | None = None
     regularization: dict | None = None
     scale: np.ndarray | None = None
+    aperture: ApertureEvidence | None = None
 
     def __post_init__(self):
         from .selection import scores_posterior  # selection builds maps
 
         if self.posterior is None:
-            self.posterior = scores_posterior(self.scores)
+            self.posterior = scores_posterior(self.scores, self.aperture)
         if self.value_refined is None:
             self.value_refined = refined_value(self.posterior, self.label, self.bank)
 
@@ -158,6 +164,15 @@ class BlurMap:
         """Boolean grid of the patches that received a label."""
         return self.label >= 0
 
+    @property
+    def ambiguous(self):
+        """Boolean grid of the patches with one dominant orientation along which the bank
+        holds PSFs that the patch cannot tell apart (the aperture problem): scored on their
+        profile across it (see :mod:`blurmap.aperture`). All False without ``aperture``."""
+        if self.aperture is None:
+            return np.zeros(self.grid.shape, dtype=bool)
+        return self.aperture.ambiguous.copy()
+
     def __eq__(self, other):
         if not isinstance(other, BlurMap):
             return NotImplemented
@@ -175,6 +190,9 @@ class BlurMap:
         arrays["posterior"] = self.posterior
         if self.scale is not None:
             arrays["scale"] = self.scale
+        if self.aperture is not None:
+            arrays.update({f"aperture_{name}": values
+                           for name, values in self.aperture.arrays().items()})
         for score in ("cost", "log_alpha", "residual", "at_edge", "scored"):
             arrays[score] = getattr(self.scores, score)
         return arrays
@@ -238,7 +256,8 @@ class BlurMap:
 
         if self.regularization is None:
             return self
-        raw = select(self.scores, self.bank, mask=self.mask, timings=self.timings)
+        raw = select(self.scores, self.bank, mask=self.mask, timings=self.timings,
+                     aperture=self.aperture)
         raw.scale = self.scale
         return raw
 
@@ -328,7 +347,24 @@ def _from_arrays(data):
             raise ValueError("scale must be a map of the grid of non-negative integers")
         scale = scale.astype(np.int64)
     return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_,
-                   posterior=posterior, regularization=_settings(data), scale=scale)
+                   posterior=posterior, regularization=_settings(data), scale=scale,
+                   aperture=_aperture(data, cost.shape))
+
+
+def _aperture(data, shape):
+    """The aperture evidence: absent from files of version 4 and before."""
+    if "aperture_ambiguous" not in data:
+        return None
+    fields_ = {name: np.asarray(_real(data, f"aperture_{name}")) for name in
+               ("coherence", "angle", "ambiguous", "cost", "log_alpha", "length")}
+    for name, values in fields_.items():
+        expected = shape if name in ("cost", "log_alpha") else shape[1:]
+        if values.shape != expected:
+            raise ValueError(f"aperture_{name} {values.shape} is not of the shape {expected}")
+    if fields_["length"].dtype.kind not in "iu" or fields_["ambiguous"].dtype != bool:
+        raise ValueError("aperture_length must be integers and aperture_ambiguous booleans")
+    fields_["length"] = fields_["length"].astype(np.int64)
+    return ApertureEvidence(**fields_)
 
 
 def _scene_blur(data):

@@ -7,7 +7,7 @@ from .grid import NOT_ESTIMATED
 from .maps import BlurMap
 
 
-def select(scores, bank, *, mask=None, timings=None):
+def select(scores, bank, *, mask=None, timings=None, aperture=None):
     """The PSF of least cost on each patch of ``mask``, with its alpha, noise and confidence.
 
     Parameters
@@ -20,6 +20,10 @@ def select(scores, bank, *, mask=None, timings=None):
         get ``NOT_ESTIMATED`` (-1).
     timings : dict, optional
         Kept in the map.
+    aperture : ApertureEvidence, optional
+        Profile scores of the ambiguous patches (:mod:`blurmap.aperture`): their posterior
+        comes from the profile, and their label too, up to the PSFs it cannot tell apart
+        (see :meth:`ApertureEvidence.labels`).
 
     Returns
     -------
@@ -55,11 +59,13 @@ def select(scores, bank, *, mask=None, timings=None):
     estimated = mask & scores.scored
     cost = scores.cost
     best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
-    prob = scores_posterior(scores)
+    if aperture is not None:
+        best = np.where(aperture.ambiguous, aperture.labels(cost, bank), best)
+    prob = scores_posterior(scores, aperture)
     fields = label_fields(scores, bank, best, labelled=estimated)
     confidence = np.where(estimated, np.take_along_axis(prob, best[None], axis=0)[0], np.nan)
     return BlurMap(scores=scores, bank=bank, mask=mask, **fields, confidence=confidence,
-                   timings=dict(timings or {}), posterior=prob,
+                   timings=dict(timings or {}), posterior=prob, aperture=aperture,
                    value_refined=posterior.refined_value(prob, fields["label"], bank))
 
 
@@ -82,8 +88,12 @@ def label_fields(scores, bank, best, *, labelled):
     }
 
 
-def scores_posterior(scores):
+def scores_posterior(scores, aperture=None):
     """The calibrated probability of each PSF per patch (K, rows, cols) from the scores
-    (:func:`blurmap.posterior.posterior`); NaN where not scored."""
+    (:func:`blurmap.posterior.posterior`), from the profile scores on the ambiguous patches
+    of ``aperture``; NaN where not scored."""
     cost = np.where(scores.scored, scores.cost, np.nan)
-    return posterior.posterior(cost, scores.grid, log_alpha=scores.log_alpha)
+    prob = posterior.posterior(cost, scores.grid, log_alpha=scores.log_alpha)
+    if aperture is not None and aperture.ambiguous.any():
+        prob = np.where(aperture.ambiguous, aperture.posterior(), prob)
+    return prob

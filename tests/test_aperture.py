@@ -1,0 +1,185 @@
+"""The aperture problem: orientation, projections, profile scores and what identify does."""
+
+import numpy as np
+import pytest
+from scipy.signal import convolve2d
+
+from blurmap import BlurMap, PSFBank, identify, regularize, simulate
+from blurmap.aperture import (
+    ANGLES,
+    COHERENCE_THRESHOLD,
+    confusable,
+    direction_angles,
+    nearest_direction,
+    orientation,
+    profile_operator,
+    projection,
+)
+from blurmap.bank import motion_psf
+from blurmap.grid import PatchGrid
+
+# no motion (label 0), horizontal 2..6 px (1..5), vertical 2..6 px (6..10)
+MOTION = PSFBank.from_spec("box:1-6+box:2-6@90")
+VERTICAL_4 = 8
+HORIZONTAL_6 = 5
+
+
+def planks(shape=(100, 100), *, seed=1, horizontal=True):
+    """Boards of random widths and grey levels: edges all along one axis."""
+    rng = np.random.default_rng(seed)
+    n = shape[0] if horizontal else shape[1]
+    widths = rng.integers(3, 8, size=n).cumsum()
+    profile = rng.uniform(0.2, 0.8, size=n + 1)[np.searchsorted(widths, np.arange(n))]
+    return (np.repeat(profile[:, None], shape[1], axis=1) if horizontal
+            else np.repeat(profile[None, :], shape[0], axis=0))
+
+
+def is_vertical(labels):
+    return np.array([MOTION[k].shape[0] > 1 for k in np.ravel(labels)])
+
+
+@pytest.mark.parametrize("horizontal, angle", [(True, 0.0), (False, np.pi / 2)])
+def test_stripes_have_coherence_one_and_the_direction_across_them(horizontal, angle):
+    image = planks((40, 40), horizontal=horizontal)
+    coherence, found = orientation(image, PatchGrid.for_image(image.shape, 10))
+    assert coherence.min() > 0.99
+    np.testing.assert_allclose(found, angle, atol=1e-6)
+
+
+def test_noise_has_no_dominant_orientation():
+    image = np.random.default_rng(0).random((60, 60))
+    coherence, _ = orientation(image, PatchGrid.for_image(image.shape, 15))
+    assert coherence.max() < 0.2
+
+
+def test_an_oblique_edge_gives_its_normal():
+    rows, cols = np.indices((40, 40))
+    theta = np.deg2rad(30)
+    image = np.tanh(rows * np.cos(theta) + cols * np.sin(theta) - 27)  # an anti-aliased edge
+    coherence, angle = orientation(image, PatchGrid.for_image(image.shape, 40))
+    assert coherence[0, 0] > 0.95
+    assert abs(angle[0, 0] - theta) < np.deg2rad(2)
+    assert nearest_direction(angle)[0, 0] == round(30 / (180 / ANGLES))
+
+
+@pytest.mark.parametrize("psf", [motion_psf(5), motion_psf(4, 90), np.outer([1, 2, 1], [1, 3])])
+def test_projections_along_the_axes_are_the_row_and_column_sums(psf):
+    psf = psf / psf.sum()
+    np.testing.assert_allclose(projection(psf, 0.0), psf.sum(axis=1))
+    np.testing.assert_allclose(projection(psf, np.pi / 2), psf.sum(axis=0))
+    for angle in direction_angles():
+        assert projection(psf, angle).sum() == pytest.approx(1.0)
+
+
+def test_the_profile_of_a_blurred_stripe_pattern_is_the_profile_blurred_by_the_projection():
+    # the model the profile scores rest on: exact along the axes
+    image = planks((60, 60), horizontal=True)
+    psf = np.outer([1.0, 2.0, 1.0], [1.0, 1.0, 2.0, 1.0])
+    psf /= psf.sum()
+    blurred = convolve2d(image, psf, mode="valid")
+    patch = blurred[10:25, 10:25]
+    profile = patch.ravel() @ profile_operator(patch.shape, 0.0)
+    sharp_profile = image[:, 0]
+    expected = np.convolve(sharp_profile, projection(psf, 0.0), mode="valid")[10:25]
+    np.testing.assert_allclose(profile, expected, atol=1e-12)
+
+
+def test_profile_operator_averages_whole_lines_only():
+    operator = profile_operator((9, 9), np.pi / 4)
+    np.testing.assert_allclose(operator.sum(axis=0), 1.0)
+    counts = (operator > 0).sum(axis=0)
+    assert counts.min() >= 0.5 * counts.max()
+    np.testing.assert_array_equal(profile_operator((4, 6), 0.0) * 6, np.repeat(np.eye(4), 6, 0))
+
+
+def test_a_motion_along_the_edges_is_confusable_with_no_motion_only_there():
+    table = confusable(MOTION)
+    across_rows, across_cols, diagonal = 0, ANGLES // 2, ANGLES // 4
+    assert table[across_rows, 0, HORIZONTAL_6] and not table[across_cols, 0, HORIZONTAL_6]
+    assert table[across_cols, 0, VERTICAL_4] and not table[across_rows, 0, VERTICAL_4]
+    assert table[diagonal, 3, VERTICAL_4]  # 4 px either way look alike at 45 degrees
+    assert (table == np.swapaxes(table, 1, 2)).all()
+    assert not table[:, np.arange(11), np.arange(11)].any()
+
+
+@pytest.mark.parametrize("bank", [PSFBank.gaussian([1, 2, 3]), PSFBank.disk([1, 2, 4])])
+def test_isotropic_psfs_are_never_confusable_and_maps_keep_no_aperture(bank):
+    assert not confusable(bank).any()
+    image = planks((40, 40))
+    bmap = identify(image + 0.01 * np.random.default_rng(0).random(image.shape), bank,
+                    patch=15, cache=False)
+    assert bmap.aperture is None and not bmap.ambiguous.any()
+
+
+def test_stripes_moving_across_them_are_read_in_their_direction():
+    # Horizontal boards moving 4 px vertically: the whole-patch criterion explains their
+    # constancy along the rows by a horizontal motion; their profile shows the vertical one
+    blurred, _ = simulate(planks(), MOTION, layout="uniform:8", noise=0.01, seed=0)
+    before = identify(blurred, MOTION, patch=15, aperture=False, cache=False)
+    after = identify(blurred, MOTION, patch=15, cache=False)
+    assert after.ambiguous[after.estimated].all()
+    assert is_vertical(before.label[before.estimated]).mean() < 0.2
+    assert is_vertical(after.label[after.estimated]).mean() > 0.9
+    assert np.mean(after.label[after.estimated] == VERTICAL_4) > 0.6
+
+
+def test_static_stripes_leave_no_motion_and_motion_along_them_tied():
+    image = planks() + 0.01 * np.random.default_rng(0).standard_normal((100, 100))
+    before = identify(image, MOTION, patch=15, aperture=False, cache=False)
+    after = identify(image, MOTION, patch=15, cache=False)
+    estimated = after.estimated
+    assert np.nanmean(before.confidence) > 0.8  # sure of a motion that is not there
+    posterior = after.posterior[:, estimated]
+    np.testing.assert_allclose(posterior[0], posterior[HORIZONTAL_6], rtol=1e-6)
+    assert np.nanmean(after.confidence) < 0.2
+    np.testing.assert_allclose(posterior.sum(axis=0), 1.0)
+
+
+def test_regularize_takes_the_direction_of_ambiguous_patches_from_their_neighbours():
+    # Vertical motion over a natural texture with a band of vertical boards in the middle,
+    # whose profile cannot tell a vertical motion from none
+    rng = np.random.default_rng(3)
+    scene = rng.random((90, 90))
+    scene[:, 30:60] = planks((90, 30), horizontal=False)
+    blurred, _ = simulate(scene, MOTION, layout=f"uniform:{VERTICAL_4}", noise=0.01, seed=0)
+    bmap = identify(blurred, MOTION, patch=15, cache=False)
+    band = np.zeros(bmap.grid.shape, dtype=bool)
+    band[:, 2:4] = True
+    assert bmap.ambiguous[band].all() and not bmap.ambiguous[~band].any()
+    smooth = regularize(bmap)
+    assert is_vertical(smooth.label[band]).mean() > 0.9
+    assert smooth.raw() == bmap
+
+
+def test_aperture_evidence_survives_a_file(tmp_path):
+    blurred, _ = simulate(planks((45, 45)), MOTION, layout="uniform:8", noise=0.01, seed=0)
+    bmap = identify(blurred, MOTION, patch=15, cache=False)
+    assert bmap.ambiguous.any()
+    bmap.save(tmp_path / "m.npz")
+    back = BlurMap.load(tmp_path / "m.npz")
+    assert back == bmap
+    np.testing.assert_array_equal(back.ambiguous, bmap.ambiguous)
+    np.testing.assert_array_equal(back.posterior, bmap.posterior)
+    data = dict(np.load(tmp_path / "m.npz"))
+    data["aperture_cost"] = data["aperture_cost"][:, :1]
+    np.savez(tmp_path / "bad.npz", **data)
+    with pytest.raises(ValueError, match="aperture_cost"):
+        BlurMap.load(tmp_path / "bad.npz")
+
+
+def test_the_coherence_threshold_separates_boards_from_moving_texture():
+    texture = np.random.default_rng(0).random((90, 90))
+    moved, _ = simulate(texture, MOTION, layout=f"uniform:{HORIZONTAL_6}", noise=0.01, seed=0)
+    grid = PatchGrid.for_image(moved.shape, 15)
+    assert orientation(moved, grid)[0].max() < COHERENCE_THRESHOLD
+    assert orientation(planks((90, 90)), grid)[0].min() > COHERENCE_THRESHOLD
+
+
+def test_identify_checks_the_aperture_option():
+    image = planks((40, 40))
+    with pytest.raises(ValueError, match="aperture must be"):
+        identify(image, MOTION, patch=15, aperture="yes", cache=False)
+    with pytest.raises(ValueError, match="aperture=True needs 2-D patches"):
+        identify(image, PSFBank.motion([1, 2]), patch=(1, 15), aperture=True, cache=False)
+    one_d = identify(image, PSFBank.motion([1, 2]), patch=(1, 15), cache=False)
+    assert one_d.aperture is None
