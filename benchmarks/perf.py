@@ -21,6 +21,10 @@ stripes, noise 0.01):
      vertical); both projection routes (GEMM and FFT) timed
   d  6000 x 6000 (the blurred image of a, tiled), settings of a
 
+identify runs the paper's criterion alone (``aperture=False``: the profile scores of the
+patches with one dominant orientation, on by default in case c, are timed in
+``aperture.md``).
+
 Writes ``benchmarks/results/perf.md``. ``--quick`` runs small versions of a to c (seconds).
 
 Usage: python benchmarks/perf.py [--quick] [--cases abcd] [--out DIR]
@@ -154,7 +158,7 @@ def run_case(case, shape, images, quick):
     spec = CASES[case]
     bank = make_bank(spec["bank"])
     image = make_image(case, shape, bank, images)
-    settings = {"patch": spec["patch"], "step": spec["step"]}
+    settings = {"patch": spec["patch"], "step": spec["step"], "aperture": False}
     with tempfile.TemporaryDirectory() as tmp:
         cache = DecompositionCache(tmp)
         started = time.perf_counter()

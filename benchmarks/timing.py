@@ -7,7 +7,9 @@ The paper (section 3.2) reports, for its MATLAB implementation on an unstated 20
 - 1170 x 1760, 25 x 25 patches, 50 % overlap, 15 coded-aperture PSFs (Fig. 5): 3 min.
 Scenes here are a mosaic of scikit-image's natural images blurred in vertical stripes (noise
 0.01), the real photographs of the paper not being redistributable. Cold: an empty
-decomposition cache (every decomposition computed); warm: from the cache (best of 3).
+decomposition cache (every decomposition computed); warm: from the cache (best of 3). The
+paper's criterion alone: ``aperture=False`` (the profile scores of the patches with one
+dominant orientation, on by default with motion banks, are timed in ``aperture.md``).
 
 Writes ``benchmarks/results/timing.md``.
 
@@ -46,7 +48,7 @@ def bank_for(spec):
 def time_case(case, shape, patch):
     bank = bank_for(case["bank"])
     image, _ = simulate(mosaic(shape), bank, layout="cols", noise=0.01, seed=0)
-    settings = {"patch": patch, **case["grid"]}
+    settings = {"patch": patch, **case["grid"], "aperture": False}  # the paper's criterion
     with tempfile.TemporaryDirectory() as tmp:
         cache = DecompositionCache(tmp)
         started = time.perf_counter()

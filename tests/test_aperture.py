@@ -183,3 +183,11 @@ def test_identify_checks_the_aperture_option():
         identify(image, PSFBank.motion([1, 2]), patch=(1, 15), aperture=True, cache=False)
     one_d = identify(image, PSFBank.motion([1, 2]), patch=(1, 15), cache=False)
     assert one_d.aperture is None
+
+
+def test_several_scales_keep_the_aperture_evidence_of_the_full_resolution_patches():
+    blurred, _ = simulate(planks(), MOTION, layout="uniform:8", noise=0.01, seed=0)
+    bmap = identify(blurred, MOTION, patch=15, scales=(1, 2), cache=False)
+    full = bmap.scale == 1
+    assert bmap.ambiguous.any() and not bmap.ambiguous[~full].any()
+    assert is_vertical(bmap.label[bmap.ambiguous]).mean() > 0.9

@@ -38,6 +38,8 @@ def test_identify_writes_all_outputs(tmp_path, image_file, capsys, monkeypatch):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["patches"] == bmap.label.size
     assert summary["settings"]["method"] == "exact" and "score_s" in summary["timings_s"]
+    assert summary["settings"]["aperture"] == "auto" and bmap.aperture is not None
+    assert summary["counts"]["ambiguous"] == int(bmap.ambiguous.sum())
 
 
 def test_identify_accepts_overlap_fourier_and_no_texture(tmp_path, image_file, capsys):
@@ -85,6 +87,8 @@ def test_simulate_then_identify_recovers_layout(tmp_path, capsys):
     (["identify", "{image}", "--bank", "box:1-3", "--patch", "5", "--overlap", "1.5"],
      "overlap"),
     (["identify", "{image}", "--bank", "wobble:1-3", "--patch", "5"], "unknown bank spec"),
+    (["identify", "{image}", "--bank", "box:1-3", "--patch", "1x9", "--aperture", "on"],
+     "aperture=True needs 2-D patches"),
     (["identify", "{image}", "--bank", "{zero_bank}", "--patch", "5"], "all zero"),
     (["bank", "box:1-3", "--out", "{tmp}/b.txt"], "must name a .npz"),
     (["simulate", "nonexistent_scene", "--bank", "box:1-3", "--out", "{tmp}/s"], "no such file"),

@@ -95,6 +95,10 @@ def _parser():
     p.add_argument("--channels", choices=("luminance", "joint"), default="luminance",
                    help="colour images: score the luminance, or every channel with a shared "
                         "PSF (joint evidence, three times the scoring)")
+    p.add_argument("--aperture", choices=("auto", "on", "off"), default="auto",
+                   help="score the patches with one dominant orientation on their profile "
+                        "across it, where the bank has PSFs it cannot tell apart (motion); "
+                        "default auto: on 2-D patches")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -180,6 +184,7 @@ def _summary(args_used, image_path, bmap, seconds):
             "estimated": int(bmap.estimated.sum()),
             "not_estimated": int((~bmap.estimated).sum()),
             "alpha_at_edge": int(bmap.alpha_at_edge.sum()),
+            "ambiguous": int(bmap.ambiguous.sum()),
             "per_label": {f"{k}: {bank.descriptions[k]}": int(c) for k, c in enumerate(counts)},
         },
         "median_noise_sigma": (float(np.nanmedian(bmap.noise_sigma))
@@ -270,11 +275,12 @@ def _cmd_identify(args):
                     channel_axis=channel_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=_scales(args.scales),
+                    aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
                     cache=not args.no_cache, progress=not args.quiet)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur, "scales": args.scales,
-                "channels": args.channels,
+                "channels": args.channels, "aperture": args.aperture,
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}

@@ -108,9 +108,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         lack of variation along the edges as blur along them. Such patches of the mask are
         scored on their profile across the orientation instead (``bmap.ambiguous``), where
         those PSFs tie. ``"auto"`` (the default): where it applies, 2-D patches of at least 3
-        x 3 at one scale and a bank with PSFs alike along some direction (motion; not
-        Gaussian or disk defocus, which are never affected); True: the same, an error where
-        it cannot apply; False: never.
+        x 3 (at full resolution, with ``scales``) and a bank with PSFs alike along some
+        direction (motion; not Gaussian or disk defocus, which are never affected); True:
+        the same, an error on 1-D patches; False: never.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -218,8 +218,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         else check_factors(np.atleast_1d(scales)))
     if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
         raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
-    if aperture is True and (len(factors) > 1 or min(grid.patch) < 3):
-        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3 and scales=1")
+    if aperture is True and min(grid.patch) < 3:
+        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3")
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
@@ -227,7 +227,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                    "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
                    "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
                    "workers": workers, "cache": cache, "chunk_size": chunk_size,
-                   "progress": progress}
+                   "progress": progress, "aperture": aperture}
         bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
                                mask=mask, identify_options=options)
         bmap.timings["total_s"] = time.perf_counter() - started

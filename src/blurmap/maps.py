@@ -41,9 +41,10 @@ class BlurMap:
         The fitted noise standard deviation ``sqrt(S(alpha) / (N - 1))`` of the chosen
         PSF; NaN where not estimated.
     confidence : ndarray of float
-        The posterior at the chosen label: its maximum in a raw map (in a regularised map
-        the label minimises the MRF's energy, which its marginals may not peak at on a few
-        patches). NaN where not estimated.
+        The posterior at the chosen label: its maximum in a raw map, but on the ambiguous
+        patches (where the label is chosen among the PSFs the profile cannot tell apart; in
+        a regularised map the label minimises the MRF's energy, which its marginals may not
+        peak at on a few patches). NaN where not estimated.
     alpha_at_edge : ndarray of bool
         The optimum of the chosen PSF sat on an end of the searched alpha range. log GL has
         finite limits at both ends: at the low end the noise is below what the patch
@@ -62,8 +63,8 @@ class BlurMap:
         None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
     aperture : ApertureEvidence or None
         The orientation of every patch and the profile scores of the ambiguous ones
-        (:mod:`blurmap.aperture`); None where not computed (1-D patches, several scales, a
-        bank whose PSFs differ along every direction, ``identify(..., aperture=False)``).
+        (:mod:`blurmap.aperture`); None where not computed (1-D patches, a bank whose PSFs
+        differ along every direction, ``identify(..., aperture=False)``).
     scale : ndarray of int or None
         For a map of several scales (``identify(..., scales=...)``), the factor of the block
         means whose image decided each patch (1: full resolution; 0 where none did); None

@@ -142,7 +142,8 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
         On the full-resolution grid; ``scale`` gives the factor whose reading each patch
         took (0 where it was not estimated). ``alpha``, ``noise_sigma`` and the costs are
         those of that scale (``noise_sigma`` times the factor: the block mean of white noise
-        divides it by the factor).
+        divides it by the factor). The aperture evidence (``identify_options["aperture"]``)
+        is that of the full-resolution patches.
     """
     from .identify import identify  # identify delegates here
 
@@ -161,7 +162,7 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
         index = _nearest_patches(coarse_grid, grid, factor)
         coarse = identify(small, downscale_bank(bank, factor), patch=patch, step=step,
                           mask=_needed(coarse_grid, index, textured & (scale == 0)),
-                          **identify_options)
+                          **{**identify_options, "aperture": False})
         timings[f"scale_{factor}_s"] = coarse.timings["total_s"]
         # the PSFs this scale is trusted with: wider than the next finer scale's range, and
         # within its own unless it is the coarsest
@@ -181,7 +182,8 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
                                              np.arange(len(grid.cols))), claim, 1)
     scale[claim] = 1
     timings["total_s"] = sum(timings.values())
-    bmap = select(merged, bank, mask=scale > 0, timings=timings)
+    # the aperture evidence of the full-resolution patches: the merged scores are theirs
+    bmap = select(merged, bank, mask=scale > 0, timings=timings, aperture=fine.aperture)
     bmap.scale = scale
     return bmap
 
