@@ -737,7 +737,11 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     -----
     The unary term of a patch is ``-log P_p`` where the raw map estimated it (``bmap.label
     >= 0``) and 0 for every label elsewhere (not scored, or left out by the mask): such
-    patches take the labels their neighbours make cheapest. ``regularization`` records
+    patches take the labels their neighbours make cheapest. On the ambiguous patches
+    (``bmap.ambiguous``: one dominant orientation, see :mod:`blurmap.aperture`) the posterior
+    is that of their profile, weaker evidence than a whole patch's and flat among the PSFs
+    the profile cannot tell apart, so that the neighbours choose among those.
+    ``regularization`` records
     ``smoothness``, ``pairwise`` (``"linear"``, ``"potts"`` or ``"array"``), ``solver``
     (``"trws"`` or ``"expansion"``), ``energy`` (``E`` of the labels), ``contrast`` (whether
     ``image`` was given), ``connectivity`` and ``iterations`` (TRW-S iterations or expansion
