@@ -6,7 +6,8 @@ ICIP 2011), computed exactly with no periodic boundary assumption.
 
 The pipeline, one module a step: image -> :class:`PatchGrid` -> :func:`texture_mask` ->
 :func:`score_grid` (per-PSF scores) -> :func:`select` -> :class:`BlurMap`; :func:`identify`
-runs it all. :func:`regularize` makes a complete map in which neighbouring patches agree.
+runs it all. :func:`regularize` makes a complete map in which neighbouring patches agree;
+:func:`deblur` restores the image with the map's PSFs.
 
 Examples
 --------
@@ -28,11 +29,13 @@ from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
 from .regularize import regularize
+from .restoration import deblur
 from .scoring import AlphaSearch, GridScores, score_grid
 from .selection import select
 from .simulation import simulate
 from .texture import texture_mask
 
 __all__ = ["AlphaSearch", "BlurMap", "DecompositionCache", "Execution", "GridScores",
-           "PSFBank", "PatchGrid", "calibrate", "identify", "regularize", "score_grid",
+           "PSFBank", "PatchGrid", "calibrate", "deblur", "identify", "regularize",
+           "score_grid",
            "select", "simulate", "texture_mask", "thin_lens_blur_diameter", "__version__"]

@@ -1,0 +1,257 @@
+"""Restoration: deblurring with the identified map against the blurred image, the best global
+PSF, and the same restoration with the true map.
+
+Scenes (grey, in [0, 1]) cut from three scikit-image photographs (camera, astronaut, coffee),
+noise 0.003, 0.01 and 0.03:
+
+- *motion stripes*: four vertical stripes moving horizontally by 2, 4, 6 and 8 px; bank
+  horizontal motion 1..10 px; patches 21 x 21, step 10;
+- *moving objects*: the layout of Fig. 4 (``fig4_objects.py``), the background cut from the
+  photograph, objects from grass and chelsea, moving 8 px horizontally and 4 px vertically;
+  bank ``box:1-10+box:2-10@90``; patches 25 x 25, step 5;
+- *defocus stripes*: four stripes of Gaussian defocus sigma 1, 2, 3 and 3.5 px; bank sigma
+  1..3.5 by 0.5; patches 21 x 21, step 10.
+
+Each image is identified (default options), regularised (default), and restored with
+``deblur`` (``method="gaussian"``, and ``"sparse"``), with the identified map and with the true
+map (the true label on every patch that lies in one region, the regularised label on the
+others: the bound); and, for comparison, with the median of the alpha fitted by the
+identification on each label's patches (``alpha="fitted"``) instead of the default choice.
+The best single global PSF: ``skimage.restoration.wiener`` (balance 1e-3 to 1e-1) and
+``richardson_lucy`` (10, 20 or 40 iterations) with every PSF of the bank, the best PSNR
+against the truth kept. PSNR and SSIM over the whole image (borders included: the global
+methods assume periodic or reflected borders, ``deblur`` none). Time of ``deblur`` per
+megapixel.
+
+Writes ``restoration.md`` and ``restoration.png`` (crops before and after), and, with the
+real data shipped with blurmap, ``restoration_levin.png`` (Levin's coded-aperture photograph
+restored with the regularised depth map: the all-in-focus image) under ``--out``.
+``--quick``: one small scene of each kind, one noise level.
+
+Usage: python restoration.py [--quick] [--out DIR]
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+from matplotlib.figure import Figure
+from skimage import restoration as skimage_restoration
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+from blurmap import PSFBank, identify, regularize, simulate
+from blurmap.datasets import coded_aperture_kernels_path, levin_coded_aperture
+from blurmap.plot import save_figure
+from blurmap.restoration import deblur
+from blurmap.simulation import patch_truth
+from common import benchmark_parser, grey, machine, markdown_table
+from fig4_objects import OBJECTS, label_of, superellipse, texture
+
+PHOTOS = ("camera", "astronaut", "coffee")
+NOISES = (0.003, 0.01, 0.03)
+SHAPE = (240, 240)
+QUICK = {"shape": (120, 120), "photos": ("camera",), "noises": (0.01,)}
+BALANCES = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+RL_ITERATIONS = (10, 20, 40)
+
+
+def stripes(shape, n):
+    """Pixel labels 0..n-1 in vertical stripes."""
+    return np.repeat(np.arange(shape[1]) * n // shape[1], shape[0]).reshape(shape[::-1]).T
+
+
+def motion_stripes(photo, shape):
+    bank = PSFBank.motion(range(1, 11))
+    labels = np.array([1, 3, 5, 7])[stripes(shape, 4)]
+    return photo, bank, labels, {"patch": 21, "step": 10}
+
+
+def moving_objects(photo, shape):
+    bank = PSFBank.from_spec("box:1-10+box:2-10@90")
+    scene = photo.copy()
+    labels = np.full(shape, label_of(bank, "none", 1), dtype=np.int64)
+    for obj, name in zip(OBJECTS, ("grass", "chelsea"), strict=True):
+        mask = superellipse(shape, obj["centre"], obj["half"])
+        scene[mask] = texture(name, shape, obj["offset"])[mask]
+        labels[mask] = label_of(bank, obj["direction"], obj["length"])
+    return scene, bank, labels, {"patch": 25, "step": 5}
+
+
+def defocus_stripes(photo, shape):
+    bank = PSFBank.gaussian(np.arange(1.0, 3.51, 0.5))
+    labels = np.array([0, 2, 4, 5])[stripes(shape, 4)]
+    return photo, bank, labels, {"patch": 21, "step": 10}
+
+
+KINDS = {"motion stripes": motion_stripes, "moving objects": moving_objects,
+         "defocus stripes": defocus_stripes}
+
+
+def scores(truth, image):
+    image = np.clip(image, 0, 1)
+    return (peak_signal_noise_ratio(truth, image, data_range=1.0),
+            structural_similarity(truth, image, data_range=1.0))
+
+
+def best_global(blurred, scene, bank):
+    """The best PSNR of Wiener and Richardson-Lucy with one PSF of the bank for the image."""
+    best = {"wiener": (-np.inf, None), "richardson_lucy": (-np.inf, None)}
+    for psf in bank:
+        for balance in BALANCES:
+            restored = skimage_restoration.wiener(blurred, psf, balance)
+            best["wiener"] = max(best["wiener"], (scores(scene, restored)[0], restored),
+                                 key=lambda t: t[0])
+        for iterations in RL_ITERATIONS:
+            restored = skimage_restoration.richardson_lucy(np.clip(blurred, 0, None), psf,
+                                                           num_iter=iterations, clip=False)
+            best["richardson_lucy"] = max(best["richardson_lucy"],
+                                          (scores(scene, restored)[0], restored),
+                                          key=lambda t: t[0])
+    return {name: restored for name, (_, restored) in best.items()}
+
+
+def true_map(bmap, truth):
+    labels = patch_truth(truth, bmap.grid)
+    return dataclasses.replace(bmap, label=np.where(labels >= 0, labels, bmap.label))
+
+
+def run_case(kind, photo_name, noise, shape):
+    whole = grey(photo_name)
+    top, left = ((n - m) // 2 for n, m in zip(whole.shape, shape, strict=True))
+    photo = whole[top:top + shape[0], left:left + shape[1]]  # the centre: the subject
+    scene, bank, labels, grid = KINDS[kind](photo, shape)
+    blurred, truth = simulate(scene, bank, labels=labels, noise=noise, seed=0)
+    smooth = regularize(identify(blurred, bank, **grid), image=blurred)
+    started = time.perf_counter()
+    restored = {"deblur, identified map": deblur(blurred, smooth)}
+    seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    restored["deblur sparse, identified map"] = deblur(blurred, smooth, method="sparse")
+    sparse_seconds = time.perf_counter() - started
+    restored["deblur, identified map, fitted alpha"] = deblur(blurred, smooth, alpha="fitted")
+    exact = true_map(smooth, truth)
+    restored["deblur, true map"] = deblur(blurred, exact)
+    restored["deblur sparse, true map"] = deblur(blurred, exact, method="sparse")
+    restored.update({f"best global, {k}": v for k, v in
+                     best_global(blurred, scene, bank).items()})
+    row = {"blurred": scores(scene, blurred)}
+    row.update({name: scores(scene, image) for name, image in restored.items()})
+    megapixels = blurred.size / 1e6
+    return row, {"gaussian": seconds / megapixels, "sparse": sparse_seconds / megapixels}, \
+        (scene, blurred, restored)
+
+
+def report(rows, timings, settings):
+    methods = list(next(iter(rows.values())).keys())
+    header = ["scene", "noise", *methods]
+    lines = []
+    for (kind, photo, noise), row in rows.items():
+        lines.append([f"{kind}, {photo}", f"{noise:g}",
+                      *(f"{row[m][0]:.2f} / {row[m][1]:.3f}" for m in methods)])
+    means = {m: np.mean([row[m][0] for row in rows.values()]) for m in methods}
+    kinds = sorted({key[0] for key in rows})
+    per_kind = []
+    for kind in kinds:
+        chosen = [row for key, row in rows.items() if key[0] == kind]
+        per_kind.append([kind, *(f"{np.mean([r[m][0] for r in chosen]):.2f}" for m in methods)])
+    per_kind.append(["**all**", *(f"{means[m]:.2f}" for m in methods)])
+    best_global_db = np.mean([max(row["best global, wiener"][0],
+                                  row["best global, richardson_lucy"][0])
+                              for row in rows.values()])
+    gains = [
+        f"- deblur with the identified map, over the blurred image: "
+        f"{means['deblur, identified map'] - means['blurred']:+.2f} dB (target +1), sparse "
+        f"{means['deblur sparse, identified map'] - means['blurred']:+.2f} dB",
+        f"- over the best global PSF (the better of Wiener and Richardson-Lucy per image, "
+        f"{best_global_db:.2f} dB): {means['deblur, identified map'] - best_global_db:+.2f} "
+        f"dB (target +0.5), sparse "
+        f"{means['deblur sparse, identified map'] - best_global_db:+.2f} dB",
+        f"- against the true map (the bound): "
+        f"{means['deblur, identified map'] - means['deblur, true map']:+.2f} dB (target "
+        f"within 1 dB), sparse "
+        f"{means['deblur sparse, identified map'] - means['deblur sparse, true map']:+.2f} dB",
+        f"- time of deblur per megapixel (median over the cases): gaussian "
+        f"{np.median([t['gaussian'] for t in timings]):.1f} s, sparse "
+        f"{np.median([t['sparse'] for t in timings]):.1f} s",
+    ]
+    return "\n".join([
+        "# Restoration: deblurring with the identified map", "",
+        f"Machine: {machine()}", "",
+        f"Scenes {settings['shape'][0]} x {settings['shape'][1]} cut from "
+        f"{', '.join(settings['photos'])}; see the script's notes. PSNR (dB) / SSIM over the "
+        "whole image, borders included; 'true map': the true label on every patch inside "
+        "one region; 'best global': one PSF of the bank and its parameter chosen with the "
+        "truth.", "",
+        markdown_table(header, lines), "",
+        "Mean PSNR per kind of scene:", "",
+        markdown_table(["kind", *methods], per_kind), "",
+        *gains, "",
+    ]) + "\n"
+
+
+def crops_figure(example, title):
+    scene, blurred, restored = example
+    shown = [("sharp", scene), ("blurred", blurred),
+             ("deblur, identified map", restored["deblur, identified map"]),
+             ("deblur sparse, identified map", restored["deblur sparse, identified map"]),
+             ("best global (Wiener)", restored["best global, wiener"])]
+    fig = Figure(figsize=(15, 3.6), layout="constrained")
+    for ax, (name, image) in zip(fig.subplots(1, len(shown)), shown, strict=True):
+        ax.imshow(np.clip(image, 0, 1), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        psnr = "" if name == "sharp" else f" ({scores(scene, image)[0]:.1f} dB)"
+        ax.set_title(name + psnr, fontsize=9)
+        ax.set_axis_off()
+    fig.suptitle(title)
+    return fig
+
+
+def levin_figure():
+    """Levin's photograph restored with its regularised depth map: all in focus."""
+    image, _ = levin_coded_aperture()
+    kernels = PSFBank.load(coded_aperture_kernels_path("recover_kernel.mat"))
+    bank = PSFBank.from_arrays(kernels.psfs, values=np.arange(1, len(kernels) + 1),
+                               unit="index", name="recover_kernel.mat")
+    smooth = regularize(identify(image, bank, patch=25, step=12), image=image)
+    started = time.perf_counter()
+    restored = deblur(image, smooth, method="sparse")
+    seconds = time.perf_counter() - started
+    fig = Figure(figsize=(14, 5), layout="constrained")
+    axes = fig.subplots(1, 3)
+    axes[0].imshow(image, cmap="gray", vmin=0, vmax=1)
+    axes[0].set_title("Levin et al.'s coded-aperture photograph")
+    depth = axes[1].imshow(smooth.to_pixels("value"), cmap="turbo")
+    axes[1].set_title("regularised depth index")
+    fig.colorbar(depth, ax=axes[1], shrink=0.7)
+    axes[2].imshow(np.clip(restored, 0, 1), cmap="gray", vmin=0, vmax=1)
+    axes[2].set_title(f"deblur(method='sparse'): all in focus ({seconds:.0f} s)")
+    for ax in axes:
+        ax.set_axis_off()
+    return fig
+
+
+def main():
+    parser = benchmark_parser(__doc__, "one small scene per kind, seconds")
+    args = parser.parse_args()
+    settings = dict(QUICK) if args.quick else {"shape": SHAPE, "photos": PHOTOS,
+                                               "noises": NOISES}
+    rows, timings, examples = {}, [], {}
+    for kind in KINDS:
+        for photo in settings["photos"]:
+            for noise in settings["noises"]:
+                rows[kind, photo, noise], seconds, examples[kind, photo, noise] = run_case(
+                    kind, photo, noise, settings["shape"])
+                timings.append(seconds)
+    text = report(rows, timings, settings)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "restoration.md").write_text(text)
+    key = ("moving objects", settings["photos"][0], 0.01 if 0.01 in settings["noises"]
+           else settings["noises"][0])
+    save_figure(crops_figure(examples[key], f"{key[0]}, {key[1]}, noise {key[2]}"),
+                args.out / "restoration.png")
+    if not args.quick:
+        save_figure(levin_figure(), args.out / "restoration_levin.png")
+
+
+if __name__ == "__main__":
+    main()
