@@ -52,6 +52,39 @@ def test_identify_accepts_overlap_fourier_and_no_texture(tmp_path, image_file, c
     assert bmap.step == (1, 10) and bmap.method == "fourier" and bmap.estimated.all()
 
 
+def test_identify_deblur_then_deblur_again_from_the_result(tmp_path, image_file, capsys):
+    out = tmp_path / "out"
+    code, _, _ = run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "12x12",
+                     "--regularize", "--deblur", "--no-cache", "--quiet", "--out", out)
+    assert code == 0
+    restored = tifffile.imread(out / "deblurred.tif")
+    assert restored.shape == (48, 64) and restored.dtype == np.float32
+    assert (out / "deblurred.png").read_bytes()[:4] == b"\x89PNG"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["deblur"]["method"] == "gaussian" and summary["deblur"]["map"] == "regularised"
+    again = tmp_path / "again.tif"
+    code, stdout, _ = run(capsys, "deblur", image_file, "--map", out, "--out", again)
+    assert code == 0 and "restored image" in stdout
+    np.testing.assert_allclose(tifffile.imread(again), restored, atol=1e-6)
+    code, _, _ = run(capsys, "deblur", image_file, "--map", out / "blurmap.npz", "--method",
+                     "sparse", "--out", tmp_path / "sparse.png")
+    assert code == 0 and (tmp_path / "sparse.png").is_file()
+
+
+def test_deblur_reports_a_missing_map_or_another_image_in_one_line(tmp_path, image_file,
+                                                                      capsys):
+    code, _, err = run(capsys, "deblur", image_file, "--map", tmp_path, "--out",
+                       tmp_path / "x.png")
+    assert code == 2 and "neither a blurmap.npz" in err and len(err.strip().splitlines()) == 1
+    out = tmp_path / "out"
+    run(capsys, "identify", image_file, "--bank", "box:1-3", "--patch", "12", "--no-cache",
+        "--quiet", "--out", out)
+    other = tmp_path / "other.tif"
+    tifffile.imwrite(other, np.random.default_rng(1).random((30, 30)))
+    code, _, err = run(capsys, "deblur", other, "--map", out, "--out", tmp_path / "x.png")
+    assert code == 2 and "not the map's" in err and not (tmp_path / "x.png").exists()
+
+
 def test_bank_command_writes_bank_and_picture(tmp_path, capsys):
     code, _, _ = run(capsys, "bank", "disk:1-3", "--out", tmp_path / "b.npz", "--show",
                      tmp_path / "b.png")

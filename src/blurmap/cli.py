@@ -1,4 +1,4 @@
-"""The ``blurmap`` command line: identify, regularize, inspect, bank, simulate, demo.
+"""The ``blurmap`` command line: identify, regularize, deblur, inspect, bank, simulate, demo.
 
 Bad input ends with one line on stderr and exit code 2; outputs are written atomically.
 """
@@ -18,6 +18,7 @@ from .checks import as_float_image
 from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
+from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
 
@@ -107,7 +108,21 @@ def _parser():
                    help="also write a regularised map (every patch labelled, neighbours "
                         "agreeing); SMOOTHNESS in nats of log posterior, default the "
                         "calibrated one")
+    p.add_argument("--deblur", nargs="?", const="gaussian", choices=METHODS,
+                   metavar="METHOD", help="also write the image restored with the map "
+                   "(the regularised one with --regularize): deblurred.png and a float "
+                   "deblurred.tif; METHOD gaussian (default) or sparse")
     p.add_argument("--out", required=True, type=Path, help="output directory")
+
+    p = sub.add_parser("deblur", help="restore an image with the map of a blurmap result")
+    p.add_argument("image", help="the image the map was identified on (grey or colour)")
+    p.add_argument("--map", required=True, type=Path,
+                   help="blurmap.npz, or the directory blurmap identify wrote")
+    p.add_argument("--method", choices=METHODS, default="gaussian",
+                   help="prior of the restoration: gaussian (the criterion's) or sparse "
+                        "(total variation, sharper edges, slower)")
+    p.add_argument("--out", required=True, type=Path,
+                   help="image to write: .tif/.tiff float, other formats 8-bit")
 
     p = sub.add_parser("regularize", help="regularise the map of a blurmap identify result")
     p.add_argument("dir", type=Path, help="directory written by blurmap identify")
@@ -288,7 +303,16 @@ def _cmd_identify(args):
     if args.regularize is not None:
         bmap = _regularized(bmap, image, smoothness)
         summary = _with_regularization(summary, bmap)
+    restored = None
+    if args.deblur is not None:
+        t0 = time.perf_counter()
+        restored = deblur(stored, bmap, method=args.deblur, channel_axis=stored_axis)
+        summary["deblur"] = {"method": args.deblur, "seconds": time.perf_counter() - t0,
+                             "map": "regularised" if bmap.regularization else "raw"}
     write_results(args.out, image, bmap, summary)
+    if restored is not None:
+        io.write_image(args.out / "deblurred.png", restored)
+        io.write_image(args.out / "deblurred.tif", restored.astype(np.float32))
     print(f"{int(bmap.estimated.sum())}/{bmap.label.size} patches estimated; "
           f"results in {args.out}")
 
@@ -332,6 +356,19 @@ def _cmd_regularize(args):
                   _with_regularization(summary, regularized))
     print(f"regularised map of {regularized.label.size} patches written to "
           f"{args.out or args.dir}")
+
+
+def _cmd_deblur(args):
+    path = args.map / "blurmap.npz" if args.map.is_dir() else args.map
+    if not path.is_file():
+        raise CommandError(f"{str(args.map)!r} is neither a blurmap.npz nor a directory "
+                           "holding one")
+    bmap = BlurMap.load(path)
+    stored, stored_axis = _load_image(args.image)
+    restored = deblur(stored, bmap, method=args.method, channel_axis=stored_axis)
+    io.write_image(args.out, restored.astype(np.float32) if args.out.suffix.lower() in
+                   (".tif", ".tiff") else restored)
+    print(f"restored image written to {args.out}")
 
 
 def _cmd_inspect(args):
@@ -430,7 +467,7 @@ def _cmd_demo(args):
           f"pictures in {args.out}")
 
 
-COMMANDS = {"identify": _cmd_identify, "regularize": _cmd_regularize,
+COMMANDS = {"identify": _cmd_identify, "regularize": _cmd_regularize, "deblur": _cmd_deblur,
             "inspect": _cmd_inspect, "bank": _cmd_bank, "calibrate": _cmd_calibrate,
             "simulate": _cmd_simulate,
             "demo": _cmd_demo}
