@@ -23,9 +23,12 @@ against the truth kept. PSNR and SSIM over the whole image (borders included: th
 methods assume periodic or reflected borders, ``deblur`` none). Time of ``deblur`` per
 megapixel.
 
-Writes ``restoration.md`` and ``restoration.png`` (crops before and after), and, with the
-real data shipped with blurmap, ``restoration_levin.png`` (Levin's coded-aperture photograph
-restored with the regularised depth map: the all-in-focus image) under ``--out``.
+Writes ``restoration.md`` and ``restoration.png`` (crops before and after), and
+``restoration_real.png``: Levin's coded-aperture photograph shipped with blurmap restored with
+its regularised map over its calibrated PSF rescaled to apertures of 7 to 23 px (the chart is
+planar: one depth; ``method="sparse"``), and, where
+``../shared/data`` is there (a benchmark may read it), the DFD indoor photograph 000 at f/2.8
+restored with its regularised Gaussian map, beside the f/8 photograph of the same scene.
 ``--quick``: one small scene of each kind, one noise level.
 
 Usage: python restoration.py [--quick] [--out DIR]
@@ -33,14 +36,16 @@ Usage: python restoration.py [--quick] [--out DIR]
 
 import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from skimage import color, io
 from skimage import restoration as skimage_restoration
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from blurmap import PSFBank, identify, regularize, simulate
-from blurmap.datasets import coded_aperture_kernels_path, levin_coded_aperture
+from blurmap.datasets import levin_coded_aperture
 from blurmap.plot import save_figure
 from blurmap.restoration import deblur
 from blurmap.simulation import patch_truth
@@ -53,6 +58,8 @@ SHAPE = (240, 240)
 QUICK = {"shape": (120, 120), "photos": ("camera",), "noises": (0.01,)}
 BALANCES = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 RL_ITERATIONS = (10, 20, 40)
+LEVIN_DIAMETERS = np.arange(7.0, 23.5, 1.0)  # the calibrated PSF rescaled, as in real_data.py
+DATA = Path(__file__).parents[2] / "shared" / "data"  # a clone without it skips the DFD photo
 
 
 def stripes(shape, n):
@@ -123,14 +130,15 @@ def run_case(kind, photo_name, noise, shape):
     blurred, truth = simulate(scene, bank, labels=labels, noise=noise, seed=0)
     smooth = regularize(identify(blurred, bank, **grid), image=blurred)
     started = time.perf_counter()
-    restored = {"deblur, identified map": deblur(blurred, smooth)}
+    restored = {"deblur, identified map": deblur(blurred, smooth, method="gaussian")}
     seconds = time.perf_counter() - started
     started = time.perf_counter()
     restored["deblur sparse, identified map"] = deblur(blurred, smooth, method="sparse")
     sparse_seconds = time.perf_counter() - started
-    restored["deblur, identified map, fitted alpha"] = deblur(blurred, smooth, alpha="fitted")
+    restored["deblur, identified map, fitted alpha"] = deblur(blurred, smooth,
+                                                              method="gaussian", alpha="fitted")
     exact = true_map(smooth, truth)
-    restored["deblur, true map"] = deblur(blurred, exact)
+    restored["deblur, true map"] = deblur(blurred, exact, method="gaussian")
     restored["deblur sparse, true map"] = deblur(blurred, exact, method="sparse")
     restored.update({f"best global, {k}": v for k, v in
                      best_global(blurred, scene, bank).items()})
@@ -205,26 +213,59 @@ def crops_figure(example, title):
     return fig
 
 
-def levin_figure():
-    """Levin's photograph restored with its regularised depth map: all in focus."""
-    image, _ = levin_coded_aperture()
-    kernels = PSFBank.load(coded_aperture_kernels_path("recover_kernel.mat"))
-    bank = PSFBank.from_arrays(kernels.psfs, values=np.arange(1, len(kernels) + 1),
-                               unit="index", name="recover_kernel.mat")
-    smooth = regularize(identify(image, bank, patch=25, step=12), image=image)
+def levin_restoration():
+    """Levin's photograph, its regularised depth-index map and its all-in-focus restoration."""
+    image, psf = levin_coded_aperture()
+    bank = PSFBank.coded_aperture(psf, LEVIN_DIAMETERS, size=int(LEVIN_DIAMETERS[-1]))
+    smooth = regularize(identify(image, bank, patch=21, step=10), image=image)
     started = time.perf_counter()
     restored = deblur(image, smooth, method="sparse")
-    seconds = time.perf_counter() - started
-    fig = Figure(figsize=(14, 5), layout="constrained")
-    axes = fig.subplots(1, 3)
-    axes[0].imshow(image, cmap="gray", vmin=0, vmax=1)
-    axes[0].set_title("Levin et al.'s coded-aperture photograph")
-    depth = axes[1].imshow(smooth.to_pixels("value"), cmap="turbo")
-    axes[1].set_title("regularised depth index")
-    fig.colorbar(depth, ax=axes[1], shrink=0.7)
-    axes[2].imshow(np.clip(restored, 0, 1), cmap="gray", vmin=0, vmax=1)
-    axes[2].set_title(f"deblur(method='sparse'): all in focus ({seconds:.0f} s)")
-    for ax in axes:
+    return image, smooth, restored, time.perf_counter() - started
+
+
+def dfd_restoration(folder, index=0):
+    """A DFD photograph at f/2.8, its regularised defocus map, the restoration, the f/8 one."""
+    photo = io.imread(folder / f"{index:03d}_f2.8.jpg")
+    reference = io.imread(folder / f"{index:03d}_f8.jpg")
+    bank = PSFBank.from_spec("gaussian:0.2-2.5:0.1")
+    raw = identify(photo, bank, patch=21, step=10, channel_axis=-1)
+    smooth = regularize(raw, image=color.rgb2gray(photo))
+    started = time.perf_counter()
+    restored = deblur(photo, smooth, channel_axis=-1, method="sparse")
+    return photo, smooth, restored, reference, time.perf_counter() - started
+
+
+def real_figure(levin, dfd):
+    rows = 1 if dfd is None else 2
+    fig = Figure(figsize=(16, 4.6 * rows), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(rows, 4))
+    image, smooth, restored, seconds = levin
+    axes[0, 0].imshow(image, cmap="gray", vmin=0, vmax=0.5)
+    axes[0, 0].set_title("Levin et al.'s coded-aperture photograph")
+    shown = axes[0, 1].imshow(smooth.to_pixels("value"), cmap="turbo")
+    axes[0, 1].set_title("regularised map: aperture diameter (px)")
+    fig.colorbar(shown, ax=axes[0, 1], shrink=0.7)
+    axes[0, 2].imshow(np.clip(restored, 0, 0.5), cmap="gray", vmin=0, vmax=0.5)
+    axes[0, 2].set_title(f"all in focus: deblur(method='sparse'), {seconds:.0f} s")
+    crop = (slice(60, 160), slice(120, 260))
+    axes[0, 3].imshow(np.hstack([image[crop], np.clip(restored[crop], 0, 0.5)]), cmap="gray",
+                      vmin=0, vmax=0.5)
+    axes[0, 3].set_title("crop: before | after")
+    if dfd is not None:
+        photo, smooth, restored, reference, seconds = dfd
+        axes[1, 0].imshow(photo)
+        axes[1, 0].set_title("DFD indoor 000, f/2.8 (defocused)")
+        shown = axes[1, 1].imshow(smooth.to_pixels("value_refined", kind="linear"),
+                                  cmap="turbo")
+        axes[1, 1].set_title("regularised defocus sigma (px)")
+        fig.colorbar(shown, ax=axes[1, 1], shrink=0.7)
+        axes[1, 2].imshow(np.clip(restored, 0, 1))
+        axes[1, 2].set_title(f"deblur(method='sparse'), per channel, {seconds:.0f} s")
+        crop = (slice(240, 400), slice(440, 560))
+        axes[1, 3].imshow(np.hstack([photo[crop] / 255.0, np.clip(restored[crop], 0, 1),
+                                     reference[crop] / 255.0]))
+        axes[1, 3].set_title("crop: f/2.8 | deblurred | f/8 (reference)")
+    for ax in axes.ravel():
         ax.set_axis_off()
     return fig
 
@@ -250,7 +291,9 @@ def main():
     save_figure(crops_figure(examples[key], f"{key[0]}, {key[1]}, noise {key[2]}"),
                 args.out / "restoration.png")
     if not args.quick:
-        save_figure(levin_figure(), args.out / "restoration_levin.png")
+        folder = DATA / "dfd_indoor_train"
+        dfd = dfd_restoration(folder) if folder.is_dir() else None
+        save_figure(real_figure(levin_restoration(), dfd), args.out / "restoration_real.png")
 
 
 if __name__ == "__main__":

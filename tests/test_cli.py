@@ -61,14 +61,14 @@ def test_identify_deblur_then_deblur_again_from_the_result(tmp_path, image_file,
     assert restored.shape == (48, 64) and restored.dtype == np.float32
     assert (out / "deblurred.png").read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["deblur"]["method"] == "gaussian" and summary["deblur"]["map"] == "regularised"
+    assert summary["deblur"]["method"] == "sparse" and summary["deblur"]["map"] == "regularised"
     again = tmp_path / "again.tif"
     code, stdout, _ = run(capsys, "deblur", image_file, "--map", out, "--out", again)
     assert code == 0 and "restored image" in stdout
     np.testing.assert_allclose(tifffile.imread(again), restored, atol=1e-6)
     code, _, _ = run(capsys, "deblur", image_file, "--map", out / "blurmap.npz", "--method",
-                     "sparse", "--out", tmp_path / "sparse.png")
-    assert code == 0 and (tmp_path / "sparse.png").is_file()
+                     "gaussian", "--out", tmp_path / "gaussian.png")
+    assert code == 0 and (tmp_path / "gaussian.png").is_file()
 
 
 def test_deblur_reports_a_missing_map_or_another_image_in_one_line(tmp_path, image_file,

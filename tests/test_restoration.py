@@ -86,9 +86,13 @@ def uniform_map(image, bank, label, **grid):
 def test_a_uniformly_blurred_scene_is_restored_the_same_whatever_the_grid():
     blurred = blur(CAMERA, motion_psf(6)) + 0.005 * np.random.default_rng(0).standard_normal(
         CAMERA.shape)
-    one = deblur(blurred, uniform_map(blurred, BANK, 2, patch=16, step=16), alpha=1e-3)
-    other = deblur(blurred, uniform_map(blurred, BANK, 2, patch=24, step=7), alpha=1e-3)
+    maps = [uniform_map(blurred, BANK, 2, patch=16, step=16),
+            uniform_map(blurred, BANK, 2, patch=24, step=7)]
+    one, other = (deblur(blurred, m, method="gaussian", alpha=1e-3) for m in maps)
     np.testing.assert_allclose(one, other, atol=1e-10)
+    # the total variation's weight takes the noise level of windows around the patches
+    one, other = (deblur(blurred, m, alpha=1e-3) for m in maps)
+    np.testing.assert_allclose(one, other, atol=2e-3)
 
 
 def test_the_weights_are_a_partition_of_unity_everywhere():

@@ -108,19 +108,19 @@ def _parser():
                    help="also write a regularised map (every patch labelled, neighbours "
                         "agreeing); SMOOTHNESS in nats of log posterior, default the "
                         "calibrated one")
-    p.add_argument("--deblur", nargs="?", const="gaussian", choices=METHODS,
+    p.add_argument("--deblur", nargs="?", const="sparse", choices=METHODS,
                    metavar="METHOD", help="also write the image restored with the map "
                    "(the regularised one with --regularize): deblurred.png and a float "
-                   "deblurred.tif; METHOD gaussian (default) or sparse")
+                   "deblurred.tif; METHOD sparse (default: total variation) or gaussian")
     p.add_argument("--out", required=True, type=Path, help="output directory")
 
     p = sub.add_parser("deblur", help="restore an image with the map of a blurmap result")
     p.add_argument("image", help="the image the map was identified on (grey or colour)")
     p.add_argument("--map", required=True, type=Path,
                    help="blurmap.npz, or the directory blurmap identify wrote")
-    p.add_argument("--method", choices=METHODS, default="gaussian",
-                   help="prior of the restoration: gaussian (the criterion's) or sparse "
-                        "(total variation, sharper edges, slower)")
+    p.add_argument("--method", choices=METHODS, default="sparse",
+                   help="prior of the restoration: sparse (total variation, the default) "
+                        "or gaussian (the criterion's, faster)")
     p.add_argument("--out", required=True, type=Path,
                    help="image to write: .tif/.tiff float, other formats 8-bit")
 

@@ -58,7 +58,7 @@ MARGIN_PSFS = 2
 """Each label's box reaches this many PSF sizes (plus 8 px) beyond its weights."""
 
 
-def deblur(image, bmap, *, method="gaussian", channel_axis=None, alpha="gcv"):
+def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
     """The sharp image under the identified map: each region restored with its PSF.
 
     Parameters
@@ -69,10 +69,13 @@ def deblur(image, bmap, *, method="gaussian", channel_axis=None, alpha="gcv"):
     bmap : BlurMap
         From :func:`blurmap.identify` (patches not estimated take the label of the nearest
         estimated patch) or :func:`blurmap.regularize` (complete).
-    method : {"gaussian", "sparse"}, optional
-        The prior of the restoration, see the module's notes: the criterion's Gaussian prior
-        on the gradients (linear, fast), or a total variation (sharper edges, about 8 times
-        the time).
+    method : {"sparse", "gaussian"}, optional
+        The prior of the restoration, see the module's notes: a total variation (the
+        default) or the criterion's Gaussian prior on the gradients (linear, about 4 times
+        faster). On the simulated scenes of ``benchmarks/restoration.py`` the total variation
+        gains 1.5 dB over the blurred images where the Gaussian prior gains 0.3 dB: with
+        wide defocus at low noise, the Gaussian prior's alpha that fits the noise leaves
+        ringing that costs it up to 6 dB.
     channel_axis : int, optional
         Axis of the colour channels: each is restored with the map's PSFs.
     alpha : "gcv", "fitted" or float, optional
