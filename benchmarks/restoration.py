@@ -23,7 +23,8 @@ against the truth kept. PSNR and SSIM over the whole image (borders included: th
 methods assume periodic or reflected borders, ``deblur`` none). Time of ``deblur`` per
 megapixel.
 
-Writes ``restoration.md`` and ``restoration.png`` (crops before and after), and
+Writes ``restoration.md`` and ``restoration.png`` (one scene of each kind, before and
+after), and
 ``restoration_real.png``: Levin's coded-aperture photograph shipped with blurmap restored with
 its regularised map over its calibrated PSF rescaled to apertures of 7 to 23 px (the chart is
 planar: one depth; ``method="sparse"``), and, where
@@ -197,19 +198,22 @@ def report(rows, timings, settings):
     ]) + "\n"
 
 
-def crops_figure(example, title):
-    scene, blurred, restored = example
-    shown = [("sharp", scene), ("blurred", blurred),
-             ("deblur, identified map", restored["deblur, identified map"]),
-             ("deblur sparse, identified map", restored["deblur sparse, identified map"]),
-             ("best global (Wiener)", restored["best global, wiener"])]
-    fig = Figure(figsize=(15, 3.6), layout="constrained")
-    for ax, (name, image) in zip(fig.subplots(1, len(shown)), shown, strict=True):
-        ax.imshow(np.clip(image, 0, 1), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
-        psnr = "" if name == "sharp" else f" ({scores(scene, image)[0]:.1f} dB)"
-        ax.set_title(name + psnr, fontsize=9)
-        ax.set_axis_off()
-    fig.suptitle(title)
+def crops_figure(examples):
+    """One row per (title, example): the sharp scene, the blurred one and the restorations."""
+    fig = Figure(figsize=(15, 3.4 * len(examples)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(examples), 5))
+    for row, (title, (scene, blurred, restored)) in zip(axes, examples, strict=True):
+        shown = [("sharp", scene), ("blurred", blurred),
+                 ("deblur sparse (default)", restored["deblur sparse, identified map"]),
+                 ("deblur gaussian", restored["deblur, identified map"]),
+                 ("best global PSF (Wiener)", restored["best global, wiener"])]
+        for ax, (name, image) in zip(row, shown, strict=True):
+            ax.imshow(np.clip(image, 0, 1), cmap="gray", vmin=0, vmax=1,
+                      interpolation="nearest")
+            psnr = "" if name == "sharp" else f" ({scores(scene, image)[0]:.1f} dB)"
+            ax.set_title(f"{title}: {name}{psnr}" if name == "sharp" else name + psnr,
+                         fontsize=9)
+            ax.set_axis_off()
     return fig
 
 
@@ -286,10 +290,12 @@ def main():
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "restoration.md").write_text(text)
-    key = ("moving objects", settings["photos"][0], 0.01 if 0.01 in settings["noises"]
-           else settings["noises"][0])
-    save_figure(crops_figure(examples[key], f"{key[0]}, {key[1]}, noise {key[2]}"),
-                args.out / "restoration.png")
+    noise = 0.01 if 0.01 in settings["noises"] else settings["noises"][0]
+    shown = [(f"{kind}, {photo}, noise {noise:g}", examples[kind, photo, noise])
+             for kind, photo in (("motion stripes", settings["photos"][-1]),
+                                 ("moving objects", settings["photos"][0]),
+                                 ("defocus stripes", settings["photos"][0]))]
+    save_figure(crops_figure(shown), args.out / "restoration.png")
     if not args.quick:
         folder = DATA / "dfd_indoor_train"
         dfd = dfd_restoration(folder) if folder.is_dir() else None
