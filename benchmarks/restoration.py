@@ -131,15 +131,15 @@ def run_case(kind, photo_name, noise, shape):
     blurred, truth = simulate(scene, bank, labels=labels, noise=noise, seed=0)
     smooth = regularize(identify(blurred, bank, **grid), image=blurred)
     started = time.perf_counter()
-    restored = {"deblur, identified map": deblur(blurred, smooth, method="gaussian")}
+    restored = {"deblur gaussian, identified map": deblur(blurred, smooth, method="gaussian")}
     seconds = time.perf_counter() - started
     started = time.perf_counter()
     restored["deblur sparse, identified map"] = deblur(blurred, smooth, method="sparse")
     sparse_seconds = time.perf_counter() - started
-    restored["deblur, identified map, fitted alpha"] = deblur(blurred, smooth,
+    restored["deblur gaussian, identified map, fitted alpha"] = deblur(blurred, smooth,
                                                               method="gaussian", alpha="fitted")
     exact = true_map(smooth, truth)
-    restored["deblur, true map"] = deblur(blurred, exact, method="gaussian")
+    restored["deblur gaussian, true map"] = deblur(blurred, exact, method="gaussian")
     restored["deblur sparse, true map"] = deblur(blurred, exact, method="sparse")
     restored.update({f"best global, {k}": v for k, v in
                      best_global(blurred, scene, bank).items()})
@@ -168,20 +168,21 @@ def report(rows, timings, settings):
                                   row["best global, richardson_lucy"][0])
                               for row in rows.values()])
     gains = [
-        f"- deblur with the identified map, over the blurred image: "
-        f"{means['deblur, identified map'] - means['blurred']:+.2f} dB (target +1), sparse "
-        f"{means['deblur sparse, identified map'] - means['blurred']:+.2f} dB",
+        f"- deblur (sparse, the default) with the identified map, over the blurred image: "
+        f"{means['deblur sparse, identified map'] - means['blurred']:+.2f} dB (target +1); "
+        f"gaussian {means['deblur gaussian, identified map'] - means['blurred']:+.2f} dB",
         f"- over the best global PSF (the better of Wiener and Richardson-Lucy per image, "
-        f"{best_global_db:.2f} dB): {means['deblur, identified map'] - best_global_db:+.2f} "
-        f"dB (target +0.5), sparse "
-        f"{means['deblur sparse, identified map'] - best_global_db:+.2f} dB",
-        f"- against the true map (the bound): "
-        f"{means['deblur, identified map'] - means['deblur, true map']:+.2f} dB (target "
-        f"within 1 dB), sparse "
-        f"{means['deblur sparse, identified map'] - means['deblur sparse, true map']:+.2f} dB",
-        f"- time of deblur per megapixel (median over the cases): gaussian "
-        f"{np.median([t['gaussian'] for t in timings]):.1f} s, sparse "
-        f"{np.median([t['sparse'] for t in timings]):.1f} s",
+        f"{best_global_db:.2f} dB): sparse "
+        f"{means['deblur sparse, identified map'] - best_global_db:+.2f} dB (target +0.5); "
+        f"gaussian {means['deblur gaussian, identified map'] - best_global_db:+.2f} dB",
+        f"- against the true map (the bound): sparse "
+        f"{means['deblur sparse, identified map'] - means['deblur sparse, true map']:+.2f} dB "
+        f"(target within 1 dB); gaussian "
+        f"{means['deblur gaussian, identified map'] - means['deblur gaussian, true map']:+.2f}"
+        " dB",
+        f"- time of deblur per megapixel (median over the cases): sparse "
+        f"{np.median([t['sparse'] for t in timings]):.1f} s, gaussian "
+        f"{np.median([t['gaussian'] for t in timings]):.1f} s",
     ]
     return "\n".join([
         "# Restoration: deblurring with the identified map", "",
@@ -205,7 +206,7 @@ def crops_figure(examples):
     for row, (title, (scene, blurred, restored)) in zip(axes, examples, strict=True):
         shown = [("sharp", scene), ("blurred", blurred),
                  ("deblur sparse (default)", restored["deblur sparse, identified map"]),
-                 ("deblur gaussian", restored["deblur, identified map"]),
+                 ("deblur gaussian", restored["deblur gaussian, identified map"]),
                  ("best global PSF (Wiener)", restored["best global, wiener"])]
         for ax, (name, image) in zip(row, shown, strict=True):
             ax.imshow(np.clip(image, 0, 1), cmap="gray", vmin=0, vmax=1,
@@ -265,7 +266,7 @@ def real_figure(levin, dfd):
         fig.colorbar(shown, ax=axes[1, 1], shrink=0.7)
         axes[1, 2].imshow(np.clip(restored, 0, 1))
         axes[1, 2].set_title(f"deblur(method='sparse'), per channel, {seconds:.0f} s")
-        crop = (slice(240, 400), slice(440, 560))
+        crop = (slice(140, 330), slice(290, 420))  # the grid poster and the chair
         axes[1, 3].imshow(np.hstack([photo[crop] / 255.0, np.clip(restored[crop], 0, 1),
                                      reference[crop] / 255.0]))
         axes[1, 3].set_title("crop: f/2.8 | deblurred | f/8 (reference)")
