@@ -13,7 +13,8 @@ for the time, the median ratio of the seconds per image to one scale's, with the
 patches each estimated).
 
 Writes ``multiscale.md`` and ``multiscale.png`` (share within one step against the blur, per
-format, both ways) to ``--out``. ``--quick``: one scene, two blurs of each family, PNG and
+format, both ways) to ``--out``. ``--quick``: one scene (its top left 224 x 224), two blurs
+of each family, PNG and
 JPEG 75 (seconds).
 
 Usage: python multiscale.py [--quick] [--out DIR]
@@ -43,15 +44,15 @@ FORMATS = ("PNG", 90, 75, 50)
 WAYS = {"one scale": {"scales": 1}, "scales auto": {"scales": "auto"},
         "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto"}}
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
-         "blurs": {"gaussian": (1, 6), "disk": (2, 10)}}
+         "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224}
 
 
-def run(scenes, formats, blurs):
+def run(scenes, formats, blurs, crop=None):
     """shares[(family, fmt, way, blur)] = (within one step, patches); seconds[(way)] lists."""
     cache = DecompositionCache(disk=False)
     found, seconds, patches = {}, {w: [] for w in WAYS}, {w: [] for w in WAYS}
     for i, name in enumerate(scenes):
-        scene = grey(name)
+        scene = grey(name)[:crop, :crop] if crop else grey(name)
         for family, spec in FAMILIES.items():
             for j, size in enumerate(blurs[family]):
                 noise = np.random.default_rng([i, j]).standard_normal(scene.shape)
@@ -129,7 +130,8 @@ def main():
     formats = QUICK["formats"] if args.quick else FORMATS
     blurs = QUICK["blurs"] if args.quick else {f: s["blurs"] for f, s in FAMILIES.items()}
     started = time.perf_counter()
-    found, seconds, patches = run(scenes, formats, blurs)
+    found, seconds, patches = run(scenes, formats, blurs,
+                                  crop=QUICK["crop"] if args.quick else None)
     text = "\n".join([
         "# Large blurs and JPEG: one scale against several", "", f"Machine: {machine()}", "",
         f"Scenes: {', '.join(scenes)} (grey, own size), uniformly blurred, noise {NOISE}, "
