@@ -24,6 +24,7 @@ from .execution import Execution
 from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
 from .prior import fit_scene_blur
+from .scale_out import identify_dask, is_dask_array
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
     DEFAULT_ALPHA_RANGE,
@@ -192,6 +193,17 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     score_all = legacy.pop("score_all", score_all)
     workers = legacy.pop("workers", workers)
     check_choice(channels, "channels", CHANNEL_MODES)
+    if is_dask_array(image):
+        return _identify_dask(image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
+                              score_all=score_all, method=method, scene_blur=scene_blur,
+                              scales=scales, channel_axis=channel_axis, channels=channels,
+                              aperture=aperture, search=AlphaSearch(
+                                  alpha_range, alpha_per_decade, refine_alpha, mode_tol),
+                              execution=Execution(workers=workers, dtype=dtype,
+                                                  projection=projection,
+                                                  chunk_size=chunk_size, progress=False),
+                              cache=cache, min_edges=legacy.get("min_edges"),
+                              sigma=legacy.get("sigma", 1.0))
     colour = (as_float_channels(image, channel_axis=channel_axis)
               if channels == "joint" and channel_axis is not None else None)
     image = as_float_image(image, channel_axis=channel_axis)
@@ -264,6 +276,37 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
     bmap.timings["total_s"] = time.perf_counter() - started
     return bmap
+
+
+def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method, scene_blur,
+                   scales, channel_axis, channels, aperture, search, execution, cache,
+                   min_edges, sigma):
+    """The checks of :func:`identify` for a dask array, then :func:`identify_dask`."""
+    bank = _as_bank(bank)
+    check_choice(method, "method", METHODS)
+    unsupported = {"scene_blur='auto'": isinstance(scene_blur, str),
+                   "several scales": not (isinstance(scales, numbers.Integral) and scales == 1),
+                   "channels='joint'": channels == "joint" and channel_axis is not None,
+                   "aperture=True": aperture is True}
+    named = [name for name, used in unsupported.items() if used]
+    if named:
+        raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
+    scene_blur = check_scene_blur(scene_blur)
+    shape = image.shape if channel_axis is None else tuple(
+        n for axis, n in enumerate(image.shape) if axis != channel_axis % image.ndim)
+    if len(shape) != 2 or min(shape) == 0:
+        raise ValueError(f"image must be 2-D and not empty, got shape {image.shape}")
+    grid = PatchGrid.for_image(shape, patch, step=step, overlap=overlap)
+    check_route(execution.projection, grid)
+    if not isinstance(score_all, (bool, np.bool_)):
+        raise TypeError(f"score_all must be a bool, got {score_all!r}")
+    min_edges, sigma = check_texture_options(min_edges, sigma)
+    if mask is not None:
+        mask = check_patch_mask(mask, grid)
+    return identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
+                         method=method, scene_blur=scene_blur, search=search,
+                         execution=execution, cache=resolve_cache(cache),
+                         score_all=bool(score_all), min_edges=min_edges, sigma=sigma)
 
 
 def _as_bank(bank):

@@ -7,6 +7,7 @@ renamed over it, so an interrupted run never leaves a half-written file.
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -100,6 +101,55 @@ def write_npz(path, *, compressed=True, **arrays):
     save = np.savez_compressed if compressed else np.savez
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         save(handle, **arrays)
+
+
+def write_zarr(path, arrays):
+    """A dict of arrays to a new Zarr store at ``path``: numbers and booleans as Zarr arrays,
+    texts as attributes. Written beside it, then moved into place: never half written."""
+    zarr = _zarr()
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    shutil.rmtree(temporary, ignore_errors=True)
+    try:
+        group = zarr.open_group(store=str(temporary), mode="w")
+        texts = {}
+        for name, values in arrays.items():
+            values = np.asarray(values)
+            if values.dtype.kind in "US":
+                texts[name] = values.tolist()
+            else:
+                group.create_array(name, data=values)
+        group.attrs["texts"] = texts
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(temporary, path)
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)
+
+
+def read_zarr(path):
+    """The dict of arrays of a store written by :func:`write_zarr`."""
+    zarr = _zarr()
+    path = Path(path)
+    try:
+        group = zarr.open_group(store=str(path), mode="r")
+        data = {name: np.asarray(array[...]) for name, array in group.arrays()}
+        texts = dict(group.attrs.get("texts", {}))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"cannot read {str(path)!r} as a Zarr store: {err}") from None
+    if not data:
+        raise ValueError(f"cannot read {str(path)!r}: no Zarr arrays there")
+    for name, value in texts.items():
+        data[name] = np.str_(value) if isinstance(value, str) else np.array(value, dtype=str)
+    return data
+
+
+def _zarr():
+    try:
+        import zarr
+    except ImportError:
+        raise ImportError("Zarr stores need zarr: pip install 'blurmap[dask]'") from None
+    return zarr
 
 
 def write_json(path, data):

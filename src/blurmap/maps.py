@@ -278,9 +278,47 @@ class BlurMap:
         >>> BlurMap.load(path) == bmap
         True
         """
+        io.write_npz(path, **self._file_arrays())
+
+    def to_zarr(self, path):
+        """Write the map to a Zarr store (a directory): the arrays of :meth:`save`, each a
+        Zarr array (the cost volume, K x rows x cols, chunked), the texts as attributes.
+        Needs ``zarr`` (``pip install blurmap[dask]``).
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> from blurmap import identify
+        >>> img = np.random.default_rng(0).random((8, 20))
+        >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "map.zarr"
+        >>> bmap.to_zarr(path)
+        >>> BlurMap.from_zarr(path) == bmap
+        True
+        """
+        io.write_zarr(path, self._file_arrays())
+
+    @classmethod
+    def from_zarr(cls, path):
+        """Read a map written by :meth:`to_zarr`.
+
+        Raises
+        ------
+        ValueError
+            Not a Zarr store of a blurmap map, damaged or inconsistent.
+        """
+        data = io.read_zarr(path)
+        try:
+            return _from_arrays(data)
+        except KeyError as err:
+            raise ValueError(f"{str(path)!r} is not a blurmap store: no {err}") from None
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"{str(path)!r} is not a valid blurmap store: {err}") from None
+
+    def _file_arrays(self):
         grid = self.grid
-        io.write_npz(
-            path, **self._arrays(), rows=grid.rows, cols=grid.cols,
+        return dict(
+            **self._arrays(), rows=grid.rows, cols=grid.cols,
             patch=np.array(grid.patch), step=np.array(grid.step),
             image_shape=np.array(grid.image_shape), method=np.str_(self.method),
             scene_blur=np.float64(self.scene_blur), log_alpha_grid=self.scores.log_alpha_grid,

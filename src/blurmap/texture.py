@@ -84,27 +84,38 @@ def edge_map(image, *, sigma=1.0, band_rows=256, workers=None):
     True
     """
     low, high = dynamic_range(image)
-    thresholds = {"low_threshold": LOW_THRESHOLD * LEVELS,
-                  "high_threshold": HIGH_THRESHOLD * LEVELS}
-    margin = int(np.ceil(8 * sigma)) + 8
-    band_rows = max(int(band_rows), 8 * margin)
-
-    def canny(rows):
-        return feature.canny(_levels(image[rows], low, high), sigma=sigma, mode="nearest",
-                             **thresholds)
-
-    if image.shape[0] <= band_rows + 2 * margin:
-        return canny(slice(None))
     edges = np.empty(image.shape, dtype=bool)
 
-    def one_band(top):
-        bottom = min(top + band_rows, image.shape[0])
-        lo, hi = max(0, top - margin), min(image.shape[0], bottom + margin)
-        edges[top:bottom] = canny(slice(lo, hi))[top - lo:bottom - lo]
+    def one_band(band):
+        top, bottom, lo, hi = band
+        edges[top:bottom] = band_edges(image[lo:hi], band, low, high, sigma=sigma)
 
-    with ThreadPoolExecutor(max_workers=workers or blas_threads()) as pool:
-        list(pool.map(one_band, range(0, image.shape[0], band_rows)))
+    bands = edge_bands(image.shape[0], sigma=sigma, band_rows=band_rows)
+    with ThreadPoolExecutor(max_workers=min(len(bands), workers or blas_threads())) as pool:
+        list(pool.map(one_band, bands))
     return edges
+
+
+def edge_bands(n_rows, *, sigma=1.0, band_rows=256):
+    """The bands of rows that :func:`edge_map` computes apart: ``(top, bottom, lo, hi)``,
+    the rows ``top:bottom`` read from the image's rows ``lo:hi`` (a margin of
+    ``8 sigma + 8`` rows on each side; one band for a short image)."""
+    margin = int(np.ceil(8 * sigma)) + 8
+    band_rows = max(int(band_rows), 8 * margin)
+    if n_rows <= band_rows + 2 * margin:
+        return [(0, n_rows, 0, n_rows)]
+    return [(top, min(top + band_rows, n_rows), max(0, top - margin),
+             min(n_rows, top + band_rows + margin)) for top in range(0, n_rows, band_rows)]
+
+
+def band_edges(rows, band, low, high, *, sigma=1.0):
+    """Canny's edges of the rows ``top:bottom`` of a band from the image's rows ``lo:hi``
+    (``rows``), with the thresholds of the image's dynamic range ``low, high``."""
+    top, bottom, lo, _ = band
+    edges = feature.canny(_levels(rows, low, high), sigma=sigma, mode="nearest",
+                          low_threshold=LOW_THRESHOLD * LEVELS,
+                          high_threshold=HIGH_THRESHOLD * LEVELS)
+    return edges[top - lo:bottom - lo]
 
 
 def _levels(band, low, high):

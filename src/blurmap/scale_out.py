@@ -1,0 +1,199 @@
+"""Scale-out: images larger than memory as dask arrays, read tile by tile.
+
+The method is local: once the decompositions exist, each patch is scored from its own pixels.
+:func:`identify_dask` runs :func:`blurmap.identify`'s pipeline on a ``dask.array.Array``
+without ever loading it whole:
+
+1. the input checks (numeric type, no NaN, not constant) in one lazy pass;
+2. the texture test band by band, the same bands of rows as :func:`blurmap.texture.edge_map`
+   (so the edges are the same), each band counted into the patches it crosses;
+3. the scores block by block of the patch grid: a task per block reads the pixels of its
+   patches (whatever the chunks of the array, aligned with the step or not) and scores them
+   with the decompositions, computed once beforehand and shared by every task (one node of
+   the graph: one copy per worker);
+4. the selection of the labels, as in memory.
+
+The maps come back as numpy arrays in a :class:`BlurMap` (their size is the grid's, K times
+for the scores), equal to those of the in-memory ``identify`` on the same image: labels
+equal, costs to rounding (tested on chunkings not aligned with the step). The tasks run on
+dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
+is active. Not on dask arrays yet: the aperture evidence, ``scene_blur="auto"``, several
+scales and ``channels="joint"``.
+"""
+
+import time
+
+import numpy as np
+
+from .checks import _native_float, _to_luminance
+from .grid import PatchGrid
+from .scoring import GridScores, score_checked
+from .selection import select
+from .texture import band_edges, default_min_edges, dynamic_range, edge_bands
+
+
+def is_dask_array(image):
+    """Whether ``image`` is a ``dask.array.Array`` (without importing dask otherwise)."""
+    return type(image).__module__.split(".")[0] == "dask" and hasattr(image, "chunks")
+
+
+def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, search,
+                  execution, cache, score_all, min_edges, sigma):
+    """:func:`blurmap.identify` on a dask array, with its checked options.
+
+    Parameters
+    ----------
+    image : dask.array.Array
+        2-D, or colour with ``channel_axis`` (luminance per block).
+    bank, grid, mask, method, scene_blur, search, execution, cache, score_all
+        As checked by :func:`blurmap.identify` (``grid`` of the image's shape, ``mask``
+        per patch or None, ``cache`` resolved).
+    min_edges, sigma
+        The texture test's options.
+
+    Returns
+    -------
+    BlurMap
+        ``timings`` has ``texture_s``, ``decompose_s`` and ``score_s`` (wall seconds) and
+        ``blocks``, the count of scoring tasks.
+    """
+    import dask
+
+    started = time.perf_counter()
+    image = _lazy_grey(image, channel_axis)
+    _check_lazily(image)
+    t0 = time.perf_counter()
+    if mask is None:
+        mask = texture_counts(image, grid, sigma=sigma) >= (
+            default_min_edges(grid.patch) if min_edges is None else min_edges)
+    texture_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cache.get_many(bank.psfs, grid.patch, method, scene_blur)
+    decompose_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    wanted = np.ones(grid.shape, dtype=bool) if score_all else mask
+    shared = dask.delayed(cache, pure=True)
+    blocks = [block for block in grid_blocks(grid, image.chunksize) if wanted[block].any()]
+    tasks = [dask.delayed(_score_block, pure=True)(
+        image[_pixels(grid, block)], bank, grid.patch, grid.step, wanted[block], method,
+        search, execution, shared, scene_blur) for block in blocks]
+    scores = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
+                              log_alpha_grid=search.log_grid)
+    for block, part in zip(blocks, dask.compute(*tasks), strict=True):
+        for name in ("cost", "log_alpha", "residual", "at_edge"):
+            getattr(scores, name)[(slice(None), *block)] = getattr(part, name)
+        scores.scored[block] = part.scored
+    score_s = time.perf_counter() - t0
+    timings = {"texture_s": texture_s, "decompose_s": decompose_s, "score_s": score_s,
+               "blocks": len(blocks), "aperture_s": 0.0}
+    bmap = select(scores, bank, mask=mask, timings=timings)
+    bmap.timings["total_s"] = time.perf_counter() - started
+    return bmap
+
+
+def texture_counts(image, grid, *, sigma=1.0):
+    """Canny edge pixels per patch of a dask image, band by band (:func:`edge_bands`).
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from blurmap.texture import edge_map
+    >>> picture = np.random.default_rng(0).random((40, 30))
+    >>> grid = PatchGrid.for_image(picture.shape, 10)
+    >>> lazy = texture_counts(da.from_array(picture, chunks=7), grid)
+    >>> bool(np.array_equal(lazy, grid.count_in_patches(edge_map(picture))))
+    True
+    """
+    import dask
+
+    low, high = dynamic_range(_Rows(image))
+    bands = edge_bands(image.shape[0], sigma=sigma)
+    tasks = [dask.delayed(_band_edges, pure=True)(image[lo:hi], (top, bottom, lo, hi), low,
+                                                  high, sigma)
+             for top, bottom, lo, hi in bands]
+    counts = np.zeros(grid.shape, dtype=np.int64)
+    for (top, bottom, _, _), edges in zip(bands, dask.compute(*tasks), strict=True):
+        counts += _counts_in_rows(grid, edges, top, bottom)
+    return counts
+
+
+def grid_blocks(grid, chunks):
+    """Blocks of the patch grid (``np.s_`` pairs of slices), about one image chunk each."""
+    per_block = [max(1, int(round(c / s))) for c, s in zip(chunks, grid.step, strict=True)]
+    return [(slice(i, min(i + per_block[0], len(grid.rows))),
+             slice(j, min(j + per_block[1], len(grid.cols))))
+            for i in range(0, len(grid.rows), per_block[0])
+            for j in range(0, len(grid.cols), per_block[1])]
+
+
+def _pixels(grid, block):
+    """The pixels of the patches of a block of the grid."""
+    rows, cols = grid.rows[block[0]], grid.cols[block[1]]
+    return (slice(int(rows[0]), int(rows[-1]) + grid.patch[0]),
+            slice(int(cols[0]), int(cols[-1]) + grid.patch[1]))
+
+
+def _score_block(pixels, bank, patch, step, mask, method, search, execution, cache,
+                 scene_blur):
+    image = _native_float(np.asarray(pixels))
+    grid = PatchGrid.for_image(image.shape, patch, step=step)
+    return score_checked(image, bank, grid, mask, method=method, search=search,
+                         execution=execution, cache=cache, scene_blur=scene_blur)
+
+
+def _band_edges(pixels, band, low, high, sigma):
+    return band_edges(_native_float(np.asarray(pixels)), band, low, high, sigma=sigma)
+
+
+def _counts_in_rows(grid, edges, top, bottom):
+    """Edge pixels of the rows ``top:bottom`` (``edges``) in each patch of the grid."""
+    table = np.zeros((edges.shape[0] + 1, edges.shape[1] + 1), dtype=np.int64)
+    table[1:, 1:] = np.cumsum(np.cumsum(edges, axis=0), axis=1)
+    start = np.clip(grid.rows, top, bottom) - top
+    stop = np.clip(grid.rows + grid.patch[0], top, bottom) - top
+    left, right = grid.cols, grid.cols + grid.patch[1]
+    start, stop = start[:, None], stop[:, None]
+    return table[stop, right] - table[start, right] - table[stop, left] + table[start, left]
+
+
+def _lazy_grey(image, channel_axis):
+    if image.dtype.kind not in "uif" or image.dtype == bool:
+        raise TypeError(f"image must have an integer or float dtype, got {image.dtype}")
+    if channel_axis is not None:
+        import dask.array as da
+
+        if image.ndim != 3:
+            raise ValueError(f"channel_axis given but the image has shape {image.shape}")
+        image = da.moveaxis(image, channel_axis, -1).rechunk({2: -1})
+        image = image.map_blocks(_to_luminance, -1, drop_axis=2,
+                                 dtype=np.float64 if image.dtype.itemsize > 2 else np.float32)
+    if image.ndim != 2:
+        raise ValueError(f"image must be 2-D, got shape {image.shape}")
+    return image
+
+
+def _check_lazily(image):
+    import dask
+
+    low, high = dask.compute(image.min(), image.max())
+    if not (np.isfinite(low) and np.isfinite(high)):
+        raise ValueError("image has NaN or infinite pixels")
+    if low == high:
+        raise ValueError("image is constant: there is no texture to identify a blur from")
+
+
+class _Rows:
+    """The float image of a dask array, read only where it is sliced (for
+    :func:`dynamic_range`, which reads a regular lattice of it)."""
+
+    def __init__(self, image):
+        self.image, self.shape, self.size = image, image.shape, image.size
+
+    def __getitem__(self, index):
+        return _native_float(np.asarray(self.image[index]))
+
+    def min(self):
+        return float(self.image.min().compute())
+
+    def max(self):
+        return float(self.image.max().compute())

@@ -1,0 +1,126 @@
+"""Dask arrays in: the same map as in memory on any chunking, on threads and on a cluster."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+da = pytest.importorskip("dask.array")
+distributed = pytest.importorskip("distributed")
+zarr = pytest.importorskip("zarr")
+
+from skimage import data  # noqa: E402
+
+from blurmap import BlurMap, PSFBank, identify, regularize, simulate  # noqa: E402
+from blurmap.grid import PatchGrid  # noqa: E402
+from blurmap.scale_out import grid_blocks, texture_counts  # noqa: E402
+from blurmap.texture import edge_map  # noqa: E402
+
+BANK = PSFBank.from_spec("box:1-4+box:2-4@90")
+SCENE = data.camera()[:120, :100] / 255.0
+BLURRED, _ = simulate(SCENE, BANK, layout="cols", noise=0.01, seed=0)
+GRID = {"patch": 15, "step": 7}
+
+
+def in_memory(image=BLURRED, **options):
+    return identify(image, BANK, aperture=False, cache=False, **{**GRID, **options})
+
+
+def assert_same_map(lazy, eager):
+    np.testing.assert_array_equal(lazy.label, eager.label)
+    np.testing.assert_array_equal(lazy.mask, eager.mask)
+    np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-10, equal_nan=True)
+    np.testing.assert_allclose(lazy.log_alpha, eager.log_alpha, atol=1e-8, equal_nan=True)
+
+
+@pytest.mark.parametrize("chunks", [(120, 100), (49, 49), (50, 37), (13, 100), (7, 7)])
+def test_a_dask_image_gives_the_in_memory_map_on_any_chunking(chunks):
+    lazy = identify(da.from_array(BLURRED, chunks=chunks), BANK, cache=False, **GRID)
+    assert_same_map(lazy, in_memory())
+    assert lazy.aperture is None and lazy.timings["blocks"] >= 1
+
+
+def test_integer_and_colour_dask_images_are_converted_as_in_memory():
+    grey = (np.clip(BLURRED, 0, 1) * 255).astype(np.uint8)
+    lazy = identify(da.from_array(grey, chunks=(40, 90)), BANK, cache=False, **GRID)
+    assert_same_map(lazy, in_memory(grey))
+    colour = np.stack([grey, grey // 2, 255 - grey], axis=0)
+    lazy = identify(da.from_array(colour, chunks=(3, 50, 50)), BANK, channel_axis=0,
+                    cache=False, **GRID)
+    assert_same_map(lazy, in_memory(colour, channel_axis=0))
+
+
+def test_a_mask_and_score_all_are_honoured():
+    mask = np.zeros(PatchGrid.for_image(BLURRED.shape, 15, step=7).shape, dtype=bool)
+    mask[:, :5] = True
+    lazy = identify(da.from_array(BLURRED, chunks=33), BANK, mask=mask, score_all=True,
+                    cache=False, **GRID)
+    eager = in_memory(mask=mask, score_all=True)
+    assert_same_map(lazy, eager)
+    assert lazy.scores.scored.all() and not lazy.estimated[:, 5:].any()
+
+
+def test_the_texture_test_counts_the_in_memory_edges_band_by_band():
+    rng = np.random.default_rng(0)
+    tall = np.repeat(rng.random((700, 50)), 1, axis=0)  # several bands of edge_map
+    tall[300:320] = 0.5  # a flat stretch where bands meet
+    grid = PatchGrid.for_image(tall.shape, (11, 9), step=(6, 5))
+    expected = grid.count_in_patches(edge_map(tall))
+    found = texture_counts(da.from_array(tall, chunks=(97, 23)), grid)
+    np.testing.assert_array_equal(found, expected)
+
+
+def test_grid_blocks_cover_every_patch_once():
+    grid = PatchGrid.for_image((120, 100), 15, step=7)
+    cover = np.zeros(grid.shape, dtype=int)
+    for block in grid_blocks(grid, (50, 37)):
+        cover[block] += 1
+    assert (cover == 1).all()
+
+
+def test_a_zarr_store_is_read_lazily_and_maps_are_written_to_zarr(tmp_path):
+    store = zarr.create_array(str(tmp_path / "image.zarr"), shape=BLURRED.shape,
+                              chunks=(32, 32), dtype="float64")
+    store[...] = BLURRED
+    lazy = identify(da.from_zarr(str(tmp_path / "image.zarr")), BANK, cache=False, **GRID)
+    assert_same_map(lazy, in_memory())
+    smooth = regularize(lazy)
+    smooth.to_zarr(tmp_path / "map.zarr")
+    back = BlurMap.from_zarr(tmp_path / "map.zarr")
+    assert back == smooth and back.raw() == lazy
+    cost = zarr.open_group(str(tmp_path / "map.zarr"), mode="r")["cost"]
+    assert cost.shape == lazy.cost.shape  # the cost volume, readable by any Zarr reader
+    smooth.to_zarr(tmp_path / "map.zarr")  # rewritten in place
+    assert BlurMap.from_zarr(tmp_path / "map.zarr") == smooth
+
+
+def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path):
+    with pytest.raises(ValueError, match="Zarr"):
+        BlurMap.from_zarr(tmp_path / "nothing.zarr")
+    lazy = da.from_array(BLURRED, chunks=50)
+    for options, named in (({"scene_blur": "auto"}, "scene_blur"), ({"scales": "auto"},
+                           "several scales"), ({"aperture": True}, "aperture")):
+        with pytest.raises(ValueError, match=f"not on dask arrays yet: {named}"):
+            identify(lazy, BANK, cache=False, **GRID, **options)
+    with pytest.raises(ValueError, match="constant"):
+        identify(da.zeros((40, 40), chunks=10), BANK, patch=9, cache=False)
+    with pytest.raises(ValueError, match="NaN"):
+        identify(da.full((40, 40), np.nan, chunks=10), BANK, patch=9, cache=False)
+    with pytest.raises(TypeError, match="dtype"):
+        identify(da.zeros((40, 40), dtype=bool, chunks=10), BANK, patch=9, cache=False)
+
+
+@pytest.mark.parametrize("processes", [False, True])
+def test_a_local_cluster_gives_the_same_map(processes):
+    with distributed.LocalCluster(n_workers=2, processes=processes, threads_per_worker=1,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster):
+        lazy = identify(da.from_array(BLURRED, chunks=(50, 37)), BANK, cache=False, **GRID)
+    assert_same_map(lazy, in_memory())
+
+
+def test_regularized_dask_maps_are_plain_maps():
+    lazy = identify(da.from_array(BLURRED, chunks=40), BANK, cache=False, **GRID)
+    assert isinstance(lazy, BlurMap) and isinstance(lazy.label, np.ndarray)
+    again = dataclasses.replace(lazy)
+    assert again == lazy
