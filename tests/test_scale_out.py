@@ -124,3 +124,52 @@ def test_regularized_dask_maps_are_plain_maps():
     assert isinstance(lazy, BlurMap) and isinstance(lazy.label, np.ndarray)
     again = dataclasses.replace(lazy)
     assert again == lazy
+
+
+@pytest.fixture
+def frames(tmp_path):
+    import tifffile
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(2):
+        image, _ = simulate(SCENE[:60, :80], PSFBank.motion([1, 3]), layout="cols",
+                            noise=0.01, seed=i)
+        tifffile.imwrite(folder / f"frame{i}.tif", image)
+    tifffile.imwrite(folder / "flat.tif", np.full((40, 40), 0.5))
+    return folder
+
+
+def batch(capsys, frames, out, *extra):
+    from blurmap.cli import main
+
+    code = main(["batch", str(frames / "*.tif"), "--bank", "box:1,3", "--patch", "1x21",
+                 "--out", str(out), "--quiet", *extra])
+    return code, capsys.readouterr()
+
+
+def test_a_batch_writes_each_image_reports_failures_and_skips_what_is_done(
+        tmp_path, frames, capsys):
+    out = tmp_path / "out"
+    code, printed = batch(capsys, frames, out)
+    assert code == 1  # one image failed
+    assert "3 images: 2 done, 0 skipped (done before), 1 failed" in printed.out
+    assert "flat.tif: ValueError: image is constant" in printed.out
+    for stem in ("frame0", "frame1"):
+        single = BlurMap.load(out / stem / "blurmap.npz")
+        assert (out / stem / "summary.json").is_file() and single.bank.values.tolist() == [1, 3]
+    assert not (out / "flat").exists()
+    first = (out / "frame0" / "summary.json").stat().st_mtime_ns
+    code, printed = batch(capsys, frames, out)
+    assert "0 done, 2 skipped" in printed.out
+    assert (out / "frame0" / "summary.json").stat().st_mtime_ns == first
+    code, printed = batch(capsys, frames, out, "--force", "--scheduler", "processes",
+                          "--workers", "2")
+    assert "2 done, 0 skipped" in printed.out and code == 1
+
+
+def test_a_batch_reports_bad_options_once(tmp_path, frames, capsys):
+    code, printed = batch(capsys, frames, tmp_path / "out", "--scheduler", "distributed")
+    assert code == 2 and "--address" in printed.err
+    code, printed = batch(capsys, tmp_path / "nothing", tmp_path / "out")
+    assert code == 2 and "no file matches" in printed.err

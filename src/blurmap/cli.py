@@ -1,4 +1,5 @@
-"""The ``blurmap`` command line: identify, regularize, deblur, inspect, bank, simulate, demo.
+"""The ``blurmap`` command line: identify, batch, regularize, deblur, inspect, bank, simulate,
+demo.
 
 Bad input ends with one line on stderr and exit code 2; outputs are written atomically.
 """
@@ -14,6 +15,7 @@ import numpy as np
 
 from . import __version__, io, plot
 from .bank import PSFBank
+from .cache import DecompositionCache
 from .checks import as_float_image
 from .grid import PatchGrid
 from .identify import identify
@@ -29,6 +31,7 @@ SKIMAGE_SCENES = ("astronaut", "brick", "camera", "cat", "chelsea", "clock", "co
                   "grass", "gravel", "horse", "immunohistochemistry", "moon", "page", "rocket",
                   "text")
 DEMO_SPEC = "box:1-9:2+box:3-9:2@90"
+SCHEDULERS = ("threads", "processes", "distributed")
 
 
 class CommandError(ValueError):
@@ -73,14 +76,8 @@ def parse_pixel(text):
     return tuple(numbers)
 
 
-def _parser():
-    parser = argparse.ArgumentParser(
-        prog="blurmap", description="Which blur affects each part of an image.")
-    parser.add_argument("--version", action="version", version=f"blurmap {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("identify", help="identify the local blur of an image")
-    p.add_argument("image", help="image file (PNG, JPEG, TIFF, .npy); colour -> luminance")
+def _identify_options(p):
+    """The options of ``identify`` (and of ``batch``, which runs it per image)."""
     p.add_argument("--bank", required=True, help=SPEC_HELP)
     p.add_argument("--patch", required=True, type=parse_pair, help="N or ROWSxCOLS, e.g. 25x25")
     grid = p.add_mutually_exclusive_group()
@@ -112,7 +109,31 @@ def _parser():
                    metavar="METHOD", help="also write the image restored with the map "
                    "(the regularised one with --regularize): deblurred.png and a float "
                    "deblurred.tif; METHOD sparse (default: total variation) or gaussian")
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="blurmap", description="Which blur affects each part of an image.")
+    parser.add_argument("--version", action="version", version=f"blurmap {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("identify", help="identify the local blur of an image")
+    p.add_argument("image", help="image file (PNG, JPEG, TIFF, .npy); colour -> luminance")
+    _identify_options(p)
     p.add_argument("--out", required=True, type=Path, help="output directory")
+
+    p = sub.add_parser("batch", help="identify every image of a pattern, on dask workers")
+    p.add_argument("pattern", help="quoted glob pattern of image files, e.g. 'frames/*.png'")
+    _identify_options(p)
+    p.add_argument("--out", required=True, type=Path,
+                   help="output directory: DIR/<image stem>/ holds what identify writes")
+    p.add_argument("--scheduler", choices=SCHEDULERS, default="threads",
+                   help="threads (one process), processes (a local cluster of worker "
+                        "processes) or distributed (the cluster at --address)")
+    p.add_argument("--address", help="HOST:PORT of a dask scheduler (--scheduler distributed)")
+    p.add_argument("--workers", type=int, help="threads or worker processes (default: the "
+                   "cores)")
+    p.add_argument("--force", action="store_true", help="redo the images already done")
 
     p = sub.add_parser("deblur", help="restore an image with the map of a blurmap result")
     p.add_argument("image", help="the image the map was identified on (grey or colour)")
@@ -274,10 +295,19 @@ def _with_regularization(summary, bmap):
 
 
 def _cmd_identify(args):
+    bmap = identify_to_directory(args.image, args, args.out, cache=not args.no_cache,
+                                 progress=not args.quiet)
+    print(f"{int(bmap.estimated.sum())}/{bmap.label.size} patches estimated; "
+          f"results in {args.out}")
+
+
+def identify_to_directory(image_path, args, out, *, cache, progress):
+    """The job of ``blurmap identify`` (and of each image of ``blurmap batch``): the map
+    and its files in ``out``, ``summary.json`` last (the mark of a complete result)."""
     started = time.perf_counter()
     smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
-    stored, stored_axis = _load_image(args.image)  # read once: grey for the maps, colour
+    stored, stored_axis = _load_image(image_path)  # read once: grey for the maps, colour
     image = as_float_image(stored, channel_axis=stored_axis)  # for --channels joint
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
     if args.texture == "none":
@@ -291,7 +321,7 @@ def _cmd_identify(args):
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=_scales(args.scales),
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
-                    cache=not args.no_cache, progress=not args.quiet)
+                    cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur, "scales": args.scales,
@@ -299,7 +329,7 @@ def _cmd_identify(args):
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
-    summary = _summary(settings, args.image, bmap, time.perf_counter() - started)
+    summary = _summary(settings, image_path, bmap, time.perf_counter() - started)
     if args.regularize is not None:
         bmap = _regularized(bmap, image, smoothness)
         summary = _with_regularization(summary, bmap)
@@ -309,12 +339,42 @@ def _cmd_identify(args):
         restored = deblur(stored, bmap, method=args.deblur, channel_axis=stored_axis)
         summary["deblur"] = {"method": args.deblur, "seconds": time.perf_counter() - t0,
                              "map": "regularised" if bmap.regularization else "raw"}
-    write_results(args.out, image, bmap, summary)
+    out = Path(out)
     if restored is not None:
-        io.write_image(args.out / "deblurred.png", restored)
-        io.write_image(args.out / "deblurred.tif", restored.astype(np.float32))
-    print(f"{int(bmap.estimated.sum())}/{bmap.label.size} patches estimated; "
-          f"results in {args.out}")
+        out.mkdir(parents=True, exist_ok=True)
+        io.write_image(out / "deblurred.png", restored)
+        io.write_image(out / "deblurred.tif", restored.astype(np.float32))
+    write_results(out, image, bmap, summary)
+    return bmap
+
+
+def _cmd_batch(args):
+    from .scale_out import run_batch
+
+    paths = sorted(Path(p) for p in glob.glob(args.pattern))
+    if not paths:
+        raise CommandError(f"no file matches {args.pattern!r}")
+    bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
+    _smoothness(args.regularize), _scales(args.scales)
+    scene_blur = _scene_blur(args.scene_blur)
+    if args.scheduler == "distributed" and not args.address:
+        raise CommandError("--scheduler distributed needs --address HOST:PORT")
+    if args.workers is not None and args.workers < 1:
+        raise CommandError(f"--workers must be at least 1, got {args.workers}")
+    # the decompositions of the bank, computed once here and scattered to every worker
+    cache = DecompositionCache(disk=not args.no_cache)
+    cache.get_many(bank.psfs, args.patch, args.method,
+                   scene_blur if not isinstance(scene_blur, str) else 0.0)
+    report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
+                       scheduler=args.scheduler, address=args.address, workers=args.workers,
+                       force=args.force, progress=not args.quiet)
+    print(report.text)
+    return 1 if report.failed else 0
+
+
+def _batch_one(path, args, out, cache):
+    """One image of a batch (run on a worker): its result directory."""
+    identify_to_directory(str(path), args, out, cache=cache, progress=False)
 
 
 def _result(directory):
@@ -467,7 +527,8 @@ def _cmd_demo(args):
           f"pictures in {args.out}")
 
 
-COMMANDS = {"identify": _cmd_identify, "regularize": _cmd_regularize, "deblur": _cmd_deblur,
+COMMANDS = {"identify": _cmd_identify, "batch": _cmd_batch, "regularize": _cmd_regularize,
+            "deblur": _cmd_deblur,
             "inspect": _cmd_inspect, "bank": _cmd_bank, "calibrate": _cmd_calibrate,
             "simulate": _cmd_simulate,
             "demo": _cmd_demo}
@@ -477,15 +538,15 @@ def main(argv=None):
     """Entry point of the ``blurmap`` command; returns the exit code."""
     args = _parser().parse_args(argv)
     try:
-        COMMANDS[args.command](args)
-    except (ValueError, TypeError, OSError) as err:
+        code = COMMANDS[args.command](args)
+    except (ValueError, TypeError, OSError, ImportError) as err:
         message = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(f"blurmap: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("blurmap: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Scale-out: images larger than memory as dask arrays, read tile by tile.
+"""Scale-out: images larger than memory as dask arrays, read tile by tile; batches on a cluster.
 
 The method is local: once the decompositions exist, each patch is scored from its own pixels.
 :func:`identify_dask` runs :func:`blurmap.identify`'s pipeline on a ``dask.array.Array``
@@ -19,12 +19,20 @@ equal, costs to rounding (tested on chunkings not aligned with the step). The ta
 dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
 is active. Not on dask arrays yet: the aperture evidence, ``scene_blur="auto"``, several
 scales and ``channels="joint"``.
+
+:func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
+cluster of processes or a remote ``distributed`` cluster, with the decompositions computed
+once and scattered to the workers.
 """
 
+import os
 import time
+from collections import namedtuple
+from pathlib import Path
 
 import numpy as np
 
+from . import io
 from .checks import _native_float, _to_luminance
 from .grid import PatchGrid
 from .scoring import GridScores, score_checked
@@ -197,3 +205,115 @@ class _Rows:
 
     def max(self):
         return float(self.image.max().compute())
+
+
+BatchReport = namedtuple("BatchReport", "done skipped failed text")
+BatchReport.__doc__ = """What a batch did: the images done, skipped (done before) and failed
+(``{name: reason}``), and a summary to print."""
+
+
+def run_batch(paths, job, options, *, out, cache, scheduler="threads", address=None,
+              workers=None, force=False, progress=True):
+    """``job(path, options, out / path.stem, cache)`` for each image, one dask task each.
+
+    Parameters
+    ----------
+    paths : sequence of Path
+        The images; their stems name their result directories (so they must differ).
+    job : callable
+        Writes one image's results, ``summary.json`` last; importable by the workers.
+    options
+        Passed to ``job`` (picklable).
+    out : path-like
+        The batch's directory.
+    cache : DecompositionCache
+        Warmed with the decompositions the images need: scattered to every worker once.
+    scheduler : {"threads", "processes", "distributed"}, optional
+        Threads of this process, a local cluster of ``workers`` processes (one thread each),
+        or the cluster whose scheduler is at ``address``.
+    workers : int, optional
+        Threads or processes of the local cluster; default the cores.
+    force : bool, optional
+        Redo the images whose ``summary.json`` is there (default: skip them).
+    progress : bool, optional
+        A tqdm bar over the images.
+
+    Returns
+    -------
+    BatchReport
+        Also written to ``out/batch.json``. An image that fails (unreadable, constant, too
+        small) is reported with its reason; the others go on.
+    """
+    from distributed import Client, LocalCluster, as_completed
+    from tqdm import tqdm
+
+    out = Path(out)
+    stems = [Path(p).stem for p in paths]
+    repeated = sorted({s for s in stems if stems.count(s) > 1})
+    if repeated:
+        raise ValueError(f"images share a name, so would share a result directory: "
+                         f"{', '.join(repeated)}")
+    todo = [Path(p) for p in paths if force or not (out / Path(p).stem / "summary.json")
+            .is_file()]
+    skipped = [Path(p).name for p in paths if Path(p) not in todo]
+    done, failed = [], {}
+    if todo:
+        with _client(Client, LocalCluster, scheduler, address, workers) as client:
+            shared = client.scatter(cache, broadcast=True)
+            futures = {client.submit(_guarded, job, path, options, out / path.stem, shared,
+                                     pure=False): path for path in todo}
+            for future in tqdm(as_completed(futures), total=len(futures), unit="image",
+                               desc="blurmap batch", disable=None if progress else True):
+                path = futures[future]
+                reason = future.result()
+                if reason is None:
+                    done.append(path.name)
+                else:
+                    failed[path.name] = reason
+    lines = [f"{len(paths)} images: {len(done)} done, {len(skipped)} skipped (done before), "
+             f"{len(failed)} failed; results in {out}"]
+    lines += [f"  failed: {name}: {reason}" for name, reason in sorted(failed.items())]
+    out.mkdir(parents=True, exist_ok=True)
+    io.write_json(out / "batch.json", {"done": done, "skipped": skipped, "failed": failed,
+                                       "scheduler": scheduler})
+    return BatchReport(done, skipped, failed, "\n".join(lines))
+
+
+def _client(client_class, cluster_class, scheduler, address, workers):
+    if scheduler == "distributed":
+        return client_class(address)
+    count = workers or os.cpu_count() or 1
+    if scheduler == "processes":
+        cluster = cluster_class(n_workers=count, processes=True, threads_per_worker=1,
+                                dashboard_address=None)
+    elif scheduler == "threads":
+        cluster = cluster_class(n_workers=1, processes=False, threads_per_worker=count,
+                                dashboard_address=None)
+    else:
+        raise ValueError(f"scheduler must be threads, processes or distributed, got "
+                         f"{scheduler!r}")
+    return _ClusterClient(client_class(cluster), cluster)
+
+
+class _ClusterClient:
+    """A client and the local cluster it owns, closed together."""
+
+    def __init__(self, client, cluster):
+        self.client, self.cluster = client, cluster
+
+    def __enter__(self):
+        return self.client
+
+    def __exit__(self, *exc):
+        self.client.close()
+        self.cluster.close()
+
+
+def _guarded(job, path, options, out, cache):
+    """None, or the one-line reason the job failed on this image."""
+    try:
+        job(path, options, out, cache)
+    except Exception as err:  # noqa: BLE001 - one image's failure must not stop the batch
+        message = str(err).splitlines()[0] if str(err) else ""
+        return f"{type(err).__name__}: {message}" if message else type(err).__name__
+    return None
