@@ -55,9 +55,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
     Parameters
     ----------
-    image : array_like
+    image : array_like or dask.array.Array
         2-D grey image, of any integer or float type (integers are scaled to [0, 1], floats
-        kept with their precision); colour with ``channel_axis``.
+        kept with their precision); colour with ``channel_axis``. A dask array is read tile
+        by tile, never whole, and gives the same map (:mod:`blurmap.scale_out`; not yet
+        with ``scene_blur="auto"``, several scales, ``channels="joint"`` or the aperture
+        evidence).
     bank : PSFBank or str
         The candidate PSFs, or a bank spec for :meth:`PSFBank.from_spec`.
     patch : int or (int, int)
