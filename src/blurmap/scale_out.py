@@ -25,6 +25,7 @@ cluster of processes or a remote ``distributed`` cluster, with the decomposition
 once and scattered to the workers.
 """
 
+import dataclasses
 import os
 import time
 from collections import namedtuple
@@ -34,6 +35,7 @@ import numpy as np
 
 from . import io
 from .checks import _native_float, _to_luminance
+from .execution import blas_limit
 from .grid import PatchGrid
 from .scoring import GridScores, score_checked
 from .selection import select
@@ -125,9 +127,23 @@ def texture_counts(image, grid, *, sigma=1.0):
     return counts
 
 
+BLOCK_PATCHES = 4096
+"""Patches per scoring task, at least (one chunk of the in-memory scoring): fewer tasks
+cost more in their setup than they gain in parallel."""
+BLOCK_PIXELS = 1 << 24
+"""Pixels per scoring task, at most (float64: 128 MiB), unless one chunk holds more."""
+
+
 def grid_blocks(grid, chunks):
-    """Blocks of the patch grid (``np.s_`` pairs of slices), about one image chunk each."""
+    """Blocks of the patch grid (``np.s_`` pairs of slices): whole image chunks, grown to
+    about :data:`BLOCK_PATCHES` patches within :data:`BLOCK_PIXELS` pixels."""
     per_block = [max(1, int(round(c / s))) for c, s in zip(chunks, grid.step, strict=True)]
+    while (per_block[0] * per_block[1] < BLOCK_PATCHES
+           and (per_block[0] < len(grid.rows) or per_block[1] < len(grid.cols))):
+        grown = [min(2 * n, size) for n, size in zip(per_block, grid.shape, strict=True)]
+        if np.prod([n * s for n, s in zip(grown, grid.step, strict=True)]) > BLOCK_PIXELS:
+            break
+        per_block = grown
     return [(slice(i, min(i + per_block[0], len(grid.rows))),
              slice(j, min(j + per_block[1], len(grid.cols))))
             for i in range(0, len(grid.rows), per_block[0])
@@ -145,8 +161,11 @@ def _score_block(pixels, bank, patch, step, mask, method, search, execution, cac
                  scene_blur):
     image = _native_float(np.asarray(pixels))
     grid = PatchGrid.for_image(image.shape, patch, step=step)
-    return score_checked(image, bank, grid, mask, method=method, search=search,
-                         execution=execution, cache=cache, scene_blur=scene_blur)
+    if execution.workers is None:  # the tasks are the parallelism: one thread each
+        execution = dataclasses.replace(execution, workers=1)
+    with blas_limit(1):
+        return score_checked(image, bank, grid, mask, method=method, search=search,
+                             execution=execution, cache=cache, scene_blur=scene_blur)
 
 
 def _band_edges(pixels, band, low, high, sigma):
