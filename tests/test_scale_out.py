@@ -23,11 +23,13 @@ GRID = {"patch": 15, "step": 7}
 
 
 def in_memory(image=BLURRED, **options):
-    return identify(image, BANK, aperture=False, cache=False, **{**GRID, **options})
+    return identify(image, BANK, cache=False, **{**GRID, **options})
 
 
 def assert_same_map(lazy, eager):
     np.testing.assert_array_equal(lazy.label, eager.label)
+    np.testing.assert_array_equal(lazy.ambiguous, eager.ambiguous)
+    np.testing.assert_allclose(lazy.posterior, eager.posterior, atol=1e-9, equal_nan=True)
     np.testing.assert_array_equal(lazy.mask, eager.mask)
     np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-10, equal_nan=True)
     np.testing.assert_allclose(lazy.log_alpha, eager.log_alpha, atol=1e-8, equal_nan=True)
@@ -37,7 +39,20 @@ def assert_same_map(lazy, eager):
 def test_a_dask_image_gives_the_in_memory_map_on_any_chunking(chunks):
     lazy = identify(da.from_array(BLURRED, chunks=chunks), BANK, cache=False, **GRID)
     assert_same_map(lazy, in_memory())
-    assert lazy.aperture is None and lazy.timings["blocks"] >= 1
+    assert lazy.timings["blocks"] >= 1
+
+
+def test_the_aperture_evidence_is_that_of_the_whole_image_on_any_chunking():
+    boards = np.repeat(np.random.default_rng(2).random((60, 1)), 80, axis=1)  # stripes
+    scene = np.hstack([boards, SCENE[:60, :40]])
+    blurred, _ = simulate(scene, BANK, layout="uniform:5", noise=0.01, seed=0)
+    eager = in_memory(blurred)
+    assert eager.ambiguous.sum() >= 10
+    for chunks in ((60, 120), (23, 31)):
+        lazy = identify(da.from_array(blurred, chunks=chunks), BANK, cache=False, **GRID)
+        assert_same_map(lazy, eager)
+        np.testing.assert_allclose(lazy.aperture.coherence, eager.aperture.coherence,
+                                   atol=1e-12)
 
 
 def test_integer_and_colour_dask_images_are_converted_as_in_memory():
@@ -99,7 +114,7 @@ def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path)
         BlurMap.from_zarr(tmp_path / "nothing.zarr")
     lazy = da.from_array(BLURRED, chunks=50)
     for options, named in (({"scene_blur": "auto"}, "scene_blur"), ({"scales": "auto"},
-                           "several scales"), ({"aperture": True}, "aperture")):
+                           "several scales")):
         with pytest.raises(ValueError, match=f"not on dask arrays yet: {named}"):
             identify(lazy, BANK, cache=False, **GRID, **options)
     with pytest.raises(ValueError, match="constant"):

@@ -124,8 +124,17 @@ def orientation(image, grid, *, sigma=1.0):
     >>> bool(coherence.min() > 0.99), bool(np.allclose(angle, 0, atol=1e-6))
     (True, True)
     """
-    a_rr, a_rc, a_cc = (grid.sum_in_patches(t) for t in
-                        structure_tensor(image, sigma=sigma, mode="nearest", order="rc"))
+    return orientation_of_sums(*(grid.sum_in_patches(t) for t in structure_tensor(
+        image, sigma=sigma, mode="nearest", order="rc")))
+
+
+TENSOR_REACH = 6
+"""Pixels beyond which the structure tensor (sigma 1) does not see: a tile read with this
+margin gives the tensor of the whole image on the tile."""
+
+
+def orientation_of_sums(a_rr, a_rc, a_cc):
+    """Coherence and direction from the structure tensor's components summed per patch."""
     trace = a_rr + a_cc
     spread = (a_rr - a_cc) ** 2 + 4 * a_rc ** 2
     coherence = np.where(trace > 0, spread / np.where(trace > 0, trace, 1.0) ** 2, 0.0)
@@ -221,7 +230,7 @@ def ambiguous_patches(coherence, angle, bank, where):
             & directions_with_pairs[nearest_direction(angle)])
 
 
-def aperture_evidence(image, bank, grid, where, *, score):
+def aperture_evidence(image, bank, grid, where, *, score, orientations=None):
     """Orientation of every patch and profile scores of the ambiguous patches of ``where``.
 
     Parameters
@@ -235,12 +244,14 @@ def aperture_evidence(image, bank, grid, where, *, score):
     score : callable
         ``score(image, bank, grid, mask) -> GridScores``: the scoring of the map (its
         method, prior, alpha search, cache), applied to the profiles.
+    orientations : (coherence, angle), optional
+        Of every patch, if known (a tile of a larger image); default :func:`orientation`.
 
     Returns
     -------
     ApertureEvidence
     """
-    coherence, angle = orientation(image, grid)
+    coherence, angle = orientation(image, grid) if orientations is None else orientations
     ambiguous = ambiguous_patches(coherence, angle, bank, where)
     cost = np.full((len(bank), *grid.shape), np.nan)
     log_alpha = np.full(cost.shape, np.nan)

@@ -59,8 +59,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         2-D grey image, of any integer or float type (integers are scaled to [0, 1], floats
         kept with their precision); colour with ``channel_axis``. A dask array is read tile
         by tile, never whole, and gives the same map (:mod:`blurmap.scale_out`; not yet
-        with ``scene_blur="auto"``, several scales, ``channels="joint"`` or the aperture
-        evidence).
+        with ``scene_blur="auto"``, several scales or ``channels="joint"``).
     bank : PSFBank or str
         The candidate PSFs, or a bank spec for :meth:`PSFBank.from_spec`.
     patch : int or (int, int)
@@ -289,8 +288,7 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     check_choice(method, "method", METHODS)
     unsupported = {"scene_blur='auto'": isinstance(scene_blur, str),
                    "several scales": not (isinstance(scales, numbers.Integral) and scales == 1),
-                   "channels='joint'": channels == "joint" and channel_axis is not None,
-                   "aperture=True": aperture is True}
+                   "channels='joint'": channels == "joint" and channel_axis is not None}
     named = [name for name, used in unsupported.items() if used]
     if named:
         raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
@@ -300,6 +298,10 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     if len(shape) != 2 or min(shape) == 0:
         raise ValueError(f"image must be 2-D and not empty, got shape {image.shape}")
     grid = PatchGrid.for_image(shape, patch, step=step, overlap=overlap)
+    if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
+        raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
+    if aperture is True and min(grid.patch) < 3:
+        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3")
     check_route(execution.projection, grid)
     if not isinstance(score_all, (bool, np.bool_)):
         raise TypeError(f"score_all must be a bool, got {score_all!r}")
@@ -309,7 +311,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     return identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
                          method=method, scene_blur=scene_blur, search=search,
                          execution=execution, cache=resolve_cache(cache),
-                         score_all=bool(score_all), min_edges=min_edges, sigma=sigma)
+                         score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
+                         aperture=aperture)
 
 
 def _as_bank(bank):

@@ -17,8 +17,8 @@ The maps come back as numpy arrays in a :class:`BlurMap` (their size is the grid
 for the scores), equal to those of the in-memory ``identify`` on the same image: labels
 equal, costs to rounding (tested on chunkings not aligned with the step). The tasks run on
 dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
-is active. Not on dask arrays yet: the aperture evidence, ``scene_blur="auto"``, several
-scales and ``channels="joint"``.
+is active. Not on dask arrays yet: ``scene_blur="auto"``, several scales and
+``channels="joint"``.
 
 :func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
 cluster of processes or a remote ``distributed`` cluster, with the decompositions computed
@@ -32,8 +32,16 @@ from collections import namedtuple
 from pathlib import Path
 
 import numpy as np
+from skimage.feature import structure_tensor
 
 from . import io
+from .aperture import (
+    TENSOR_REACH,
+    ApertureEvidence,
+    aperture_evidence,
+    orientation_of_sums,
+)
+from .aperture import applies as aperture_applies
 from .checks import _native_float, _to_luminance
 from .execution import blas_limit
 from .grid import PatchGrid
@@ -48,7 +56,7 @@ def is_dask_array(image):
 
 
 def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, search,
-                  execution, cache, score_all, min_edges, sigma):
+                  execution, cache, score_all, min_edges, sigma, aperture="auto"):
     """:func:`blurmap.identify` on a dask array, with its checked options.
 
     Parameters
@@ -60,6 +68,10 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
         per patch or None, ``cache`` resolved).
     min_edges, sigma
         The texture test's options.
+    aperture : {"auto", True, False}, optional
+        As in :func:`blurmap.identify`: each task reads its block with a margin of
+        :data:`blurmap.aperture.TENSOR_REACH` pixels, so that the structure tensor, and so
+        the ambiguous patches and their profile scores, are those of the whole image.
 
     Returns
     -------
@@ -83,20 +95,29 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
     t0 = time.perf_counter()
     wanted = np.ones(grid.shape, dtype=bool) if score_all else mask
     shared = dask.delayed(cache, pure=True)
+    with_aperture = bool(aperture) and aperture_applies(bank, grid)
     blocks = [block for block in grid_blocks(grid, image.chunksize) if wanted[block].any()]
-    tasks = [dask.delayed(_score_block, pure=True)(
-        image[_pixels(grid, block)], bank, grid.patch, grid.step, wanted[block], method,
-        search, execution, shared, scene_blur) for block in blocks]
+    tasks = []
+    for block in blocks:
+        outer, inner = _pixels(grid, block, image.shape,
+                               reach=TENSOR_REACH if with_aperture else 0)
+        tasks.append(dask.delayed(_score_block, pure=True)(
+            image[outer], inner, bank, grid.patch, grid.step, wanted[block], mask[block],
+            method, search, execution, shared, scene_blur, with_aperture))
     scores = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
                               log_alpha_grid=search.log_grid)
-    for block, part in zip(blocks, dask.compute(*tasks), strict=True):
+    evidence = _empty_evidence(grid, len(bank)) if with_aperture else None
+    for block, (part, part_evidence) in zip(blocks, dask.compute(*tasks), strict=True):
         for name in ("cost", "log_alpha", "residual", "at_edge"):
             getattr(scores, name)[(slice(None), *block)] = getattr(part, name)
         scores.scored[block] = part.scored
+        if evidence is not None:
+            for name, values in part_evidence.arrays().items():
+                getattr(evidence, name)[(Ellipsis, *block)] = values
     score_s = time.perf_counter() - t0
     timings = {"texture_s": texture_s, "decompose_s": decompose_s, "score_s": score_s,
-               "blocks": len(blocks), "aperture_s": 0.0}
-    bmap = select(scores, bank, mask=mask, timings=timings)
+               "blocks": len(blocks)}
+    bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
     bmap.timings["total_s"] = time.perf_counter() - started
     return bmap
 
@@ -150,22 +171,48 @@ def grid_blocks(grid, chunks):
             for j in range(0, len(grid.cols), per_block[1])]
 
 
-def _pixels(grid, block):
-    """The pixels of the patches of a block of the grid."""
+def _pixels(grid, block, shape, *, reach=0):
+    """The pixels of the patches of a block of the grid with ``reach`` more on each side
+    (within the image), and where the block's own lie in them."""
     rows, cols = grid.rows[block[0]], grid.cols[block[1]]
-    return (slice(int(rows[0]), int(rows[-1]) + grid.patch[0]),
-            slice(int(cols[0]), int(cols[-1]) + grid.patch[1]))
+    inner = [(int(rows[0]), int(rows[-1]) + grid.patch[0]),
+             (int(cols[0]), int(cols[-1]) + grid.patch[1])]
+    outer = [(max(0, a - reach), min(n, b + reach)) for (a, b), n in zip(inner, shape,
+                                                                          strict=True)]
+    return (tuple(slice(a, b) for a, b in outer),
+            tuple(slice(a - o, b - o) for (a, b), (o, _) in zip(inner, outer, strict=True)))
 
 
-def _score_block(pixels, bank, patch, step, mask, method, search, execution, cache,
-                 scene_blur):
-    image = _native_float(np.asarray(pixels))
+def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search, execution,
+                 cache, scene_blur, with_aperture):
+    """The scores of a block's patches and, if asked, their aperture evidence."""
+    outer = _native_float(np.asarray(pixels))
+    image = outer[inner]
     grid = PatchGrid.for_image(image.shape, patch, step=step)
     if execution.workers is None:  # the tasks are the parallelism: one thread each
         execution = dataclasses.replace(execution, workers=1)
-    with blas_limit(1):
+
+    def score(image, bank, grid, mask):
         return score_checked(image, bank, grid, mask, method=method, search=search,
                              execution=execution, cache=cache, scene_blur=scene_blur)
+
+    with blas_limit(1):
+        scores = score(image, bank, grid, wanted)
+        if not with_aperture:
+            return scores, None
+        tensor = [t[inner] for t in structure_tensor(outer, sigma=1.0, mode="nearest",
+                                                      order="rc")]
+        orientations = orientation_of_sums(*(grid.sum_in_patches(t) for t in tensor))
+        return scores, aperture_evidence(image, bank, grid, mask & scores.scored,
+                                         score=score, orientations=orientations)
+
+
+def _empty_evidence(grid, n_psfs):
+    shape = (n_psfs, *grid.shape)
+    return ApertureEvidence(coherence=np.zeros(grid.shape), angle=np.zeros(grid.shape),
+                            ambiguous=np.zeros(grid.shape, dtype=bool),
+                            cost=np.full(shape, np.nan), log_alpha=np.full(shape, np.nan),
+                            length=np.zeros(grid.shape, dtype=np.int64))
 
 
 def _band_edges(pixels, band, low, high, sigma):
