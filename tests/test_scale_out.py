@@ -188,3 +188,12 @@ def test_a_batch_reports_bad_options_once(tmp_path, frames, capsys):
     assert code == 2 and "--address" in printed.err
     code, printed = batch(capsys, tmp_path / "nothing", tmp_path / "out")
     assert code == 2 and "no file matches" in printed.err
+
+
+def test_a_tiled_tiff_is_read_tile_by_tile(tmp_path):
+    import tifffile
+
+    tifffile.imwrite(tmp_path / "tiled.tif", BLURRED.astype(np.float32), tile=(32, 32))
+    with tifffile.imread(tmp_path / "tiled.tif", aszarr=True) as store:
+        lazy = identify(da.from_zarr(zarr.open(store, mode="r")), BANK, cache=False, **GRID)
+    assert_same_map(lazy, in_memory(BLURRED.astype(np.float32)))
