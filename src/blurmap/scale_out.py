@@ -151,8 +151,9 @@ def texture_counts(image, grid, *, sigma=1.0):
 BLOCK_PATCHES = 4096
 """Patches per scoring task, at least (one chunk of the in-memory scoring): fewer tasks
 cost more in their setup than they gain in parallel."""
-BLOCK_PIXELS = 1 << 24
-"""Pixels per scoring task, at most (float64: 128 MiB), unless one chunk holds more."""
+BLOCK_PIXELS = 1 << 22
+"""Pixels per scoring task, at most, unless one chunk holds more (float64: 32 MiB; with the
+aperture evidence's structure tensor about 8 times that)."""
 
 
 def grid_blocks(grid, chunks):
