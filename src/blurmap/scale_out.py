@@ -151,9 +151,10 @@ def texture_counts(image, grid, *, sigma=1.0):
 BLOCK_PATCHES = 4096
 """Patches per scoring task, at least (one chunk of the in-memory scoring): fewer tasks
 cost more in their setup than they gain in parallel."""
-BLOCK_PIXELS = 1 << 22
-"""Pixels per scoring task, at most, unless one chunk holds more (float64: 32 MiB; with the
-aperture evidence's structure tensor about 8 times that)."""
+BLOCK_PIXELS = 1 << 24
+"""Pixels per scoring task, at most, unless one chunk holds more (float64: 128 MiB; with the
+aperture evidence's structure tensor about 8 times that). On a 20000 x 20000 image, 4 Mpx
+blocks took 30 % less memory (729 against 1046 MiB) and twice the time (294 against 145 s)."""
 
 
 def grid_blocks(grid, chunks):
