@@ -154,7 +154,7 @@ cost more in their setup than they gain in parallel."""
 BLOCK_PIXELS = 1 << 24
 """Pixels per scoring task, at most, unless one chunk holds more (float64: 128 MiB; with the
 aperture evidence's structure tensor about 8 times that). On a 20000 x 20000 image, 4 Mpx
-blocks took 30 % less memory (729 against 1046 MiB) and twice the time (294 against 145 s)."""
+blocks took 30 % less memory (729 against 1046 MiB) and 1.5 to 2 times the time."""
 
 
 def grid_blocks(grid, chunks):
