@@ -280,23 +280,23 @@ class BlurMap:
         """
         io.write_npz(path, **self._file_arrays())
 
-    def to_zarr(self, path):
+    def to_zarr(self, store):
         """Write the map to a Zarr store (a directory): the arrays of :meth:`save`, each a
         Zarr array (the cost volume, K x rows x cols, chunked), the texts as attributes.
         Needs ``zarr`` (``pip install blurmap[dask]``).
 
         Examples
         --------
-        >>> import tempfile, pathlib
+        >>> import tempfile, pathlib, zarr
         >>> from blurmap import identify
-        >>> img = np.random.default_rng(0).random((8, 20))
-        >>> bmap = identify(img, PSFBank.motion([1, 2]), patch=(1, 10), cache=False)
-        >>> path = pathlib.Path(tempfile.mkdtemp()) / "map.zarr"
-        >>> bmap.to_zarr(path)
-        >>> BlurMap.from_zarr(path) == bmap
-        True
+        >>> store = pathlib.Path(tempfile.mkdtemp()) / "map.zarr"
+        >>> bmap = identify(np.random.default_rng(1).random((6, 30)), PSFBank.motion([1, 3]),
+        ...                 patch=(1, 15), cache=False)
+        >>> bmap.to_zarr(store)
+        >>> zarr.open_group(str(store), mode="r")["cost"].shape, BlurMap.from_zarr(store) == bmap
+        ((2, 6, 2), True)
         """
-        io.write_zarr(path, self._file_arrays())
+        io.write_zarr(store, self._file_arrays())
 
     @classmethod
     def from_zarr(cls, path):
@@ -307,13 +307,7 @@ class BlurMap:
         ValueError
             Not a Zarr store of a blurmap map, damaged or inconsistent.
         """
-        data = io.read_zarr(path)
-        try:
-            return _from_arrays(data)
-        except KeyError as err:
-            raise ValueError(f"{str(path)!r} is not a blurmap store: no {err}") from None
-        except (ValueError, TypeError) as err:
-            raise ValueError(f"{str(path)!r} is not a valid blurmap store: {err}") from None
+        return _map_of(io.read_zarr(path), path, "store")
 
     def _file_arrays(self):
         grid = self.grid
@@ -339,13 +333,18 @@ class BlurMap:
         ValueError
             Not a blurmap file, damaged, inconsistent, or pickled without ``allow_pickle``.
         """
-        data = io.load_npz(path, allow_pickle=allow_pickle)
-        try:
-            return _from_arrays(data)
-        except KeyError as err:
-            raise ValueError(f"{str(path)!r} is not a blurmap file: no {err}") from None
-        except (ValueError, TypeError) as err:
-            raise ValueError(f"{str(path)!r} is not a valid blurmap file: {err}") from None
+        return _map_of(io.load_npz(path, allow_pickle=allow_pickle), path, "file")
+
+
+def _map_of(data, path, kind):
+    """The map of the arrays read from ``path`` (a blurmap "file" or "store"), or one line
+    saying what is wrong with them."""
+    try:
+        return _from_arrays(data)
+    except KeyError as err:
+        raise ValueError(f"{str(path)!r} is not a blurmap {kind}: no {err}") from None
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{str(path)!r} is not a valid blurmap {kind}: {err}") from None
 
 
 def _from_arrays(data):
