@@ -32,8 +32,13 @@ ANGLES = 36
 off, which moves an edge by under 1.1 px across a 25 px patch)."""
 COHERENCE_THRESHOLD = 0.8
 """``((l1 - l2) / (l1 + l2))^2`` of the patch's structure tensor from which it has one
-dominant orientation (the minor eigenvalue under 6 % of the major one). Textures moving by 8
-px reach 0.5 to 0.8, striped patches 0.8 to 1 (``benchmarks/aperture.py``)."""
+dominant orientation (the minor eigenvalue under 11 % of the major one). Textures moving by
+8 px reach 0.5 to 0.8; striped patches 0.85 to 1 under noise 0.01 (0.87 to 0.95 for boards
+15 px wide), so a higher threshold misses noisy stripes. The price, measured: the demo's
+natural scene loses raw accuracy (69.3 -> 67.2 %; 68.5 % at 0.9, unchanged at 0.95), its
+patches of moderate orientation losing the evidence along their edges; the oriented-texture
+scenes of ``benchmarks/aperture.py`` gain most at 0.8 (objects after ``regularize`` 85.9 ->
+87.6 %, 87.0 % at 0.9, 86.5 % at 0.95)."""
 CONFUSION_RATIO = 1 / 3
 """Two PSFs are confusable along a direction where the distance between their projections
 onto it is at most this share of its largest over the directions: a motion of length L and
