@@ -18,6 +18,7 @@ with the PSFs' projections: the same criterion on the evidence the patch holds. 
 projection tie there, and :func:`blurmap.regularize` lets the neighbours choose among them.
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,6 +201,15 @@ def confusable(bank):
     >>> bool(table[0, 0, 1]), bool(table[ANGLES // 2, 0, 1]), bool(table[ANGLES // 4, 1, 2])
     (True, False, True)
     """
+    return _confusable(tuple((psf.shape, psf.tobytes()) for psf in
+                             (np.asarray(p, dtype=np.float64) for p in bank)))
+
+
+@functools.lru_cache(maxsize=16)
+def _confusable(psfs):
+    """:func:`confusable` of the PSFs given as (shape, bytes): once per bank, however many
+    maps, blocks and labellings ask for it (read-only)."""
+    bank = [np.frombuffer(data).reshape(shape) for shape, data in psfs]
     angles = direction_angles()
     quantiles = np.stack([_centred_quantiles(psf, angles) for psf in bank])  # K, A, Q
     k = len(bank)
@@ -207,7 +217,9 @@ def confusable(bank):
     for i in range(k):
         distance[:, i] = np.abs(quantiles[i][None] - quantiles).mean(axis=-1).T
     largest = distance.max(axis=0)
-    return (distance <= CONFUSION_RATIO * largest) & (largest > 1e-9)
+    table = (distance <= CONFUSION_RATIO * largest) & (largest > 1e-9)
+    table.flags.writeable = False
+    return table
 
 
 def profile_operator(patch, angle):

@@ -230,10 +230,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
-    if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
-        raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
-    if aperture is True and min(grid.patch) < 3:
-        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3")
+    _check_aperture(aperture, grid)
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
@@ -298,10 +295,7 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     if len(shape) != 2 or min(shape) == 0:
         raise ValueError(f"image must be 2-D and not empty, got shape {image.shape}")
     grid = PatchGrid.for_image(shape, patch, step=step, overlap=overlap)
-    if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
-        raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
-    if aperture is True and min(grid.patch) < 3:
-        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3")
+    _check_aperture(aperture, grid)
     check_route(execution.projection, grid)
     if not isinstance(score_all, (bool, np.bool_)):
         raise TypeError(f"score_all must be a bool, got {score_all!r}")
@@ -313,6 +307,13 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
+
+
+def _check_aperture(aperture, grid):
+    if not (isinstance(aperture, (bool, np.bool_)) or aperture == "auto"):
+        raise ValueError(f"aperture must be 'auto', True or False, got {aperture!r}")
+    if aperture is True and min(grid.patch) < 3:
+        raise ValueError("aperture=True needs 2-D patches of at least 3 x 3")
 
 
 def _as_bank(bank):

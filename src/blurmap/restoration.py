@@ -79,10 +79,11 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
     channel_axis : int, optional
         Axis of the colour channels: each is restored with the map's PSFs.
     alpha : "gcv", "fitted" or float, optional
-        The weight of the prior per label: ``"gcv"`` (the default) by generalized
-        cross-validation on the label's region (:func:`gcv_alpha`); ``"fitted"`` the median
-        of the alpha fitted on the label's patches (:func:`label_parameters`); a number for
-        every label.
+        The weight of the prior per label: ``"gcv"`` (the default) the discrepancy
+        principle at the noise level that generalized cross-validation finds on windows
+        around the label's patches (:func:`gcv_alpha`); ``"fitted"`` the median of the
+        alpha fitted on the label's patches (:func:`label_parameters`; it under-regularises,
+        see the module's notes); a number for every label.
 
     Returns
     -------
@@ -102,7 +103,7 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
     Pixels that no patch covers (the margins of the grid) take the label of the nearest
     patch. The ``scene_blur`` of the map's prior is not used: the restoration is the scene
     at the pixel scale. Cost per label: the conjugate gradients on its box, about 20 to 60
-    iterations of two FFT convolutions ("sparse": 8 such solves, warm-started).
+    iterations of two FFT convolutions ("sparse": 9 such solves, warm-started).
 
     References
     ----------
@@ -136,7 +137,7 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
                          f"{bmap.image_shape}")
     labels = complete_labels(bmap)
     fitted = label_parameters(bmap, labels) if alpha == "fitted" else None
-    floor = noise_floor(bmap)
+    floor = noise_floor(bmap) if alpha == "gcv" else None
     weights = label_weights(bmap.grid, labels)
     restored = [np.zeros(bmap.image_shape) for _ in channels]
     for k, weight in weights.items():
@@ -146,14 +147,16 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
             if psf.size == 1:  # no blur: nothing to restore, the pixels are kept
                 out += weight * channel
                 continue
-            own = region_windows(channel, bmap.grid, labels == k, psf.shape)
-            if alpha == "gcv":
-                label_alpha, noise = gcv_alpha(own, psf, min_noise=floor)
-            elif alpha == "fitted":
+            if alpha == "fitted":
                 label_alpha, noise = fitted[k]["alpha"], fitted[k]["noise_sigma"]
-            else:
-                label_alpha = float(alpha)
-                noise = gcv_alpha(own, psf, alphas=[label_alpha])[1]
+            elif alpha == "gcv":
+                own = region_windows(channel, bmap.grid, labels == k, psf.shape)
+                label_alpha, noise = gcv_alpha(own, psf, min_noise=floor)
+            else:  # the noise level only weighs the total variation
+                label_alpha, noise = float(alpha), 0.0
+                if method == "sparse":
+                    own = region_windows(channel, bmap.grid, labels == k, psf.shape)
+                    noise = gcv_alpha(own, psf, alphas=[label_alpha])[1]
             out[box] += weight[box] * map_deconvolution(
                 np.asarray(channel[box], dtype=np.float64), psf, alpha=label_alpha,
                 method=method, tau=np.sqrt(2.0 * label_alpha) * noise,
@@ -439,9 +442,10 @@ def _difference_power(shape):
             + (2 - 2 * np.cos(2 * np.pi * np.fft.rfftfreq(shape[1])))[None, :])
 
 
-def _box(where, psf_shape, image_shape, margin=None):
+def _box(where, psf_shape, image_shape):
+    """The bounding box of ``where`` with a margin of :data:`MARGIN_PSFS` PSF sizes."""
     rows, cols = np.flatnonzero(where.any(axis=1)), np.flatnonzero(where.any(axis=0))
-    margin = MARGIN_PSFS * max(psf_shape) + 8 if margin is None else margin
+    margin = MARGIN_PSFS * max(psf_shape) + 8
     return (slice(max(rows[0] - margin, 0), min(rows[-1] + 1 + margin, image_shape[0])),
             slice(max(cols[0] - margin, 0), min(cols[-1] + 1 + margin, image_shape[1])))
 
