@@ -355,7 +355,8 @@ def _cmd_batch(args):
     if not paths:
         raise CommandError(f"no file matches {args.pattern!r}")
     bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
-    _smoothness(args.regularize), _scales(args.scales)
+    _smoothness(args.regularize)
+    _scales(args.scales)
     scene_blur = _scene_blur(args.scene_blur)
     if args.scheduler == "distributed" and not args.address:
         raise CommandError("--scheduler distributed needs --address HOST:PORT")

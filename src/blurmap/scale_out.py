@@ -241,8 +241,9 @@ def _lazy_grey(image, channel_axis):
         if image.ndim != 3:
             raise ValueError(f"channel_axis given but the image has shape {image.shape}")
         image = da.moveaxis(image, channel_axis, -1).rechunk({2: -1})
+        single = image.dtype.kind == "f" and image.dtype.itemsize <= 4  # kept single
         image = image.map_blocks(_to_luminance, -1, drop_axis=2,
-                                 dtype=np.float64 if image.dtype.itemsize > 2 else np.float32)
+                                 dtype=np.float32 if single else np.float64)
     if image.ndim != 2:
         raise ValueError(f"image must be 2-D, got shape {image.shape}")
     return image
