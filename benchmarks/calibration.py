@@ -7,9 +7,10 @@ test. Only the estimated patches that lie inside one stripe count.
 
 Calibration. Four banks: horizontal motion (1 x n patches), Gaussian, disk and the paper's
 coded aperture (n x n patches); noise 0.003, 0.01 and 0.03; patch sizes 15 to 61 (1-D) and
-15 to 31 (2-D). The constants of :func:`blurmap.posterior.effective_pixels` minimise the
-mean negative log-likelihood of the true label over the TRAIN scenes (each bank, noise and
-patch size weighing the same); the report gives the expected calibration error (ECE, 10
+15 to 31 (2-D). The constants of :func:`blurmap.posterior.effective_pixels` (one set for
+1-D patches, one per family of 2-D PSFs, one for any other 2-D bank) minimise the log loss
+of the confidence over the TRAIN scenes (each bank, noise and patch size weighing the same);
+the report gives the expected calibration error (ECE, 10
 equal-width bins of the confidence ``max_k p_k``) on the TEST scenes, other images, for the
 untempered posterior (``n_eff = N - 1``, blurmap 0.1's confidence) and the calibrated one.
 
@@ -26,6 +27,8 @@ constants fitted on the TRAIN scenes, to be hard-coded in ``blurmap/posterior.py
 Usage: python calibration.py [--quick] [--fit] [--out DIR]
 """
 
+import collections
+import functools
 import time
 
 import numpy as np
@@ -39,7 +42,6 @@ from blurmap.posterior import (
     LOG_ALPHA_RANGE,
     expected_calibration_error,
     posterior,
-    refined_value,
     reliability,
 )
 from blurmap.simulation import patch_truth
@@ -57,6 +59,7 @@ BINS = 10
 TEST_SEED, REPLICA_SEED = 1000, 2000
 
 
+@functools.cache
 def calibration_banks():
     """The four banks of the calibration study, by family name."""
     return {"motion": PSFBank.motion(range(1, 11)),
@@ -136,7 +139,8 @@ def scored(cell, constants=None):
     if constants == "untempered":
         prob = posterior(cost, cell["patch"], n_eff=untempered(cell["patch"]), shape=np.inf)
     elif constants is None:
-        prob = posterior(cost, cell["patch"], log_alpha=cell["log_alpha"])
+        prob = posterior(cost, cell["patch"], bank=calibration_banks()[cell["family"]],
+                         log_alpha=cell["log_alpha"])
     else:
         log_alpha = np.clip(cell["log_alpha"], *LOG_ALPHA_RANGE)
         n_eff = (constants["C"] * untempered(cell["patch"]) ** constants["GAMMA"]
@@ -147,7 +151,7 @@ def scored(cell, constants=None):
 
 
 def untempered(patch):
-    return patch[0] * patch[1] - 1
+    return np.float64(patch[0] * patch[1] - 1)
 
 
 # -- fitting --------------------------------------------------------------------------------
@@ -158,63 +162,125 @@ def mean_nll(cells, constants):
                           for cell in cells]))
 
 
-VARIANTS = {  # name: (BETA fitted on 2-D patches, SHAPE fitted; else 0 and infinite)
-    "tempered, n_eff = C (N - 1)^GAMMA": (False, False),
-    "tempered, n_eff = C (N - 1)^GAMMA alpha^BETA": (True, False),
-    "Gamma-mixed, n_eff = C (N - 1)^GAMMA": (False, True),
-    "Gamma-mixed, n_eff = C (N - 1)^GAMMA alpha^BETA (blurmap's, hard-coded)": (True, True),
+def confidence_loss(cells, constants):
+    """Mean over cells of the log loss of the confidence: ``-log p`` of the chosen label
+    where it is the true one, ``-log(1 - p)`` where it is not."""
+    losses = []
+    for cell in cells:
+        confidence, right, _ = scored(cell, constants)
+        confidence = np.clip(confidence, 1e-12, 1 - 1e-12)
+        losses.append(-np.mean(np.where(right, np.log(confidence), np.log1p(-confidence))))
+    return float(np.mean(losses))
+
+
+OBJECTIVES = {"nll": mean_nll, "confidence": confidence_loss}
+Variant = collections.namedtuple("Variant", "with_alpha mixed per_family objective")
+VARIANTS = {  # BETA fitted on 2-D patches (else 0), SHAPE fitted (else infinite), constants
+    # per family of 2-D PSFs (else one set per geometry), the objective minimised
+    "tempered, n_eff = C (N - 1)^GAMMA": Variant(False, False, False, "nll"),
+    "tempered, n_eff = C (N - 1)^GAMMA alpha^BETA": Variant(True, False, False, "nll"),
+    "Gamma-mixed, n_eff = C (N - 1)^GAMMA": Variant(False, True, False, "nll"),
+    "Gamma-mixed, n_eff = C (N - 1)^GAMMA alpha^BETA": Variant(True, True, False, "nll"),
+    "the same, fitted on the confidence's log loss": Variant(True, True, False, "confidence"),
+    "the same, one set per family of 2-D PSFs (blurmap's, hard-coded)":
+        Variant(True, True, True, "confidence"),
 }
-ADOPTED = "Gamma-mixed, n_eff = C (N - 1)^GAMMA alpha^BETA (blurmap's, hard-coded)"
+ADOPTED = "the same, one set per family of 2-D PSFs (blurmap's, hard-coded)"
 
 
 def as_constants(theta, geometry, variant=ADOPTED):
     """The constants from the fitted parameters: log C, GAMMA[, BETA][, log SHAPE]."""
-    with_alpha, mixed = VARIANTS[variant]
+    with_alpha, mixed = VARIANTS[variant][:2]
     theta = list(theta)
     constants = {"C": float(np.exp(theta.pop(0))), "GAMMA": float(theta.pop(0))}
-    # the fit of BETA on 1-D patches gave -0.03: left out there
+    # the fit of BETA on 1-D patches gave about 0: left out there
     constants["BETA"] = float(theta.pop(0)) if with_alpha and geometry == "2-D" else 0.0
     constants["SHAPE"] = float(np.exp(theta.pop(0))) if mixed else np.inf
     return constants
 
 
+def starting_point(constants, geometry, variant):
+    """The parameters of :func:`as_constants` at the given constants: the fit's start."""
+    with_alpha, mixed = VARIANTS[variant][:2]
+    return ([np.log(constants["C"]), constants["GAMMA"]]
+            + [constants["BETA"]] * (with_alpha and geometry == "2-D")
+            + [np.log(constants["SHAPE"])] * mixed)
+
+
+def model_groups(cells, variant):
+    """The keys of :data:`blurmap.posterior.EFFECTIVE_PIXELS` that ``variant`` fits, each
+    with its cells: one per geometry, and with ``per_family`` one per family of 2-D PSFs."""
+    groups = {geometry: [c for c in cells if geometry_of(c) == geometry]
+              for geometry in ("1-D", "2-D")}
+    if VARIANTS[variant].per_family:
+        for family in dict.fromkeys(c["family"] for c in groups["2-D"]):
+            groups[family] = [c for c in groups["2-D"] if c["family"] == family]
+    return {key: mine for key, mine in groups.items() if mine}
+
+
 def fit_constants(cells, variant=ADOPTED):
-    """The constants of :data:`blurmap.posterior.EFFECTIVE_PIXELS` per geometry, minimising
-    the mean negative log-likelihood of the true label over ``cells``."""
-    with_alpha, mixed = VARIANTS[variant]
+    """The constants of :data:`blurmap.posterior.EFFECTIVE_PIXELS` of each model key,
+    minimising the objective of ``variant`` over its cells."""
+    with_alpha, mixed, _, objective = VARIANTS[variant]
+    loss = OBJECTIVES[objective]
     fitted = {}
-    for geometry in ("1-D", "2-D"):
-        mine = [c for c in cells if geometry_of(c) == geometry]
-        if not mine:
-            continue
-        start = [0.0, 0.7] + [0.0] * (with_alpha and geometry == "2-D") + [1.0] * mixed
+    for key, mine in model_groups(cells, variant).items():
+        geometry = geometry_of(mine[0])
+        start = starting_point(EFFECTIVE_PIXELS[key], geometry, variant)
         result = optimize.minimize(
-            lambda t, m=mine, g=geometry: mean_nll(m, as_constants(t, g, variant)), x0=start,
+            lambda t, m=mine, g=geometry: loss(m, as_constants(t, g, variant)), x0=start,
             method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-7, "maxiter": 4000})
-        fitted[geometry] = as_constants(result.x, geometry, variant)
+        fitted[key] = as_constants(result.x, geometry, variant)
     return fitted
+
+
+def constants_of(cell, fitted):
+    """The fitted constants that hold for a cell: its family's, else its geometry's."""
+    geometry = geometry_of(cell)
+    return fitted.get(cell["family"], fitted[geometry]) if geometry == "2-D" \
+        else fitted[geometry]
+
+
+def worst_slice(cells, constants_for):
+    """The largest ECE of one noise level or one patch size (scenes pooled)."""
+    worst = 0.0
+    for key in ("noise", "patch"):
+        for value in dict.fromkeys(c[key] for c in cells):
+            conf, right = zip(*[scored(c, constants_for(c))[:2] for c in cells
+                                if c[key] == value], strict=True)
+            worst = max(worst, expected_calibration_error(
+                np.concatenate(conf), np.concatenate(right), bins=BINS))
+    return worst
 
 
 def variants_table(train, test):
     """Each form of the posterior fitted on ``train`` (blurmap's: its hard-coded constants):
-    ECE per bank on ``test``."""
+    ECE per bank on ``test``, losses over its cells."""
     families = list(dict.fromkeys(c["family"] for c in test))
     rows = []
     for variant in VARIANTS:
-        fitted = EFFECTIVE_PIXELS if variant == ADOPTED else fit_constants(train, variant)
+        if variant == ADOPTED:
+            def constants_for(cell):
+                return None
+        else:
+            fitted = fit_constants(train, variant)
+
+            def constants_for(cell, fitted=fitted):
+                return constants_of(cell, fitted)
         row = [variant]
         for family in families:
             mine = [c for c in test if c["family"] == family]
-            geometry = geometry_of(mine[0])
-            conf, right = zip(*[scored(c, fitted[geometry])[:2] for c in mine], strict=True)
+            conf, right = zip(*[scored(c, constants_for(c))[:2] for c in mine], strict=True)
             pooled = expected_calibration_error(np.concatenate(conf), np.concatenate(right),
                                                 bins=BINS)
-            worst = max(expected_calibration_error(*scored(c, fitted[geometry])[:2],
-                                                   bins=BINS) for c in mine)
-            row.append(f"{pooled:.3f} ({worst:.3f})")
-        row.append(f"{np.mean([mean_nll([c], fitted[geometry_of(c)]) for c in test]):.4f}")
+            cell = max(expected_calibration_error(*scored(c, constants_for(c))[:2],
+                                                  bins=BINS) for c in mine)
+            row.append(f"{pooled:.3f} / {worst_slice(mine, constants_for):.3f} / {cell:.3f}")
+        row.append(f"{np.mean([mean_nll([c], constants_for(c)) for c in test]):.4f}")
+        row.append(f"{np.mean([confidence_loss([c], constants_for(c)) for c in test]):.4f}")
         rows.append(row)
-    return markdown_table(["posterior"] + families + ["test NLL"], rows)
+    return markdown_table(["posterior"] + families + ["test NLL", "test confidence loss"],
+                          rows)
 
 
 def geometry_of(cell):
@@ -238,13 +304,23 @@ def ece_rows(cells, key):
         accuracy = np.mean(np.concatenate([scored(c)[1] for c in mine]))
         row += [count, f"{100 * accuracy:.1f} %",
                 f"{stats['before'][0]:.2f}", f"{stats['before'][1]:.3f}",
-                f"{stats['after'][0]:.2f}", f"{stats['after'][1]:.3f}"]
+                f"{stats['after'][0]:.2f}", f"{stats['after'][1]:.3f}",
+                f"{sampling_floor(conf):.3f}"]
         rows.append(row)
     return rows
 
 
+def sampling_floor(confidence, *, draws=20, seed=0):
+    """The mean ECE of a calibrated confidence on as many patches: the correctness drawn
+    from the confidences themselves. An ECE measured on few patches is not below it."""
+    rng = np.random.default_rng(seed)
+    return float(np.mean([expected_calibration_error(
+        confidence, rng.random(confidence.shape) < confidence, bins=BINS)
+        for _ in range(draws)]))
+
+
 ECE_HEADER = ["patches", "correct", "confidence before", "ECE before", "confidence after",
-              "ECE after"]
+              "ECE after", "ECE of a calibrated confidence"]
 
 
 def describe_patch(patch):
@@ -345,8 +421,7 @@ def refinement_errors(bank, truth_bank, truth_values, patch, settings, *, seed, 
     used = bmap.estimated & (true >= 0)
     target = truth_values[true[used]]
     vertex = parabola_vertex(bmap.cost[:, used], bmap.label[used], bank)
-    prob = posterior(bmap.cost, bmap.grid, log_alpha=bmap.log_alpha)
-    mean = refined_value(prob, bmap.label, bank)[used]
+    mean = bmap.value_refined[used]
     return {"value": bmap.value[used] - target, "vertex": vertex - target,
             "posterior mean": mean - target}
 
@@ -384,7 +459,7 @@ def slice_table(train, test):
         for cells in (test, train):
             mine = [c for c in cells if c["family"] == family]
             for key in (lambda c: c["noise"], lambda c: describe_patch(c["patch"])):
-                ece, where = max((float(r[-1]), r[0]) for r in ece_rows(mine, key))
+                ece, where = max((float(r[-2]), r[0]) for r in ece_rows(mine, key))
                 row.append(f"{ece:.3f} ({where})")
         rows.append(row)
     return markdown_table(["bank", "held-out: worst noise", "held-out: worst patch",
@@ -413,12 +488,19 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None, sl
         " with ``d_k = cost_k - min_j cost_j`` (a tempered likelihood ``exp(-t d_k / 2)`` "
         "whose exponent ``t`` follows a Gamma law of mean ``n_eff`` and shape SHAPE) and "
         "``n_eff = C (N - 1)^GAMMA alpha^BETA`` (blurmap.posterior.effective_pixels, alpha "
-        "the fitted ``sigma_b^2 / sigma_x^2`` of the chosen PSF). Hard-coded: "
-        f"{constants_line(EFFECTIVE_PIXELS)}. Fitted on the train scenes by this run "
-        f"(mean negative log-likelihood of the true label): {constants_line(fitted)}. "
-        "'before' is the untempered ``n_eff = N - 1``.", "",
+        "the fitted ``sigma_b^2 / sigma_x^2`` of the chosen PSF). One set of constants for "
+        "1-D patches (fitted on motion), one per family of PSFs on 2-D patches, and one for "
+        "any other 2-D bank (fitted on the three families pooled; "
+        "blurmap.posterior.calibration_model says which holds). They minimise, over the "
+        "train scenes, the log loss of the confidence (``-log p`` of the chosen PSF where it "
+        "is the true one, ``-log(1 - p)`` where not: the proper scoring rule of the "
+        "probability that the label is right), each cell weighing the same. Hard-coded: "
+        f"{constants_line(EFFECTIVE_PIXELS)}. Fitted on the train scenes by this run: "
+        f"{constants_line(fitted)}. 'before' is the untempered ``n_eff = N - 1``.", "",
         "ECE (10 equal-width bins of the confidence, max posterior) on the held-out scenes, "
-        "per bank:", "",
+        "per bank. The last column is the ECE that a calibrated confidence would show on "
+        "as many patches (its correctness drawn from the confidences, mean of 20 draws): "
+        "the sampling floor below which no ECE on those patches can be read.", "",
         tables["family"], "",
         *([f"The same on a second draw of the held-out scenes (other tiles and noise, seed "
            f"{REPLICA_SEED}): how much an ECE moves from one draw to the next:", "",
@@ -431,13 +513,19 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None, sl
         tables["cell"], "",
         *(["The worst slice (one noise level or one patch size, scenes pooled) of each "
            "bank, on the held-out scenes and on the train scenes the constants were fitted "
-           "on (in-sample). Where the worst slices are the same on both and as far off "
-           "in-sample, the constants are not overfitted: one law n_eff(N, alpha) with one "
-           "Gamma shape per geometry cannot follow every bank at every noise level.", "",
+           "on (in-sample): the requirement is an ECE of at most 0.05 on every one of them.",
+           "",
            slices, ""] if slices else []),
-        "Forms of the posterior tried, each fitted on the train scenes the same way: ECE on "
-        "the held-out scenes pooled per bank (in brackets the worst cell of bank, noise and "
-        "patch size), and the mean negative log-likelihood of the true label over the cells:",
+        "Forms of the posterior tried, each fitted on the train scenes (the first four on "
+        "the mean negative log-likelihood of the true label, the last two on the "
+        "confidence's log loss): ECE on the held-out scenes per bank, pooled / worst slice "
+        "(one noise level or patch size) / worst cell (one noise level and patch size, "
+        "1000 to 30000 patches); the mean over the cells of the negative log-likelihood of "
+        "the true label (the whole posterior: what regularize's unary terms use) and of the "
+        "confidence's log loss. The per-geometry fits trade the families against one "
+        "another (the disks are under-confident where the Gaussians are over-confident); "
+        "per family, the constants follow how each family's evidence lies in the spectrum "
+        "(blurmap.posterior.effective_pixels):",
         "", variants, "",
         "Sub-label values (noise 0.01, held-out scenes): RMSE against the true value of the "
         "PSF that made each patch, in the bank's unit:", "",

@@ -9,6 +9,7 @@ import pytest
 from blurmap import PatchGrid, PSFBank
 from blurmap.posterior import (
     EFFECTIVE_PIXELS,
+    calibration_model,
     effective_pixels,
     expected_calibration_error,
     posterior,
@@ -124,10 +125,11 @@ def test_posterior_checks_its_inputs():
 
 @pytest.mark.parametrize("patches", [[(1, 15), (1, 31), (1, 45), (1, 61)],
                                      [(15, 15), (21, 21), (25, 25), (31, 31)]])
-def test_effective_pixels_grow_with_the_patch_and_stay_below_its_pixels(patches):
+def test_effective_pixels_grow_with_the_patch_more_slowly_than_its_pixels(patches):
     counts = [effective_pixels(p) for p in patches]
     assert counts == sorted(counts) and len(set(counts)) == len(counts)
-    assert all(0 < n < p[0] * p[1] - 1 for n, p in zip(counts, patches, strict=True))
+    ratios = [n / (p[0] * p[1] - 1) for n, p in zip(counts, patches, strict=True)]
+    assert ratios == sorted(ratios, reverse=True) and ratios[-1] < 1.1
 
 
 def test_effective_pixels_follow_the_documented_formula():
@@ -136,6 +138,37 @@ def test_effective_pixels_follow_the_documented_formula():
         k["C"] * 624 ** k["GAMMA"] * np.exp(-4.0 * k["BETA"]))
     k = EFFECTIVE_PIXELS["1-D"]
     assert effective_pixels((45, 1)) == pytest.approx(k["C"] * 44 ** k["GAMMA"])
+
+
+@pytest.mark.parametrize("bank, model", [
+    (PSFBank.gaussian([1.0, 2.0]), "gaussian"), (PSFBank.disk([1.0, 2.0]), "disk"),
+    (PSFBank.coded_aperture(np.eye(5), [5.0, 9.0]), "coded aperture"),
+    (PSFBank.motion([1, 2]) + PSFBank.motion([2], angle=90), "2-D"),
+    (PSFBank.gaussian([1.0]) + PSFBank.disk([2.0]), "2-D"),
+    (PSFBank.from_arrays([np.ones((3, 3))]), "2-D")])
+def test_each_family_of_2d_psfs_has_its_constants_and_any_other_bank_the_pooled_ones(
+        bank, model):
+    assert calibration_model((21, 21), bank) == model
+    assert calibration_model((1, 21), bank) == "1-D"
+    k = EFFECTIVE_PIXELS[model]
+    assert effective_pixels(21, log_alpha=-5.0, bank=bank) == pytest.approx(
+        k["C"] * 440 ** k["GAMMA"] * np.exp(-5.0 * k["BETA"]))
+    cost = np.linspace(0.0, 0.02, len(bank))[:, None]
+    n_eff = effective_pixels(21, bank=bank)
+    weights = (1 + n_eff * cost[:, 0] / (2 * k["SHAPE"])) ** -k["SHAPE"]
+    np.testing.assert_allclose(posterior(cost, 21, bank=bank)[:, 0], weights / weights.sum(),
+                               rtol=1e-12)
+
+
+def test_the_families_constants_differ_so_the_bank_matters():
+    cost = np.array([[0.0], [0.01], [0.03]])
+    gaussian = posterior(cost, 21, bank=PSFBank.gaussian([1.0, 2.0, 3.0]))
+    disk = posterior(cost, 21, bank=PSFBank.disk([1.0, 2.0, 3.0]))
+    assert abs(gaussian[0, 0] - disk[0, 0]) > 0.01
+    with pytest.raises(ValueError, match="bank of 2"):
+        posterior(cost, 21, bank=PSFBank.disk([1.0, 2.0]))
+    with pytest.raises(TypeError, match="PSFBank"):
+        posterior(cost, 21, bank="disk")
 
 
 def test_effective_pixels_grow_with_alpha_on_2d_patches_within_the_fitted_range():

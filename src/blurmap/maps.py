@@ -100,7 +100,7 @@ class BlurMap:
         from .selection import scores_posterior  # selection builds maps
 
         if self.posterior is None:
-            self.posterior = scores_posterior(self.scores, self.aperture)
+            self.posterior = scores_posterior(self.scores, self.bank, self.aperture)
         if self.value_refined is None:
             self.value_refined = refined_value(self.posterior, self.label, self.bank)
 

@@ -5,7 +5,8 @@ differences of a patch as independent evidence under a white Gaussian prior on t
 of the sharp scene. Natural scenes do not follow that prior (their gradients are sparse,
 heavy-tailed and correlated), so the softmax of ``-(N-1)/2 * cost`` is far too sure of
 itself. :func:`posterior` tempers the likelihood with an effective number of independent
-pixels, :func:`effective_pixels`, fitted once on simulated natural scenes;
+pixels, :func:`effective_pixels`, fitted once on simulated natural scenes per family of
+PSFs (:func:`calibration_model`);
 :func:`expected_calibration_error` and :func:`reliability` measure how far a confidence is
 from a probability; :func:`refined_value` reads a continuous value off the posterior of
 an ordered family of PSFs.
@@ -18,16 +19,26 @@ import numpy as np
 from .bank import PSFBank
 from .grid import PatchGrid, as_pair
 
-# Fitted by ``python benchmarks/calibration.py --fit`` (the minimiser of the mean negative
-# log-likelihood of the true label over its TRAIN scenes: camera, coffee, rocket, brick,
-# grass, moon, page of scikit-image, halved; banks of motion 1..10 px, Gaussian 1..3.5 px,
-# disk 1..6 px and the paper's coded aperture; noise 0.003, 0.01, 0.03; patches 1 x 15 to
-# 1 x 61 and 15 x 15 to 31 x 31, every cell weighing the same; report in
-# benchmarks/results/calibration.md, tested on other scenes), then hard-coded.
-# Per patch geometry: C, GAMMA, BETA of n_eff = C (N - 1)^GAMMA alpha^BETA and the SHAPE of
-# the Gamma law of the per-patch exponent. 1-D: BETA fitted at -0.03, set to 0.
-EFFECTIVE_PIXELS = {"1-D": {"C": 1.588, "GAMMA": 0.8071, "BETA": 0.0, "SHAPE": 6.260},
-                    "2-D": {"C": 13.64, "GAMMA": 0.5706, "BETA": 0.1597, "SHAPE": 3.563}}
+# Fitted by ``python benchmarks/calibration.py --fit`` on its TRAIN scenes (camera, coffee,
+# rocket, brick, grass, moon, page of scikit-image, halved; banks of motion 1..10 px, Gaussian
+# 1..3.5 px, disk 1..6 px and the paper's coded aperture; noise 0.003, 0.01, 0.03; patches
+# 1 x 15 to 1 x 61 and 15 x 15 to 31 x 31, every cell weighing the same), then hard-coded;
+# tested on other scenes (report in benchmarks/results/calibration.md). The objective is the
+# log loss of the confidence (the posterior of the chosen PSF against whether it is the true
+# one): the proper scoring rule of the probability that the label is right.
+# Per model: C, GAMMA, BETA of n_eff = C (N - 1)^GAMMA alpha^BETA and the SHAPE of the Gamma
+# law of the per-patch exponent. "1-D": any bank on 1-row or 1-column patches (fitted on
+# motion; BETA fitted at about 0 there, set to 0); "gaussian", "disk", "coded aperture": the
+# banks of one such family on 2-D patches; "2-D": any other bank on 2-D patches (fitted on
+# the three families pooled).
+EFFECTIVE_PIXELS = {
+    "1-D": {"C": 1.852, "GAMMA": 0.8693, "BETA": 0.0, "SHAPE": 2.324},
+    "2-D": {"C": 18.40, "GAMMA": 0.4857, "BETA": 0.1430, "SHAPE": 5.051},
+    "gaussian": {"C": 20.67, "GAMMA": 0.4207, "BETA": 0.1138, "SHAPE": 3.056},
+    "disk": {"C": 16.58, "GAMMA": 0.5116, "BETA": 0.1444, "SHAPE": 6.335},
+    "coded aperture": {"C": 13.41, "GAMMA": 0.6126, "BETA": 0.1507, "SHAPE": 2.585},
+}
+CALIBRATED_FAMILIES = ("gaussian", "disk", "coded aperture")
 # alpha = sigma_b^2 / sigma_x^2 of the patch, in the range the fit saw (beyond it, alpha sits
 # at or near the ends of the search); the typical one, used when none is given
 LOG_ALPHA_RANGE = (-12.0, 3.0)
@@ -47,11 +58,44 @@ def _patch_shape(patch):
     return shape
 
 
-def _constants(shape):
-    return EFFECTIVE_PIXELS["1-D" if min(shape) == 1 else "2-D"]
+def calibration_model(patch, bank=None):
+    """Which constants of :data:`EFFECTIVE_PIXELS` hold for a patch shape and a bank.
+
+    Parameters
+    ----------
+    patch : int, (int, int) or PatchGrid
+        The patch shape, or a grid whose patches to use.
+    bank : PSFBank, optional
+        The bank the costs come from.
+
+    Returns
+    -------
+    str
+        ``"1-D"`` for 1-row or 1-column patches; on 2-D patches the family of the bank
+        (``bank.families``) where all its PSFs share one of :data:`CALIBRATED_FAMILIES`
+        (the banks of ``PSFBank.gaussian``, ``.disk`` and ``.coded_aperture``), else
+        ``"2-D"``.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> calibration_model(21, PSFBank.disk([1, 2])), calibration_model((1, 45))
+    ('disk', '1-D')
+    >>> calibration_model(21, PSFBank.disk([1, 2]) + PSFBank.gaussian([1]))
+    '2-D'
+    """
+    shape = _patch_shape(patch)
+    if min(shape) == 1:
+        return "1-D"
+    if bank is not None and not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    families = set(bank.families) if bank is not None else set()
+    if len(families) == 1 and families <= set(CALIBRATED_FAMILIES):
+        return families.pop()
+    return "2-D"
 
 
-def effective_pixels(patch, *, log_alpha=None):
+def effective_pixels(patch, *, log_alpha=None, bank=None):
     """The effective number of independent pixels of a patch: the tempering of eq. (3).
 
     Parameters
@@ -62,13 +106,16 @@ def effective_pixels(patch, *, log_alpha=None):
         log of the fitted ``alpha = sigma_b^2 / sigma_x^2`` of each patch (of its chosen
         PSF), clipped to :data:`LOG_ALPHA_RANGE`; :data:`LOG_ALPHA_TYPICAL` where not given
         or NaN.
+    bank : PSFBank, optional
+        The bank the costs come from: which constants hold (:func:`calibration_model`);
+        without it those of any bank (``"1-D"`` or ``"2-D"``).
 
     Returns
     -------
     float or ndarray (shape of ``log_alpha``)
         ``n_eff = C (N - 1)^GAMMA alpha^BETA`` with ``N`` the pixels of the patch and the
-        constants of :data:`EFFECTIVE_PIXELS`, one set for 1-row or 1-column patches and
-        one for 2-D patches.
+        constants of :data:`EFFECTIVE_PIXELS`: one set for 1-row or 1-column patches, one
+        for each calibrated family of PSFs on 2-D patches, one for any other bank.
 
     Notes
     -----
@@ -78,15 +125,27 @@ def effective_pixels(patch, *, log_alpha=None):
     grows more slowly than ``N`` (``GAMMA < 1``); the noise part of the model is exact, so
     the noisier the patch relative to its scene (the larger ``alpha``), the closer the
     likelihood to the truth (``BETA > 0`` on 2-D patches; on 1-D patches the fit found no
-    such dependence).
+    such dependence). ``n_eff`` is the mean of a Gamma law (:func:`posterior`): on 1-D
+    patches it exceeds ``N - 1`` (by 8 to 31 % from 61 to 15 px), with a wide spread
+    (shape 2.3): a profile crossing a few strong edges tells the blurs apart better than
+    the Gaussian prior says (sparse scenes carry more evidence on blur, not less), one of
+    weak texture far worse.
+
+    How much of the evidence lies where the noise model holds depends on the PSFs too: the
+    spectral zeros of disks and coded apertures tell them apart at frequencies where only
+    noise is left, Gaussians differ by the slope of a smooth spectrum, where the scene's own
+    statistics weigh most. One law for every 2-D bank left single noise levels or patch
+    sizes at an ECE of 0.05 to 0.08 (``benchmarks/results/calibration.md``), hence the
+    constants per family.
 
     Examples
     --------
-    >>> effective_pixels((1, 45)) < 44, effective_pixels(25) < 24 * 24
+    >>> from blurmap import PSFBank
+    >>> effective_pixels(25) < 24 * 24, effective_pixels(25, bank=PSFBank.disk([1, 2])) < 24 * 24
     (True, True)
     """
     shape = _patch_shape(patch)
-    constants = _constants(shape)
+    constants = EFFECTIVE_PIXELS[calibration_model(shape, bank)]
     scalar = log_alpha is None or np.ndim(log_alpha) == 0
     log_alpha = np.asarray(LOG_ALPHA_TYPICAL if log_alpha is None else log_alpha,
                            dtype=np.float64)
@@ -96,7 +155,7 @@ def effective_pixels(patch, *, log_alpha=None):
     return float(n_eff) if scalar else n_eff
 
 
-def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
+def posterior(cost, patch, *, bank=None, log_alpha=None, n_eff=None, shape=None):
     """The probability of each PSF on each patch, from the costs of a tempered likelihood.
 
     Parameters
@@ -106,6 +165,9 @@ def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
         were not scored (all K NaN there).
     patch : int, (int, int) or PatchGrid
         The patch shape, for :func:`effective_pixels`.
+    bank : PSFBank, optional
+        The bank of the costs, for :func:`effective_pixels` and the default ``shape``
+        (:func:`calibration_model`); the calibration assumes it is given.
     log_alpha : array_like, shape of ``cost`` or ``cost.shape[1:]``, optional
         log alpha of every PSF (``bmap.log_alpha``; that of the least-cost PSF is used) or of
         the chosen one, for :func:`effective_pixels`; the calibration assumes it is given.
@@ -114,6 +176,7 @@ def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
     shape : float, optional
         The shape of the Gamma law of the exponent; default the fitted one, ``np.inf`` for
         the plain tempered likelihood (with ``n_eff = N - 1``: eq. 3 untempered).
+        Default: that of the constants of :func:`effective_pixels`.
 
     Returns
     -------
@@ -126,6 +189,8 @@ def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
     ValueError
         A cost with no PSF axis, a patch scored for some PSFs only, a bad ``n_eff`` or
         ``shape``, a ``log_alpha`` of another shape.
+    TypeError
+        A ``bank`` that is not a PSFBank.
 
     Notes
     -----
@@ -149,6 +214,10 @@ def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
     if cost.ndim < 1 or cost.shape[0] < 1:
         raise ValueError(f"cost must have a PSF axis first, got shape {cost.shape}")
     patch = _patch_shape(patch)
+    if bank is not None and not isinstance(bank, PSFBank):
+        raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
+    if bank is not None and len(bank) != cost.shape[0]:
+        raise ValueError(f"cost of {cost.shape[0]} PSFs for a bank of {len(bank)}")
     missing = np.isnan(cost)
     unscored = missing.all(axis=0)
     if np.any(missing.any(axis=0) & ~unscored):
@@ -158,9 +227,11 @@ def posterior(cost, patch, *, log_alpha=None, n_eff=None, shape=None):
     gap = np.where(unscored, 0.0, cost)
     gap = gap - gap.min(axis=0)
     if n_eff is None:
-        n_eff = effective_pixels(patch, log_alpha=_chosen_log_alpha(log_alpha, cost, gap))
+        n_eff = effective_pixels(patch, log_alpha=_chosen_log_alpha(log_alpha, cost, gap),
+                                 bank=bank)
     n_eff = _positive(n_eff, "n_eff", cost.shape[1:], ignore=unscored)
-    shape = _constants(patch)["SHAPE"] if shape is None else shape
+    if shape is None:
+        shape = EFFECTIVE_PIXELS[calibration_model(patch, bank)]["SHAPE"]
     shape = _positive(shape, "shape", (), ignore=False)
     if np.isinf(shape):
         log_weight = -0.5 * n_eff * gap

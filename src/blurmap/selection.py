@@ -61,7 +61,7 @@ def select(scores, bank, *, mask=None, timings=None, aperture=None):
     best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
     if aperture is not None:
         best = np.where(aperture.ambiguous, aperture.labels(cost, bank), best)
-    prob = scores_posterior(scores, aperture)
+    prob = scores_posterior(scores, bank, aperture)
     fields = label_fields(scores, bank, best, labelled=estimated)
     confidence = np.where(estimated, np.take_along_axis(prob, best[None], axis=0)[0], np.nan)
     return BlurMap(scores=scores, bank=bank, mask=mask, **fields, confidence=confidence,
@@ -88,12 +88,12 @@ def label_fields(scores, bank, best, *, labelled):
     }
 
 
-def scores_posterior(scores, aperture=None):
-    """The calibrated probability of each PSF per patch (K, rows, cols) from the scores
-    (:func:`blurmap.posterior.posterior`), from the profile scores on the ambiguous patches
+def scores_posterior(scores, bank, aperture=None):
+    """The calibrated probability of each PSF of ``bank`` per patch (K, rows, cols) from the
+    scores (:func:`blurmap.posterior.posterior`), from the profile scores on the ambiguous patches
     of ``aperture``; NaN where not scored."""
     cost = np.where(scores.scored, scores.cost, np.nan)
-    prob = posterior.posterior(cost, scores.grid, log_alpha=scores.log_alpha)
+    prob = posterior.posterior(cost, scores.grid, bank=bank, log_alpha=scores.log_alpha)
     if aperture is not None and aperture.ambiguous.any():
         prob = np.where(aperture.ambiguous, aperture.posterior(), prob)
     return prob
