@@ -205,6 +205,37 @@ def run_sweep(settings):
     return markdown_table(header, rows)
 
 
+STEP_FACTORS = (1, 2, 3)  # times each ordered kind's own step
+WEIGHTS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # nats
+
+
+def run_step_sweep(settings):
+    """The ordered kinds at 1, 2 and 3 times their step, over absolute weights: the error
+    at each weight over that at the case's best, and the worst such ratio of each weight
+    (the default is the weight of least worst ratio)."""
+    rows, ratios = [], []
+    for kind, make in KINDS.items():
+        if kind == "two moving objects":
+            continue
+        image, truth, bank, grid = make(settings, 0)
+        for factor in STEP_FACTORS:
+            step = tuple(factor * s for s in np.broadcast_to(grid["step"], 2))
+            raw = identify(image, bank, patch=grid["patch"], step=step)
+            truth_grid = patch_truth(truth, raw.grid)
+            errors = np.array([value_errors(regularize(raw, smoothness=w, image=image),
+                                            truth_grid, every=True)[0] for w in WEIGHTS])
+            ratios.append((errors + 1e-9) / (np.nanmin(errors) + 1e-9))  # 0 / 0 is 1
+            rows.append([kind, f"{step[0]} x {step[1]}"]
+                        + [f"{e:.3f} ({r:.2f})" for e, r in zip(errors, ratios[-1],
+                                                                 strict=True)])
+    worst = np.nanmax(ratios, axis=0)
+    rows.append(["worst ratio to the case's best", ""]
+                + [f"{w:.2f}" + (" *" if i == int(np.argmin(worst)) else "")
+                   for i, w in enumerate(worst)])
+    header = ["scene", "step"] + [f"{w:g} nats" for w in WEIGHTS]
+    return markdown_table(header, rows)
+
+
 # -- (d) real defocus -----------------------------------------------------------------------
 
 def run_real(args, settings_quick):
@@ -307,6 +338,8 @@ def main():
     print(objects_table, flush=True)
     sweep_table = run_sweep(settings)
     print(sweep_table, flush=True)
+    step_table = run_step_sweep(settings)
+    print(step_table, flush=True)
     real = run_real(args, args.quick)
     text = (f"# From costs to maps: regularised maps and sub-label values\n\nMachine: "
             f"{computer}\n\nDefault smoothness {DEFAULT_SMOOTHNESS:g} (nats of log "
@@ -314,7 +347,10 @@ def main():
             f"default solver.\n\n## (a) Coded-aperture depth stripes\n\n{stripes_table}\n\n"
             f"## (b) Two moving objects (Fig. 4)\n\n{objects_table}\n\n"
             f"## (c) Smoothness sweep (error of the regularised map over every patch inside "
-            f"one region; * the best weight)\n\n{sweep_table}\n")
+            f"one region; * the best weight)\n\n{sweep_table}\n\n"
+            f"Over steps (1, 2 and 3 times each kind's own) and absolute weights: error "
+            f"(ratio to the case's best weight); the last row gives each weight's worst "
+            f"ratio, * the least (DEFAULT_SMOOTHNESS is chosen so):\n\n{step_table}\n")
     if real is not None:
         text += f"\n## (d) Real defocus (DFD indoor)\n\n{real}\n"
     (args.out / "maps.md").write_text(text)

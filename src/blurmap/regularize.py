@@ -39,10 +39,10 @@ from .selection import label_fields
 
 DEFAULT_SMOOTHNESS = 4.0
 """Weight of a full change of label between two neighbouring patches, in nats of the
-calibrated log posterior. Chosen by the sweep of ``benchmarks/maps.py`` (c) (weights 1 to 64)
-and a sweep over steps of 7, 14 and 21 px: on coded-aperture depth stripes, Gaussian defocus
-stripes and 1-D motion the error of the map at 4 is within 0 to 20 % of that at the best
-weight of each, where 1 or 16 miss some by 30 to 80 %."""
+calibrated log posterior. Chosen by the sweep of ``benchmarks/maps.py`` (c) over weights of 1
+to 32 nats and steps of 1, 2 and 3 times each scene's own, on coded-aperture depth stripes,
+Gaussian defocus stripes and 1-D motion: 4 has the least worst ratio of its error to that of
+each case's best weight (1.41; 8 nats 1.69, 2 nats 1.89, 16 nats 1.84)."""
 DEFAULT_TRUNCATION = 3
 """Rank difference within a family at which the linear pairwise cost stops growing."""
 DEFAULT_ITERATIONS = 5
