@@ -6,10 +6,11 @@ size. Gaussian bank ``gaussian:0.2-2.5:0.1``, 21 x 21 patches, step 10, colour p
 Per photograph: the Spearman correlation between the patch blur and ``|1/d - 1/d_focus|``,
 the focus fitted per photograph and method (``real_data.fit_focus``), over
 
-- the estimated patches (the raw map's refined values), for ``identify`` as it is
-  (luminance), with ``channels="joint"`` (requirement 3), ``scene_blur="auto"``
-  (requirement 2) and ``scales="auto"`` (requirements 1 and 4), and HiFST on the same
-  patches (those the plain map estimated), and the edge-based peer of ``edge_peer.py``
+- the estimated patches (the raw map's refined values), for ``identify`` on the luminance
+  at one scale (the paper's), with ``channels="joint"`` (requirement 3),
+  ``scene_blur="auto"`` (requirement 2) and ``scales="auto"`` (requirements 1 and 4; the
+  default on these 8-bit photographs), and HiFST on the same patches (those the first
+  map estimated), and the edge-based peer of ``edge_peer.py``
   (after Zhuo and Sim 2011 and Karaali and Jung 2018, simplified: see there);
 - every patch with a depth (the peers' setting): each option's map after
   ``regularize(..., image=grey)`` (default smoothness), against HiFST.
@@ -31,8 +32,9 @@ from blurmap import DecompositionCache, PSFBank, identify, regularize
 from common import benchmark_parser, machine, markdown_table
 from edge_peer import edge_blur_map
 
-OPTIONS = {"luminance (default)": {}, "channels joint": {"channels": "joint"},
-           "scene blur auto": {"scene_blur": "auto"}, "scales auto": {"scales": "auto"}}
+OPTIONS = {"luminance, one scale": {"scales": 1}, "channels joint": {"channels": "joint"},
+           "scene blur auto": {"scene_blur": "auto", "scales": 1},
+           "scales auto (the default on 8-bit photographs)": {}}
 
 
 def score_photo(photo, depth_mm, bank, hifst, cache):

@@ -1,5 +1,7 @@
 """Several scales: wide blurs read on block means, merged into one full-resolution map."""
 
+import json
+
 import numpy as np
 import pytest
 from skimage import data
@@ -120,3 +122,33 @@ def test_cli_scales(tmp_path):
     assert main(["identify", str(tmp_path / "wide.npy"), "--bank", "gaussian:0.5-8:0.5",
                  "--patch", "21", "--scales", "two", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
+
+
+def test_an_8_bit_image_with_a_defocus_bank_is_read_on_several_scales_by_default(cache):
+    eight_bit = np.round(blurred_camera(6.0) * 255).astype(np.uint8)
+    default = identify(eight_bit, BANK, patch=21, step=10, cache=cache)
+    several = identify(eight_bit / 255.0, BANK, patch=21, step=10, scales="auto", cache=cache)
+    assert np.array_equal(default.label, several.label)
+    assert np.array_equal(default.scale, several.scale) and default.scale.max() > 1
+    assert identify(eight_bit / 255.0, BANK, patch=21, step=10, cache=cache).scale is None
+    motion = PSFBank.motion([1, 4, 8, 12, 16])
+    assert identify(eight_bit, motion, patch=21, step=10, cache=cache).scale is None
+    rgb = np.repeat(eight_bit[:100, :100, None], 3, axis=-1)
+    joint = identify(rgb, BANK, patch=21, step=10, channel_axis=-1, channels="joint",
+                     cache=cache)
+    assert joint.scale is None  # several scales and joint channels do not go together
+
+
+def test_the_cli_default_follows_the_file_as_stored(tmp_path):
+    from blurmap import io
+
+    image = blurred_camera(6.0)[:160, :160]
+    io.write_image(tmp_path / "wide.png", image)
+    np.save(tmp_path / "wide.npy", image)
+    for name, expected in (("wide.png", "auto"), ("wide.npy", 1)):
+        out = tmp_path / name.replace(".", "_")
+        assert main(["identify", str(tmp_path / name), "--bank", "gaussian:0.5-8:0.5",
+                     "--patch", "21", "--step", "10", "--no-cache", "--quiet",
+                     "--out", str(out)]) == 0
+        assert json.loads((out / "summary.json").read_text())["settings"]["scales"] == expected
+        assert (BlurMap.load(out / "blurmap.npz").scale is None) == (expected == 1)

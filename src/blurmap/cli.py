@@ -20,6 +20,7 @@ from .checks import as_float_image
 from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
+from .multiscale import default_scales
 from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
@@ -87,9 +88,10 @@ def _identify_options(p):
     p.add_argument("--scene-blur", default="0", metavar="S|auto",
                    help="blur of the sharp scene under the prior, px (default 0: the "
                         "paper's prior); 'auto' fits it to the image (photographs)")
-    p.add_argument("--scales", default="1", metavar="auto|1,2,4",
+    p.add_argument("--scales", default="default", metavar="auto|1|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
-                        "bank needs, or the factors (default 1: full resolution only)")
+                        "bank needs, the factors, or 1 (full resolution only); default "
+                        "'auto' for an 8-bit image with a Gaussian or disk bank, else 1")
     p.add_argument("--channels", choices=("luminance", "joint"), default="luminance",
                    help="colour images: score the luminance, or every channel with a shared "
                         "PSF (joint evidence, three times the scoring)")
@@ -271,7 +273,13 @@ def _scene_blur(text):
     return _non_negative(text, "--scene-blur", keywords={"auto": "auto"})
 
 
-def _scales(text):
+def _scales(text, *, bank=None, stored=None, channels="luminance"):
+    """The scales of ``--scales``; its default as :func:`blurmap.identify`'s for the image
+    as stored (the file's 8 bits are lost once it is a float image)."""
+    if text == "default":
+        if bank is None or channels == "joint":
+            return 1
+        return default_scales(bank, eight_bit=stored.dtype == np.uint8)
     if text == "auto":
         return text
     try:
@@ -316,15 +324,17 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     colour, channel_axis = ((stored, stored_axis) if args.channels == "joint"
                             else (image, None))
+    scales = _scales(args.scales, bank=bank, stored=stored, channels=args.channels)
     bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=channel_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
-                    scales=_scales(args.scales),
+                    scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
                     cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
-                "scene_blur_option": args.scene_blur, "scales": args.scales,
+                "scene_blur_option": args.scene_blur,
+                "scales": scales if isinstance(scales, (str, int)) else list(scales),
                 "channels": args.channels, "aperture": args.aperture,
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None

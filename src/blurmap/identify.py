@@ -22,7 +22,7 @@ from .checks import as_float_channels, as_float_image, check_choice
 from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
-from .multiscale import check_factors, identify_scales, scale_factors
+from .multiscale import check_factors, default_scales, identify_scales, scale_factors
 from .prior import fit_scene_blur
 from .scale_out import identify_dask, is_dask_array
 from .scoring import (
@@ -40,7 +40,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
-             method="exact", scene_blur=0.0, scales=1, channel_axis=None,
+             method="exact", scene_blur=0.0, scales=None, channel_axis=None,
              channels="luminance", aperture="auto",
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
@@ -89,14 +89,17 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         then relative to that sharpest level: with Gaussian PSFs the scene blur and the
         defocus are the same thing, and on an image blurred everywhere the fit takes part
         of the blur as the scene's own (see the README). Recorded in ``bmap.scene_blur``.
-    scales : 1, "auto" or sequence of int, optional
-        1 (the default): the image at full resolution only. ``"auto"``: also on images of
-        2 x 2, 4 x 4, ... block means, as many as the bank's widest PSF needs
+    scales : None, 1, "auto" or sequence of int, optional
+        1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
+        block means, as many as the bank's widest PSF needs
         (:func:`blurmap.multiscale.scale_factors`); a sequence gives the factors (1 first).
         Blurs much wider than the patch, and JPEG's blocks, are then read where they fit;
         see :mod:`blurmap.multiscale`. ``bmap.scale`` tells which scale decided each patch.
         ``mask`` (default the texture test) chooses the patches at full resolution; no
-        ``score_all``.
+        ``score_all``. None (the default): ``"auto"`` for an 8-bit image (dtype uint8, as
+        JPEG and most PNG files are read) with a bank of Gaussian or disk PSFs, 1 otherwise
+        (:func:`blurmap.multiscale.default_scales`), and 1 where several scales cannot be
+        used (``score_all``, ``channels="joint"``, dask arrays).
     channel_axis : int, optional
         Axis of the colour channels.
     channels : {"luminance", "joint"}, optional
@@ -208,8 +211,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                               sigma=legacy.get("sigma", 1.0))
     colour = (as_float_channels(image, channel_axis=channel_axis)
               if channels == "joint" and channel_axis is not None else None)
+    eight_bit = getattr(image, "dtype", None) == np.uint8
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
+    if scales is None:
+        several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
+            and colour is None
+        scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
         if scene_blur != "auto":
@@ -284,7 +292,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
     unsupported = {"scene_blur='auto'": isinstance(scene_blur, str),
-                   "several scales": not (isinstance(scales, numbers.Integral) and scales == 1),
+                   "several scales": not (scales is None or isinstance(scales, numbers.Integral)
+                                          and scales == 1),
                    "channels='joint'": channels == "joint" and channel_axis is not None}
     named = [name for name, used in unsupported.items() if used]
     if named:
