@@ -8,6 +8,7 @@ from blurmap import BlurMap, PSFBank, identify, regularize, simulate
 from blurmap.aperture import (
     ANGLES,
     COHERENCE_THRESHOLD,
+    applies,
     confusable,
     direction_angles,
     nearest_direction,
@@ -109,6 +110,19 @@ def test_isotropic_psfs_are_never_confusable_and_maps_keep_no_aperture(bank):
     bmap = identify(image + 0.01 * np.random.default_rng(0).random(image.shape), bank,
                     patch=15, cache=False)
     assert bmap.aperture is None and not bmap.ambiguous.any()
+
+
+def test_measured_coded_aperture_kernels_keep_the_whole_patch_criterion():
+    # Their projections are close along some directions (within CONFUSION_RATIO) but never
+    # the same, as a motion's and no motion's are: the profile would discard evidence
+    from blurmap.datasets import coded_aperture_kernels_path
+
+    bank = PSFBank.load(coded_aperture_kernels_path("FinalKernelResult.mat"))
+    assert confusable(bank).any() and not applies(bank, PatchGrid.for_image((40, 40), 15))
+    assert applies(MOTION, PatchGrid.for_image((40, 40), 15))
+    image = planks((40, 40)) + 0.01 * np.random.default_rng(0).random((40, 40))
+    assert identify(image, bank, patch=15, cache=False) == identify(
+        image, bank, patch=15, aperture=False, cache=False)
 
 
 def test_stripes_moving_across_them_are_read_in_their_direction():

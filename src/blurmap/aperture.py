@@ -44,6 +44,14 @@ CONFUSION_RATIO = 1 / 3
 """Two PSFs are confusable along a direction where the distance between their projections
 onto it is at most this share of its largest over the directions: a motion of length L and
 no motion within about 19 degrees of the direction of the edges."""
+ALIKE_RATIO = 0.05
+"""The aperture problem exists in a bank where two PSFs have (nearly) the same projection
+onto some direction, at most this share of their largest distance: a motion and no motion,
+or two lengths, across the motion. Otherwise the profiles tell every pair apart and the
+whole-patch criterion stands: measured coded-aperture kernels (Levin et al.) come no closer
+than 0.18 to 0.29 of their largest distance along any direction, yet within
+:data:`CONFUSION_RATIO`, and treating them as confusable moved a planar chart's raw labels
+off its dominant depth (80 -> 67 % of the patches, ``real_levin.md``)."""
 MIN_BIN_SHARE = 0.5
 """A profile keeps the bins holding at least this share of the fullest bin's pixels (the
 lines across the whole patch, not its corners)."""
@@ -201,14 +209,22 @@ def confusable(bank):
     >>> bool(table[0, 0, 1]), bool(table[ANGLES // 2, 0, 1]), bool(table[ANGLES // 4, 1, 2])
     (True, False, True)
     """
-    return _confusable(tuple((psf.shape, psf.tobytes()) for psf in
-                             (np.asarray(p, dtype=np.float64) for p in bank)))
+    table = _distance_ratios(_as_key(bank)) <= CONFUSION_RATIO
+    table.flags.writeable = False
+    return table
+
+
+def _as_key(bank):
+    return tuple((psf.shape, psf.tobytes()) for psf in
+                 (np.asarray(p, dtype=np.float64) for p in bank))
 
 
 @functools.lru_cache(maxsize=16)
-def _confusable(psfs):
-    """:func:`confusable` of the PSFs given as (shape, bytes): once per bank, however many
-    maps, blocks and labellings ask for it (read-only)."""
+def _distance_ratios(psfs):
+    """The distance between the centred projections of every two PSFs (given as shape and
+    bytes) per direction over its largest, (ANGLES, K, K); infinite for PSFs equal along
+    every direction. Once per bank, however many maps, blocks and labellings ask for it
+    (read-only)."""
     bank = [np.frombuffer(data).reshape(shape) for shape, data in psfs]
     angles = direction_angles()
     quantiles = np.stack([_centred_quantiles(psf, angles) for psf in bank])  # K, A, Q
@@ -217,9 +233,10 @@ def _confusable(psfs):
     for i in range(k):
         distance[:, i] = np.abs(quantiles[i][None] - quantiles).mean(axis=-1).T
     largest = distance.max(axis=0)
-    table = (distance <= CONFUSION_RATIO * largest) & (largest > 1e-9)
-    table.flags.writeable = False
-    return table
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(largest > 1e-9, distance / largest, np.inf)
+    ratio.flags.writeable = False
+    return ratio
 
 
 def profile_operator(patch, angle):
@@ -301,8 +318,9 @@ def aperture_evidence(image, bank, grid, where, *, score, orientations=None):
 
 def applies(bank, grid):
     """Whether aperture evidence is computed: 2-D patches (3 x 3 or more) and a bank with
-    PSFs confusable along some direction."""
-    return min(grid.patch) >= 3 and bool(confusable(bank).any())
+    two PSFs of (nearly) the same projection onto some direction (:data:`ALIKE_RATIO`)."""
+    return min(grid.patch) >= 3 and bool(
+        (_distance_ratios(_as_key(bank)) <= ALIKE_RATIO).any())
 
 
 def _bins(shape, angle):

@@ -114,9 +114,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         lack of variation along the edges as blur along them. Such patches of the mask are
         scored on their profile across the orientation instead (``bmap.ambiguous``), where
         those PSFs tie. ``"auto"`` (the default): where it applies, 2-D patches of at least 3
-        x 3 (at full resolution, with ``scales``) and a bank with PSFs alike along some
-        direction (motion; not Gaussian or disk defocus, which are never affected); True:
-        the same, an error on 1-D patches; False: never.
+        x 3 (at full resolution, with ``scales``) and a bank with two PSFs of the same
+        projection onto some direction (motion; not Gaussian, disk or coded-aperture
+        defocus, :func:`blurmap.aperture.applies`); True: the same, an error on 1-D
+        patches; False: never.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
