@@ -42,7 +42,9 @@ FAMILIES = {
 }
 FORMATS = ("PNG", 90, 75, 50)
 WAYS = {"one scale": {"scales": 1}, "scales auto": {"scales": "auto"},
-        "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto"}}
+        "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto"},
+        "scales auto, dither 0.003": {"scales": "auto", "dither": 0.003},
+        "scales auto, dither 0.006": {"scales": "auto", "dither": 0.006}}
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
          "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224}
 
@@ -109,10 +111,10 @@ def figure(found, formats, blurs):
     axes = fig.subplots(1, len(FAMILIES))
     for ax, (family, spec) in zip(axes, FAMILIES.items(), strict=True):
         for colour, fmt in enumerate(formats):
-            for way, style in zip(WAYS, ("--", "-", ":"), strict=True):
+            for way, style in zip(WAYS, ("--", "-", ":", "-.", (0, (1, 3))), strict=True):
                 shares = [100 * within(found[family, fmt, way, b], b, spec["step"])
                           for b in blurs[family]]
-                ax.plot(blurs[family], shares, style, marker="o", color=f"C{colour}",
+                ax.plot(blurs[family], shares, linestyle=style, marker="o", color=f"C{colour}",
                         label=f"{fmt if isinstance(fmt, str) else f'JPEG {fmt}'}, {way}")
         ax.set_xlabel(f"true {spec['name']} (px)")
         ax.set_ylabel("within one bank step (%)")

@@ -222,3 +222,61 @@ def test_alpha_range_holds_the_optimum_and_noise_is_recovered(noise):
     # over 20 seeds per level the median is 0.96..1.03 of the truth (the scene is not the
     # prior's); a wrong bank reads 1.06..2.5 below noise 0.1
     assert np.nanmedian(bmap.noise_sigma) == pytest.approx(noise, rel=0.05)
+
+
+def jpeg_of(image, quality):
+    import imageio.v3 as iio
+
+    encoded = iio.imwrite("<bytes>", np.round(np.clip(image, 0, 1) * 255).astype(np.uint8),
+                          extension=".jpg", quality=quality)
+    return iio.imread(encoded, extension=".jpg")
+
+
+def test_dither_restores_the_white_noise_jpeg_rounds_away():
+    # JPEG rounds the small high-frequency coefficients of a small disk's blur to zero,
+    # noise and all: the void reads as a wider disk. A white floor mends it.
+    from blurmap.bank import disk_psf
+    from blurmap.simulation import blur
+
+    scene = data.camera()[::2, ::2] / 255.0
+    noise = np.random.default_rng(0).normal(size=scene.shape)
+    photo = jpeg_of(blur(scene, disk_psf(4.0)) + 0.003 * noise, 90)
+    bank = PSFBank.disk(np.arange(1.0, 9.01))
+    plain = identify(photo, bank, patch=21, step=10, scales=1, cache=False)
+    floor = identify(photo, bank, patch=21, step=10, scales=1, dither=0.006, cache=False)
+    assert np.array_equal(floor.estimated, plain.estimated)  # texture read on the file
+    share = [np.mean(np.abs(m.value[m.estimated] - 4) <= 1) for m in (plain, floor)]
+    assert share[1] > share[0] + 0.15 and share[1] > 0.65
+    fitted = np.median(floor.noise_sigma[floor.estimated])
+    assert fitted == pytest.approx(np.hypot(0.006, np.median(
+        plain.noise_sigma[plain.estimated])), rel=0.2)
+
+
+def test_dither_is_seeded_and_checked():
+    image = data.camera()[:64, :64] / 255.0
+    bank = PSFBank.gaussian([1.0, 2.0])
+    once = identify(image, bank, patch=15, dither=0.01, cache=False)
+    assert once == identify(image, bank, patch=15, dither=0.01, cache=False)
+    assert once != identify(image, bank, patch=15, cache=False)
+    for bad in (-0.1, float("nan"), True, "some"):
+        with pytest.raises(ValueError, match="dither"):
+            identify(image, bank, patch=15, dither=bad, cache=False)
+    da = pytest.importorskip("dask.array")
+    with pytest.raises(ValueError, match="dither"):
+        identify(da.from_array(image, chunks=32), bank, patch=15, dither=0.01, cache=False)
+
+
+def test_cli_dither_is_recorded_and_checked(tmp_path):
+    import json
+
+    from blurmap.cli import main
+
+    np.save(tmp_path / "image.npy", data.camera()[:96, :96] / 255.0)
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "image.npy"), "--bank", "gaussian:1-3",
+                 "--patch", "15", "--dither", "0.004", "--no-cache", "--quiet",
+                 "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["settings"]["dither"] == 0.004
+    assert main(["identify", str(tmp_path / "image.npy"), "--bank", "gaussian:1-3",
+                 "--patch", "15", "--dither", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())

@@ -18,7 +18,7 @@ from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
 from .grid import PatchGrid
-from .identify import identify
+from .identify import check_dither, identify
 from .maps import BlurMap
 from .multiscale import default_scales
 from .restoration import METHODS, deblur
@@ -99,6 +99,10 @@ def _identify_options(p):
                    help="score the patches with one dominant orientation on their profile "
                         "across it, where the bank has PSFs it cannot tell apart (motion); "
                         "default auto: on 2-D patches")
+    p.add_argument("--dither", type=float, default=0.0, metavar="SIGMA",
+                   help="white noise of this standard deviation ([0, 1] units) added after "
+                        "the texture test, before scoring: JPEG rounds away the noise the "
+                        "model expects (e.g. 0.003 to 0.006; default 0: none)")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -330,12 +334,13 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
+                    dither=args.dither,
                     cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur,
                 "scales": scales if isinstance(scales, (str, int)) else list(scales),
-                "channels": args.channels, "aperture": args.aperture,
+                "channels": args.channels, "aperture": args.aperture, "dither": args.dither,
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
@@ -367,6 +372,7 @@ def _cmd_batch(args):
     bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
     _smoothness(args.regularize)
     _scales(args.scales)
+    check_dither(args.dither)
     scene_blur = _scene_blur(args.scene_blur)
     if args.scheduler == "distributed" and not args.address:
         raise CommandError("--scheduler distributed needs --address HOST:PORT")

@@ -41,7 +41,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
              method="exact", scene_blur=0.0, scales=None, channel_axis=None,
-             channels="luminance", aperture="auto",
+             channels="luminance", aperture="auto", dither=0.0,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -118,6 +118,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         projection onto some direction (motion; not Gaussian, disk or coded-aperture
         defocus, :func:`blurmap.aperture.applies`); True: the same, an error on 1-D
         patches; False: never.
+    dither : float, optional
+        Standard deviation of white Gaussian noise added to the image after the texture
+        test and before scoring (seeded: the same image gives the same map). 0 (the
+        default): none. Compressed files are not white-noise images: JPEG rounds away the
+        small high-frequency coefficients, noise and detail alike, and the model reads the
+        void as blur (small disks as wide ones); a known white floor above the rounding
+        error restores the model's noise. See ``benchmarks/results/multiscale.md``.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -203,7 +210,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         return _identify_dask(image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
                               score_all=score_all, method=method, scene_blur=scene_blur,
                               scales=scales, channel_axis=channel_axis, channels=channels,
-                              aperture=aperture, search=AlphaSearch(
+                              aperture=aperture, dither=dither, search=AlphaSearch(
                                   alpha_range, alpha_per_decade, refine_alpha, mode_tol),
                               execution=Execution(workers=workers, dtype=dtype,
                                                   projection=projection,
@@ -240,6 +247,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
     _check_aperture(aperture, grid)
+    dither = check_dither(dither)
+    if dither:
+        if mask is None and not score_all:  # the texture test reads the file's own pixels
+            mask = (np.ones(grid.shape, dtype=bool) if legacy.get("every_patch")
+                    else edge_mask(image, grid, min_edges=min_edges, sigma=sigma))
+        image, colour = dithered(image, dither), None if colour is None else dithered(
+            colour, dither)
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
@@ -287,7 +301,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
 
 def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method, scene_blur,
-                   scales, channel_axis, channels, aperture, search, execution, cache,
+                   scales, channel_axis, channels, aperture, dither, search, execution, cache,
                    min_edges, sigma):
     """The checks of :func:`identify` for a dask array, then :func:`identify_dask`."""
     bank = _as_bank(bank)
@@ -295,7 +309,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     unsupported = {"scene_blur='auto'": isinstance(scene_blur, str),
                    "several scales": not (scales is None or isinstance(scales, numbers.Integral)
                                           and scales == 1),
-                   "channels='joint'": channels == "joint" and channel_axis is not None}
+                   "channels='joint'": channels == "joint" and channel_axis is not None,
+                   "dither": check_dither(dither) > 0}
     named = [name for name, used in unsupported.items() if used]
     if named:
         raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
@@ -317,6 +332,23 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
+
+
+DITHER_SEED = 0
+
+
+def check_dither(dither):
+    """``dither`` as a float >= 0, or a ValueError."""
+    if isinstance(dither, (bool, np.bool_)) or not isinstance(dither, numbers.Real) \
+            or not np.isfinite(dither) or dither < 0:
+        raise ValueError(f"dither must be a noise level >= 0, got {dither!r}")
+    return float(dither)
+
+
+def dithered(image, dither):
+    """``image`` plus white Gaussian noise of standard deviation ``dither`` (seeded)."""
+    noise = np.random.default_rng(DITHER_SEED).standard_normal(image.shape)
+    return image + dither * noise.astype(image.dtype, copy=False)
 
 
 def _check_aperture(aperture, grid):
