@@ -46,13 +46,14 @@ WAYS = {"one scale": {"scales": 1}, "scales auto": {"scales": "auto"},
         "scales auto, dither 0.003": {"scales": "auto", "dither": 0.003},
         "scales auto, dither 0.006": {"scales": "auto", "dither": 0.006}}
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
-         "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224}
+         "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224,
+         "ways": ("one scale", "scales auto", "scales auto, dither 0.006")}
 
 
-def run(scenes, formats, blurs, crop=None):
+def run(scenes, formats, blurs, ways, crop=None):
     """shares[(family, fmt, way, blur)] = (within one step, patches); seconds[(way)] lists."""
     cache = DecompositionCache(disk=False)
-    found, seconds, patches = {}, {w: [] for w in WAYS}, {w: [] for w in WAYS}
+    found, seconds, patches = {}, {w: [] for w in ways}, {w: [] for w in ways}
     for i, name in enumerate(scenes):
         scene = grey(name)[:crop, :crop] if crop else grey(name)
         for family, spec in FAMILIES.items():
@@ -61,7 +62,8 @@ def run(scenes, formats, blurs, crop=None):
                 blurred = blur(scene, spec["psf"](size)) + NOISE * noise
                 for fmt in formats:
                     image = codec(blurred, fmt)
-                    for way, options in WAYS.items():
+                    for way in ways:
+                        options = WAYS[way]
                         started = time.perf_counter()
                         bmap = identify(image, spec["bank"], patch=PATCH, step=STEP,
                                         cache=cache, **options)
@@ -77,11 +79,11 @@ def within(values, truth, step):
     return float(np.mean(np.abs(values - truth) <= step + 1e-9)) if values.size else np.nan
 
 
-def table(found, family, formats, blurs):
+def table(found, family, formats, blurs, ways):
     spec = FAMILIES[family]
     rows = []
     for fmt in formats:
-        for way in WAYS:
+        for way in ways:
             shares = [within(found[family, fmt, way, b], b, spec["step"])
                       for b in blurs[family]]
             cells = [f"{100 * s:.0f} % ({np.median(found[family, fmt, way, b]):.3g})"
@@ -94,7 +96,7 @@ def table(found, family, formats, blurs):
 
 def timing_line(seconds, patches):
     lines = []
-    for way in list(WAYS)[1:]:
+    for way in list(seconds)[1:]:
         ratio = np.array(seconds[way]) / np.array(seconds["one scale"])
         more = np.array(patches[way]) / np.maximum(np.array(patches["one scale"]), 1)
         lines.append(f"{way}: {np.median(seconds[way]):.2f} s per image against "
@@ -106,12 +108,15 @@ def timing_line(seconds, patches):
                               "bank, which computes them, counts too.")
 
 
-def figure(found, formats, blurs):
+STYLES = ("--", "-", ":", "-.", (0, (1, 3)))  # one per way
+
+
+def figure(found, formats, blurs, ways):
     fig = Figure(figsize=(10, 4.8), layout="constrained")
     axes = fig.subplots(1, len(FAMILIES))
     for ax, (family, spec) in zip(axes, FAMILIES.items(), strict=True):
         for colour, fmt in enumerate(formats):
-            for way, style in zip(WAYS, ("--", "-", ":", "-.", (0, (1, 3))), strict=True):
+            for way, style in zip(ways, STYLES, strict=False):
                 shares = [100 * within(found[family, fmt, way, b], b, spec["step"])
                           for b in blurs[family]]
                 ax.plot(blurs[family], shares, linestyle=style, marker="o", color=f"C{colour}",
@@ -131,23 +136,25 @@ def main():
     scenes = QUICK["scenes"] if args.quick else NATURAL_SCENES
     formats = QUICK["formats"] if args.quick else FORMATS
     blurs = QUICK["blurs"] if args.quick else {f: s["blurs"] for f, s in FAMILIES.items()}
+    ways = QUICK["ways"] if args.quick else tuple(WAYS)
     started = time.perf_counter()
-    found, seconds, patches = run(scenes, formats, blurs,
+    found, seconds, patches = run(scenes, formats, blurs, ways,
                                   crop=QUICK["crop"] if args.quick else None)
     text = "\n".join([
         "# Large blurs and JPEG: one scale against several", "", f"Machine: {machine()}", "",
         f"Scenes: {', '.join(scenes)} (grey, own size), uniformly blurred, noise {NOISE}, "
         "8-bit, written and read back; 21 x 21 patches, step 10. Cells: share of the "
         "estimated patches within one bank step of the truth (median value in px).", "",
-        "## Gaussian bank (0.5 .. 8 px by 0.5)", "", table(found, "gaussian", formats, blurs),
-        "", "## Disk bank (1 .. 12 px by 1)", "", table(found, "disk", formats, blurs), "",
+        "## Gaussian bank (0.5 .. 8 px by 0.5)", "",
+        table(found, "gaussian", formats, blurs, ways),
+        "", "## Disk bank (1 .. 12 px by 1)", "", table(found, "disk", formats, blurs, ways), "",
         timing_line(seconds, patches), "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "multiscale.md").write_text(text)
-    save_figure(figure(found, formats, blurs), args.out / "multiscale.png")
+    save_figure(figure(found, formats, blurs, ways), args.out / "multiscale.png")
 
 
 if __name__ == "__main__":
