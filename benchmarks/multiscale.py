@@ -7,15 +7,17 @@ image is quantised to 8 bits and written and read back as PNG or JPEG (qualities
 patches, step 10, the texture test of each scale. ``identify`` at full resolution only
 (``scales=1``) against ``scales="auto"`` (``blurmap.multiscale``: 2 x 2 and 4 x 4 block means
 as the bank needs, coarsest first), and that with ``scene_blur="auto"`` too (the prior's
-scene blur fitted to each scale's image, ``blurmap.prior``). Cells: the share of the
+scene blur fitted to each scale's image, ``blurmap.prior``), and ``scales="auto"`` with a
+white noise floor of 0.006 or 0.015 added after the texture test (``dither``,
+``blurmap.eight_bit``: the 8-bit default for disk banks is 0.015, chosen on the tuning scenes
+brick, grass and coins, not these). Cells: the share of the
 estimated patches whose value is within one bank step of the truth, all scenes pooled (and,
 for the time, the median ratio of the seconds per image to one scale's, with the ratio of the
 patches each estimated).
 
 Writes ``multiscale.md`` and ``multiscale.png`` (share within one step against the blur, per
-format, both ways) to ``--out``. ``--quick``: one scene (its top left 224 x 224), two blurs
-of each family, PNG and
-JPEG 75 (seconds).
+format and way) to ``--out``. ``--quick``: one scene (its top left 224 x 224), two blurs
+of each family, PNG and JPEG 75, three ways (seconds).
 
 Usage: python multiscale.py [--quick] [--out DIR]
 """
@@ -41,13 +43,16 @@ FAMILIES = {
              "blurs": (1, 2, 4, 6, 8, 10, 12), "step": 1.0, "name": "radius"},
 }
 FORMATS = ("PNG", 90, 75, 50)
-WAYS = {"one scale": {"scales": 1}, "scales auto": {"scales": "auto"},
-        "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto"},
-        "scales auto, dither 0.003": {"scales": "auto", "dither": 0.003},
-        "scales auto, dither 0.006": {"scales": "auto", "dither": 0.006}}
+WAYS = {"one scale": {"scales": 1, "dither": 0}, "scales auto": {"scales": "auto", "dither": 0},
+        "scales and scene blur auto": {"scales": "auto", "scene_blur": "auto", "dither": 0},
+        "scales auto, dither 0.006": {"scales": "auto", "dither": 0.006},
+        "scales auto, dither 0.015": {"scales": "auto", "dither": 0.015}}
+"""How each way reads the images (float images: no 8-bit default applies). An 8-bit image
+gets "scales auto" with a Gaussian bank and "scales auto, dither 0.015" with a disk bank by
+default (:mod:`blurmap.eight_bit`)."""
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
          "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224,
-         "ways": ("one scale", "scales auto", "scales auto, dither 0.006")}
+         "ways": ("one scale", "scales auto", "scales auto, dither 0.015")}
 
 
 def run(scenes, formats, blurs, ways, crop=None):

@@ -242,7 +242,7 @@ def test_dither_restores_the_white_noise_jpeg_rounds_away():
     noise = np.random.default_rng(0).normal(size=scene.shape)
     photo = jpeg_of(blur(scene, disk_psf(4.0)) + 0.003 * noise, 90)
     bank = PSFBank.disk(np.arange(1.0, 9.01))
-    plain = identify(photo, bank, patch=21, step=10, scales=1, cache=False)
+    plain = identify(photo, bank, patch=21, step=10, scales=1, dither=0, cache=False)
     floor = identify(photo, bank, patch=21, step=10, scales=1, dither=0.006, cache=False)
     assert np.array_equal(floor.estimated, plain.estimated)  # texture read on the file
     share = [np.mean(np.abs(m.value[m.estimated] - 4) <= 1) for m in (plain, floor)]
@@ -250,6 +250,15 @@ def test_dither_restores_the_white_noise_jpeg_rounds_away():
     fitted = np.median(floor.noise_sigma[floor.estimated])
     assert fitted == pytest.approx(np.hypot(0.006, np.median(
         plain.noise_sigma[plain.estimated])), rel=0.2)
+    # the default for an 8-bit image and a disk bank is a floor of DISK_DITHER; none for
+    # the same pixels as floats
+    from blurmap.eight_bit import DISK_DITHER
+
+    default = identify(photo, bank, patch=21, step=10, scales=1, cache=False)
+    assert default == identify(photo, bank, patch=21, step=10, scales=1, dither=DISK_DITHER,
+                               cache=False)
+    as_floats = identify(photo / 255.0, bank, patch=21, step=10, scales=1, cache=False)
+    assert np.array_equal(as_floats.label, plain.label)
 
 
 def test_dither_is_seeded_and_checked():

@@ -152,3 +152,16 @@ def test_the_cli_default_follows_the_file_as_stored(tmp_path):
                      "--out", str(out)]) == 0
         assert json.loads((out / "summary.json").read_text())["settings"]["scales"] == expected
         assert (BlurMap.load(out / "blurmap.npz").scale is None) == (expected == 1)
+
+
+def test_the_cli_gives_8_bit_files_with_a_disk_bank_a_noise_floor(tmp_path):
+    from blurmap import io
+    from blurmap.eight_bit import DISK_DITHER
+
+    io.write_image(tmp_path / "photo.png", blurred_camera(2.0)[:96, :96])
+    for extra, expected in (([], DISK_DITHER), (["--dither", "0"], 0.0)):
+        out = tmp_path / f"out{len(extra)}"
+        assert main(["identify", str(tmp_path / "photo.png"), "--bank", "disk:1-6",
+                     "--patch", "21", "--step", "10", "--no-cache", "--quiet",
+                     "--out", str(out), *extra]) == 0
+        assert json.loads((out / "summary.json").read_text())["settings"]["dither"] == expected

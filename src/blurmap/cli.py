@@ -17,10 +17,10 @@ from . import __version__, io, plot
 from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
+from .eight_bit import check_dither, default_dither, default_scales
 from .grid import PatchGrid
-from .identify import check_dither, identify
+from .identify import identify
 from .maps import BlurMap
-from .multiscale import default_scales
 from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
@@ -99,10 +99,11 @@ def _identify_options(p):
                    help="score the patches with one dominant orientation on their profile "
                         "across it, where the bank has PSFs it cannot tell apart (motion); "
                         "default auto: on 2-D patches")
-    p.add_argument("--dither", type=float, default=0.0, metavar="SIGMA",
+    p.add_argument("--dither", type=float, metavar="SIGMA",
                    help="white noise of this standard deviation ([0, 1] units) added after "
                         "the texture test, before scoring: JPEG rounds away the noise the "
-                        "model expects (e.g. 0.003 to 0.006; default 0: none)")
+                        "model expects; default 0.015 for an 8-bit image with a disk bank, "
+                        "else 0")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -329,18 +330,20 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     colour, channel_axis = ((stored, stored_axis) if args.channels == "joint"
                             else (image, None))
     scales = _scales(args.scales, bank=bank, stored=stored, channels=args.channels)
+    dither = (default_dither(bank, eight_bit=stored.dtype == np.uint8)
+              if args.dither is None else check_dither(args.dither))
     bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=channel_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
-                    dither=args.dither,
+                    dither=dither,
                     cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur,
                 "scales": scales if isinstance(scales, (str, int)) else list(scales),
-                "channels": args.channels, "aperture": args.aperture, "dither": args.dither,
+                "channels": args.channels, "aperture": args.aperture, "dither": dither,
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
@@ -372,7 +375,8 @@ def _cmd_batch(args):
     bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
     _smoothness(args.regularize)
     _scales(args.scales)
-    check_dither(args.dither)
+    if args.dither is not None:
+        check_dither(args.dither)
     scene_blur = _scene_blur(args.scene_blur)
     if args.scheduler == "distributed" and not args.address:
         raise CommandError("--scheduler distributed needs --address HOST:PORT")

@@ -19,10 +19,11 @@ from .bank import PSFBank
 from .cache import resolve_cache
 from .channels import CHANNEL_MODES, joint_scores
 from .checks import as_float_channels, as_float_image, check_choice
+from .eight_bit import check_dither, default_dither, default_scales, dithered
 from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
-from .multiscale import check_factors, default_scales, identify_scales, scale_factors
+from .multiscale import check_factors, identify_scales, scale_factors
 from .prior import fit_scene_blur
 from .scale_out import identify_dask, is_dask_array
 from .scoring import (
@@ -41,7 +42,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
              method="exact", scene_blur=0.0, scales=None, channel_axis=None,
-             channels="luminance", aperture="auto", dither=0.0,
+             channels="luminance", aperture="auto", dither=None,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -98,7 +99,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         ``mask`` (default the texture test) chooses the patches at full resolution; no
         ``score_all``. None (the default): ``"auto"`` for an 8-bit image (dtype uint8, as
         JPEG and most PNG files are read) with a bank of Gaussian or disk PSFs, 1 otherwise
-        (:func:`blurmap.multiscale.default_scales`), and 1 where several scales cannot be
+        (:func:`blurmap.eight_bit.default_scales`), and 1 where several scales cannot be
         used (``score_all``, ``channels="joint"``, dask arrays).
     channel_axis : int, optional
         Axis of the colour channels.
@@ -118,13 +119,15 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         projection onto some direction (motion; not Gaussian, disk or coded-aperture
         defocus, :func:`blurmap.aperture.applies`); True: the same, an error on 1-D
         patches; False: never.
-    dither : float, optional
+    dither : float or None, optional
         Standard deviation of white Gaussian noise added to the image after the texture
-        test and before scoring (seeded: the same image gives the same map). 0 (the
-        default): none. Compressed files are not white-noise images: JPEG rounds away the
-        small high-frequency coefficients, noise and detail alike, and the model reads the
-        void as blur (small disks as wide ones); a known white floor above the rounding
-        error restores the model's noise. See ``benchmarks/results/multiscale.md``.
+        test and before scoring (seeded: the same image gives the same map); 0: none.
+        Compressed files are not white-noise images: JPEG rounds away the small
+        high-frequency coefficients, noise and detail alike, and the model reads the void
+        as blur (small disks as wide ones); a known white floor above the rounding error
+        restores the model's noise. None (the default): 0.015 for an 8-bit image (dtype
+        uint8) with a bank of disks, 0 otherwise (:func:`blurmap.eight_bit.default_dither`;
+        measured in ``benchmarks/results/multiscale.md``); 0 on dask arrays.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -247,9 +250,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
     _check_aperture(aperture, grid)
-    dither = check_dither(dither)
+    dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
+        else check_dither(dither)
     if dither:
-        if mask is None and not score_all:  # the texture test reads the file's own pixels
+        if mask is None:  # the texture test reads the file's own pixels
             mask = (np.ones(grid.shape, dtype=bool) if legacy.get("every_patch")
                     else edge_mask(image, grid, min_edges=min_edges, sigma=sigma))
         image, colour = dithered(image, dither), None if colour is None else dithered(
@@ -310,7 +314,7 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                    "several scales": not (scales is None or isinstance(scales, numbers.Integral)
                                           and scales == 1),
                    "channels='joint'": channels == "joint" and channel_axis is not None,
-                   "dither": check_dither(dither) > 0}
+                   "dither": dither is not None and check_dither(dither) > 0}
     named = [name for name, used in unsupported.items() if used]
     if named:
         raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
@@ -332,23 +336,6 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
-
-
-DITHER_SEED = 0
-
-
-def check_dither(dither):
-    """``dither`` as a float >= 0, or a ValueError."""
-    if isinstance(dither, (bool, np.bool_)) or not isinstance(dither, numbers.Real) \
-            or not np.isfinite(dither) or dither < 0:
-        raise ValueError(f"dither must be a noise level >= 0, got {dither!r}")
-    return float(dither)
-
-
-def dithered(image, dither):
-    """``image`` plus white Gaussian noise of standard deviation ``dither`` (seeded)."""
-    noise = np.random.default_rng(DITHER_SEED).standard_normal(image.shape)
-    return image + dither * noise.astype(image.dtype, copy=False)
 
 
 def _check_aperture(aperture, grid):

@@ -107,32 +107,6 @@ def scale_factors(bank, patch):
     return tuple(factors)
 
 
-EIGHT_BIT_FAMILIES = ("gaussian", "disk")
-"""The banks (``bank.families``) that read 8-bit images on several scales by default: the
-defocus models, where ``benchmarks/multiscale.py`` measured it (JPEG 50 to 90 and PNG)."""
-
-
-def default_scales(bank, *, eight_bit):
-    """The scales :func:`blurmap.identify` uses when given none: ``"auto"`` for an 8-bit
-    image and a bank of Gaussian or disk PSFs, else 1.
-
-    On 8-bit files, above all JPEG, the quantisation is not white noise and the model reads
-    its 8 x 8 blocks as sharp detail: wide defocus blurs then read 2 to 4 times too narrow at
-    full resolution, and right on block means. Other banks keep the full resolution: a coded
-    aperture's pattern or a motion's direction is not what block means keep.
-
-    Examples
-    --------
-    >>> default_scales(PSFBank.gaussian([1, 4]), eight_bit=True)
-    'auto'
-    >>> default_scales(PSFBank.motion([1, 4]), eight_bit=True), default_scales(
-    ...     PSFBank.gaussian([1, 4]), eight_bit=False)
-    (1, 1)
-    """
-    defocus = set(bank.families) <= set(EIGHT_BIT_FAMILIES)
-    return "auto" if eight_bit and defocus else 1
-
-
 def check_factors(factors):
     """Scales as increasing distinct ints >= 1 starting at 1, or a ValueError."""
     try:
