@@ -149,6 +149,21 @@ def test_static_stripes_leave_no_motion_and_motion_along_them_tied():
     np.testing.assert_allclose(posterior.sum(axis=0), 1.0)
 
 
+def test_the_profile_posterior_is_tempered_by_its_own_constants():
+    from blurmap.aperture import PROFILE_TEMPERING
+    from blurmap.posterior import posterior
+
+    image = planks() + 0.01 * np.random.default_rng(0).standard_normal((100, 100))
+    bmap = identify(image, MOTION, patch=15, cache=False)
+    evidence = bmap.aperture
+    where = evidence.ambiguous & (evidence.length == evidence.length.max())
+    length = int(evidence.length.max())
+    expected = posterior(evidence.cost[:, where], (1, length), n_eff=PROFILE_TEMPERING["C"]
+                         * (length - 1) ** PROFILE_TEMPERING["GAMMA"],
+                         shape=PROFILE_TEMPERING["SHAPE"])
+    np.testing.assert_allclose(bmap.posterior[:, where], expected, rtol=1e-12)
+
+
 def test_regularize_takes_the_direction_of_ambiguous_patches_from_their_neighbours():
     # Vertical motion over a natural texture with a band of vertical boards in the middle,
     # whose profile cannot tell a vertical motion from none

@@ -52,6 +52,16 @@ whole-patch criterion stands: measured coded-aperture kernels (Levin et al.) com
 than 0.18 to 0.29 of their largest distance along any direction, yet within
 :data:`CONFUSION_RATIO`, and treating them as confusable moved a planar chart's raw labels
 off its dominant depth (80 -> 67 % of the patches, ``real_levin.md``)."""
+PROFILE_TEMPERING = {"C": 1.588, "GAMMA": 0.8071, "SHAPE": 6.260}
+"""``n_eff = C (L - 1)^GAMMA`` and the Gamma shape of the posterior of a profile of L
+samples. A profile is a 1-D signal of line means, not a row of pixels, and no calibration
+study has measured its posterior; these are the 1-D constants fitted on the whole posterior's
+likelihood (blurmap.posterior's before its constants were fitted on the confidence), under
+which the aperture benchmark was built. The profile posterior feeds ``regularize`` (the raw
+label is the whole-patch cost's), so the whole posterior is what counts: with the
+confidence-fitted 1-D constants (shape 2.3, heavier tails) the neighbours overrode the
+profile evidence (``benchmarks/aperture.py``, gravel / boards / boards: the objects' right
+direction after regularize 98.9 -> 84.5 %, against 98.9 % with these)."""
 MIN_BIN_SHARE = 0.5
 """A profile keeps the bins holding at least this share of the fullest bin's pixels (the
 lines across the whole patch, not its corners)."""
@@ -87,13 +97,15 @@ class ApertureEvidence:
     length: np.ndarray
 
     def posterior(self):
-        """The calibrated posterior of the profile scores (K, rows, cols), with the
-        effective pixels of a 1-D patch of the profile's length; NaN where not ambiguous."""
+        """The posterior of the profile scores (K, rows, cols), tempered by
+        :data:`PROFILE_TEMPERING` for a profile of its length; NaN where not ambiguous."""
         out = np.full(self.cost.shape, np.nan)
         for length in np.unique(self.length[self.ambiguous]):
             where = self.ambiguous & (self.length == length)
+            n_eff = PROFILE_TEMPERING["C"] * (int(length) - 1) ** PROFILE_TEMPERING["GAMMA"]
             out[:, where] = posterior_module.posterior(
-                self.cost[:, where], (1, int(length)), log_alpha=self.log_alpha[:, where])
+                self.cost[:, where], (1, int(length)), n_eff=n_eff,
+                shape=PROFILE_TEMPERING["SHAPE"])
         return out
 
     def labels(self, cost, bank):
