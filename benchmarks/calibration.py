@@ -5,8 +5,9 @@ seeded order, blurred in vertical stripes, one PSF of the bank per stripe
 (``simulate(..., layout="cols")``), white Gaussian noise; identified with the paper's texture
 test. Only the estimated patches that lie inside one stripe count.
 
-Calibration. Four banks: horizontal motion (1 x n patches), Gaussian, disk and the paper's
-coded aperture (n x n patches); noise 0.003, 0.01 and 0.03; patch sizes 15 to 61 (1-D) and
+Calibration. Five banks: horizontal motion (1 x n patches), Gaussian, disk, the paper's
+coded aperture and horizontal and vertical motion (n x n patches; the whole-patch scores,
+``aperture=False``); noise 0.003, 0.01 and 0.03; patch sizes 15 to 61 (1-D) and
 15 to 31 (2-D). The constants of :func:`blurmap.posterior.effective_pixels` (one set for
 1-D patches, one per family of 2-D PSFs, one for any other 2-D bank) minimise the log loss
 of the confidence over the TRAIN scenes (each bank, noise and patch size weighing the same);
@@ -65,7 +66,8 @@ def calibration_banks():
     return {"motion": PSFBank.motion(range(1, 11)),
             "gaussian": PSFBank.gaussian(np.arange(1.0, 3.51, 0.5)),
             "disk": PSFBank.disk(np.arange(1.0, 6.01)),
-            "coded aperture": coded_aperture_bank()}
+            "coded aperture": coded_aperture_bank(),
+            "motion 2-D": PSFBank.from_spec("box:1-10+box:2-10@90")}
 
 
 # -- scenes ---------------------------------------------------------------------------------
@@ -111,7 +113,9 @@ def calibration_cell(family, bank, scenes, noise, patch, settings, *, seed, cach
     shape = (height, settings["stripe"] * len(bank))
     scene = tiled_scene(shape, scenes, tile=settings["tile"], seed=seed)
     image, truth = simulate(scene, bank, layout="cols", noise=noise, seed=seed)
-    bmap = identify(image, bank, patch=patch, step=step_of(patch), cache=cache)
+    # the whole-patch posterior (the profiles of the aperture problem have their own)
+    bmap = identify(image, bank, patch=patch, step=step_of(patch), cache=cache,
+                    aperture=False)
     true = patch_truth(truth, bmap.grid)
     used = bmap.estimated & (true >= 0)
     return {"family": family, "noise": noise, "patch": patch,
@@ -204,7 +208,7 @@ def starting_point(constants, geometry, variant):
     with_alpha, mixed = VARIANTS[variant][:2]
     return ([np.log(constants["C"]), constants["GAMMA"]]
             + [constants["BETA"]] * (with_alpha and geometry == "2-D")
-            + [np.log(constants["SHAPE"])] * mixed)
+            + [np.log(min(constants["SHAPE"], 1e3))] * mixed)  # a finite start
 
 
 def model_groups(cells, variant):
@@ -475,7 +479,9 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None, sl
         f"one stripe of {settings['stripe']} px per PSF; step half the patch; noise "
         f"{', '.join(f'{n:g}' for n in settings['noises'])}; banks: motion 1..10 px "
         "(horizontal), Gaussian sigma 1..3.5 px by 0.5, disk radius 1..6 px, the paper's "
-        "coded aperture (15 depths 2.4..3.8 m).", "",
+        "coded aperture (15 depths 2.4..3.8 m) and, on 2-D patches, motion (horizontal "
+        "1..10 px and vertical 2..10 px, the bank of Fig. 4; whole-patch scores, "
+        "``aperture=False``).", "",
         "The scenes are halved (2 x 2 block means) first: at their own scale the "
         "photographs carry a blur of their own, about a Gaussian of 0.5 to 0.7 px (the "
         "criterion picks that on the unblurred scenes), so that the label that made a patch "
@@ -490,7 +496,7 @@ def report(tables, fitted, variants, refine, settings, seconds, replica=None, sl
         "``n_eff = C (N - 1)^GAMMA alpha^BETA`` (blurmap.posterior.effective_pixels, alpha "
         "the fitted ``sigma_b^2 / sigma_x^2`` of the chosen PSF). One set of constants for "
         "1-D patches (fitted on motion), one per family of PSFs on 2-D patches, and one for "
-        "any other 2-D bank (fitted on the three families pooled; "
+        "any other 2-D bank (fitted on the 2-D families pooled; "
         "blurmap.posterior.calibration_model says which holds). They minimise, over the "
         "train scenes, the log loss of the confidence (``-log p`` of the chosen PSF where it "
         "is the true one, ``-log(1 - p)`` where not: the proper scoring rule of the "

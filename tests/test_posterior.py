@@ -143,7 +143,8 @@ def test_effective_pixels_follow_the_documented_formula():
 @pytest.mark.parametrize("bank, model", [
     (PSFBank.gaussian([1.0, 2.0]), "gaussian"), (PSFBank.disk([1.0, 2.0]), "disk"),
     (PSFBank.coded_aperture(np.eye(5), [5.0, 9.0]), "coded aperture"),
-    (PSFBank.motion([1, 2]) + PSFBank.motion([2], angle=90), "2-D"),
+    (PSFBank.motion([1, 2]) + PSFBank.motion([2], angle=90), "motion 2-D"),
+    (PSFBank.motion([1, 2]) + PSFBank.gaussian([2.0]), "2-D"),
     (PSFBank.gaussian([1.0]) + PSFBank.disk([2.0]), "2-D"),
     (PSFBank.from_arrays([np.ones((3, 3))]), "2-D")])
 def test_each_family_of_2d_psfs_has_its_constants_and_any_other_bank_the_pooled_ones(
@@ -155,7 +156,8 @@ def test_each_family_of_2d_psfs_has_its_constants_and_any_other_bank_the_pooled_
         k["C"] * 440 ** k["GAMMA"] * np.exp(-5.0 * k["BETA"]))
     cost = np.linspace(0.0, 0.02, len(bank))[:, None]
     n_eff = effective_pixels(21, bank=bank)
-    weights = (1 + n_eff * cost[:, 0] / (2 * k["SHAPE"])) ** -k["SHAPE"]
+    weights = (np.exp(-0.5 * n_eff * cost[:, 0]) if np.isinf(k["SHAPE"])
+               else (1 + n_eff * cost[:, 0] / (2 * k["SHAPE"])) ** -k["SHAPE"])
     np.testing.assert_allclose(posterior(cost, 21, bank=bank)[:, 0], weights / weights.sum(),
                                rtol=1e-12)
 

@@ -29,16 +29,22 @@ from .grid import PatchGrid, as_pair
 # Per model: C, GAMMA, BETA of n_eff = C (N - 1)^GAMMA alpha^BETA and the SHAPE of the Gamma
 # law of the per-patch exponent. "1-D": any bank on 1-row or 1-column patches (fitted on
 # motion; BETA fitted at about 0 there, set to 0); "gaussian", "disk", "coded aperture": the
-# banks of one such family on 2-D patches; "2-D": any other bank on 2-D patches (fitted on
-# the three families pooled).
+# banks of one such family on 2-D patches; "motion 2-D": banks of motions on 2-D patches
+# (fitted on horizontal and vertical motion, the bank of Fig. 4); "2-D": any other bank on
+# 2-D patches (fitted on the four families pooled).
 EFFECTIVE_PIXELS = {
     "1-D": {"C": 1.852, "GAMMA": 0.8693, "BETA": 0.0, "SHAPE": 2.324},
-    "2-D": {"C": 18.40, "GAMMA": 0.4857, "BETA": 0.1430, "SHAPE": 5.051},
+    "2-D": {"C": 17.27, "GAMMA": 0.4287, "BETA": 0.09267, "SHAPE": 2.783},
     "gaussian": {"C": 20.67, "GAMMA": 0.4207, "BETA": 0.1138, "SHAPE": 3.056},
     "disk": {"C": 16.58, "GAMMA": 0.5116, "BETA": 0.1444, "SHAPE": 6.335},
     "coded aperture": {"C": 13.41, "GAMMA": 0.6126, "BETA": 0.1507, "SHAPE": 2.585},
+    # the fit's shape diverged (1e13): the plain tempered likelihood
+    "motion 2-D": {"C": 22.19, "GAMMA": 0.1862, "BETA": 0.06756, "SHAPE": np.inf},
 }
 CALIBRATED_FAMILIES = ("gaussian", "disk", "coded aperture")
+MOTION_FAMILY = "motion @ "
+"""The start of the families of ``PSFBank.motion``: a bank of motions only, in any
+directions, takes the ``"motion 2-D"`` constants on 2-D patches."""
 # alpha = sigma_b^2 / sigma_x^2 of the patch, in the range the fit saw (beyond it, alpha sits
 # at or near the ends of the search); the typical one, used when none is given
 LOG_ALPHA_RANGE = (-12.0, 3.0)
@@ -73,7 +79,8 @@ def calibration_model(patch, bank=None):
     str
         ``"1-D"`` for 1-row or 1-column patches; on 2-D patches the family of the bank
         (``bank.families``) where all its PSFs share one of :data:`CALIBRATED_FAMILIES`
-        (the banks of ``PSFBank.gaussian``, ``.disk`` and ``.coded_aperture``), else
+        (the banks of ``PSFBank.gaussian``, ``.disk`` and ``.coded_aperture``),
+        ``"motion 2-D"`` for a bank of motions (``PSFBank.motion``, any directions), else
         ``"2-D"``.
 
     Examples
@@ -83,6 +90,8 @@ def calibration_model(patch, bank=None):
     ('disk', '1-D')
     >>> calibration_model(21, PSFBank.disk([1, 2]) + PSFBank.gaussian([1]))
     '2-D'
+    >>> calibration_model(25, PSFBank.motion([1, 2]) + PSFBank.motion([2], angle=90))
+    'motion 2-D'
     """
     shape = _patch_shape(patch)
     if min(shape) == 1:
@@ -92,6 +101,8 @@ def calibration_model(patch, bank=None):
     families = set(bank.families) if bank is not None else set()
     if len(families) == 1 and families <= set(CALIBRATED_FAMILIES):
         return families.pop()
+    if families and all(f.startswith(MOTION_FAMILY) for f in families):
+        return "motion 2-D"
     return "2-D"
 
 
