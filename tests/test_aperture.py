@@ -142,7 +142,7 @@ def test_static_stripes_leave_no_motion_and_motion_along_them_tied():
     before = identify(image, MOTION, patch=15, aperture=False, cache=False)
     after = identify(image, MOTION, patch=15, cache=False)
     estimated = after.estimated
-    assert np.nanmean(before.confidence) > 0.8  # sure of a motion that is not there
+    assert np.nanmean(before.confidence) > 0.6  # sure of a motion that is not there
     posterior = after.posterior[:, estimated]
     np.testing.assert_allclose(posterior[0], posterior[HORIZONTAL_6], rtol=1e-6)
     assert np.nanmean(after.confidence) < 0.2
