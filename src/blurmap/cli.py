@@ -278,13 +278,13 @@ def _scene_blur(text):
     return _non_negative(text, "--scene-blur", keywords={"auto": "auto"})
 
 
-def _scales(text, *, bank=None, stored=None, channels="luminance"):
+def _scales(text, *, bank=None, eight_bit=False, channels="luminance"):
     """The scales of ``--scales``; its default as :func:`blurmap.identify`'s for the image
-    as stored (the file's 8 bits are lost once it is a float image)."""
+    as stored."""
     if text == "default":
         if bank is None or channels == "joint":
             return 1
-        return default_scales(bank, eight_bit=stored.dtype == np.uint8)
+        return default_scales(bank, eight_bit=eight_bit)
     if text == "auto":
         return text
     try:
@@ -329,9 +329,10 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     colour, channel_axis = ((stored, stored_axis) if args.channels == "joint"
                             else (image, None))
-    scales = _scales(args.scales, bank=bank, stored=stored, channels=args.channels)
-    dither = (default_dither(bank, eight_bit=stored.dtype == np.uint8)
-              if args.dither is None else check_dither(args.dither))
+    eight_bit = stored.dtype == np.uint8  # the file's 8 bits, lost in the float image
+    scales = _scales(args.scales, bank=bank, eight_bit=eight_bit, channels=args.channels)
+    dither = (default_dither(bank, eight_bit=eight_bit) if args.dither is None
+              else check_dither(args.dither))
     bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=channel_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),

@@ -254,8 +254,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         else check_dither(dither)
     if dither:
         if mask is None:  # the texture test reads the file's own pixels
-            mask = (np.ones(grid.shape, dtype=bool) if legacy.get("every_patch")
-                    else edge_mask(image, grid, min_edges=min_edges, sigma=sigma))
+            mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
         image, colour = dithered(image, dither), None if colour is None else dithered(
             colour, dither)
     if len(factors) > 1:
@@ -273,8 +272,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
     t0 = time.perf_counter()
     if mask is None:
-        mask = (np.ones(grid.shape, dtype=bool) if legacy.get("every_patch")
-                else edge_mask(image, grid, min_edges=min_edges, sigma=sigma))
+        mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     if scene_blur == "auto":
@@ -336,6 +334,14 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
+
+
+def _default_mask(image, grid, legacy, *, min_edges, sigma):
+    """The patches to estimate when no mask is given: the texture test's (every patch with
+    the deprecated ``texture=None``)."""
+    if legacy.get("every_patch"):
+        return np.ones(grid.shape, dtype=bool)
+    return edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
 
 
 def _check_aperture(aperture, grid):
