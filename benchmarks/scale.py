@@ -19,7 +19,7 @@ image's size.
 512 x 512 chunks, same settings as (b) but step 25; the ratio of the wall times.
 
 Writes ``scale.md`` under ``--out``. ``--quick``: 4 frames of 256 x 256 (else 24 of
-512 x 512), a 2000 x 2000 store, a 512 x 512 overhead image.
+512 x 512), a 1000 x 1000 store, a 512 x 512 overhead image.
 
 Usage: python scale.py [--quick] [--out DIR] [--side 20000]
 """
@@ -180,10 +180,10 @@ def run_overhead(side, scenes):
 def main():
     parser = benchmark_parser(__doc__, "small sizes, seconds")
     parser.add_argument("--side", type=int, default=None,
-                        help="side of the Zarr image (default 20000, --quick 2000)")
+                        help="side of the Zarr image (default 20000, --quick 1000)")
     args = parser.parse_args()
     count, side = (4, 256) if args.quick else (24, 512)
-    large = args.side or (2000 if args.quick else 20000)
+    large = args.side or (1000 if args.quick else 20000)
     overhead = 512 if args.quick else 2048
     folder = Path(tempfile.mkdtemp(prefix="blurmap_scale_"))
     try:
