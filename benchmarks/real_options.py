@@ -6,14 +6,21 @@ size. Gaussian bank ``gaussian:0.2-2.5:0.1``, 21 x 21 patches, step 10, colour p
 Per photograph: the Spearman correlation between the patch blur and ``|1/d - 1/d_focus|``,
 the focus fitted per photograph and method (``real_data.fit_focus``), over
 
-- the estimated patches (the raw map's refined values), for ``identify`` on the luminance
-  at one scale (the paper's), with ``channels="joint"`` (requirement 3),
-  ``scene_blur="auto"`` (requirement 2) and ``scales="auto"`` (requirements 1 and 4; the
-  default on these 8-bit photographs), and HiFST on the same patches (those the first
-  map estimated), and the edge-based peer of ``edge_peer.py``
-  (after Zhuo and Sim 2011 and Karaali and Jung 2018, simplified: see there);
-- every patch with a depth (the peers' setting): each option's map after
-  ``regularize(..., image=grey)`` (default smoothness), against HiFST.
+- the estimated patches: the raw map's refined values, and the regularised map's;
+- every patch with a depth (the peers' setting): the regularised map (``regularize(...,
+  image=grey)``),
+
+for each row of ``OPTIONS``: the paper's settings (one scale, no floor, regularize at the
+defaults for float images: 4 nats, 4 neighbours), scales auto alone (requirements 1 and 4),
+the defaults on these 8-bit photographs (scales auto, a white floor of 0.006, regularize at
+8 nats on 8 neighbours: ``blurmap.eight_bit``), and those with ``channels="joint"``
+(requirement 3) or ``scene_blur="auto"`` (requirement 2); beside HiFST and the edge-based
+peer of ``edge_peer.py`` (after Zhuo and Sim 2011 and Karaali and Jung 2018, simplified: see
+there) on the same patches (those the first map estimated) and on every patch with a depth.
+
+The defaults for photographs were chosen on every fourth photograph (000, 004, ..., 080:
+``TUNING``); the report gives the other 60 apart (the held-out figure), then the tuning
+ones and all 81.
 
 Writes ``real_options.md`` to ``--out``. ``--quick``: two photographs at half size.
 ``--every K``: every K-th photograph (default all).
@@ -32,16 +39,27 @@ from blurmap import DecompositionCache, PSFBank, identify, regularize
 from common import benchmark_parser, machine, markdown_table
 from edge_peer import edge_blur_map
 
-OPTIONS = {"luminance, one scale": {"scales": 1}, "channels joint": {"channels": "joint"},
-           "scene blur auto": {"scene_blur": "auto", "scales": 1},
-           "scales auto (the default on 8-bit photographs)": {}}
+PAPER = "the paper's: one scale, no floor; regularize 4 nats, 4 neighbours"
+DEFAULTS = "the defaults on 8-bit photographs"
+OPTIONS = {PAPER: ({"scales": 1, "dither": 0}, {"smoothness": 4.0, "connectivity": 4}),
+           "scales auto only (no floor; regularize 4 nats, 4 neighbours)": (
+               {"dither": 0}, {"smoothness": 4.0, "connectivity": 4}),
+           DEFAULTS: ({}, {}),
+           "defaults, channels joint": ({"channels": "joint"}, {}),
+           "defaults, scene blur auto": ({"scene_blur": "auto", "scales": 1}, {})}
+"""(identify's options, regularize's) of each row; the defaults on these 8-bit photographs:
+scales auto and a floor of ``eight_bit.GAUSSIAN_DITHER`` in identify, 8 nats on 8 neighbours
+in regularize (``eight_bit.PHOTO_SMOOTHNESS``, ``PHOTO_CONNECTIVITY``)."""
+TUNING = range(0, 81, 4)
+"""The photographs the defaults for photographs were chosen on (000, 004, ..., 080); the
+others are the held-out figure."""
 
 
 def score_photo(photo, depth_mm, bank, hifst, cache):
     grey = color.rgb2gray(photo)
     patch, step = real_data.DFD_PATCH, real_data.DFD_STEP
     found, seconds, used = {}, {}, None
-    for name, options in OPTIONS.items():
+    for name, (options, smoothing) in OPTIONS.items():
         started = time.perf_counter()
         raw = identify(photo, bank, patch=patch, step=step, channel_axis=-1, cache=cache,
                        **options)
@@ -53,8 +71,9 @@ def score_photo(photo, depth_mm, bank, hifst, cache):
         every = np.isfinite(depth)
         estimated = every & raw.estimated
         found[name, "estimated"] = _rho(raw.value_refined, depth, estimated)
-        smooth = regularize(raw, image=grey)
+        smooth = regularize(raw, image=grey, **smoothing)
         found[name, "every"] = _rho(smooth.value_refined, depth, every)
+        found[name, "estimated, regularised"] = _rho(smooth.value_refined, depth, estimated)
     peers = {"edge-based peer (ours)": lambda: edge_blur_map(grey)}
     if hifst is not None:
         peers["HiFST"] = lambda: -real_data.hifst_sharpness(hifst, grey)
@@ -63,8 +82,25 @@ def score_photo(photo, depth_mm, bank, hifst, cache):
         blur = real_data.patch_windows(blur_map(), rows, cols, patch).mean(axis=(2, 3))
         seconds[name] = time.perf_counter() - started
         found[name, "estimated"] = _rho(blur, depth, used)
+        found[name, "estimated, regularised"] = found[name, "estimated"]
         found[name, "every"] = _rho(blur, depth, np.isfinite(depth))
     return found, seconds
+
+
+def option_table(results, times):
+    rows = []
+    for name in [*OPTIONS, "edge-based peer (ours)", "HiFST"]:
+        row = [name]
+        for part in ("estimated", "estimated, regularised", "every"):
+            rho = np.array([r.get((name, part), np.nan) for r in results])
+            row.append(f"{np.nanmean(rho):.3f} ({np.nanmedian(rho):.3f})")
+        spent = [t[name] for t in times if name in t]
+        row.append(f"{np.median(spent):.2f}" if spent else "")
+        rows.append(row)
+    return markdown_table(["method", "estimated patches: raw refined values (HiFST: same "
+                           "patches)", "estimated patches: regularised",
+                           "every patch with a depth: regularised",
+                           "seconds per photo (median)"], rows)
 
 
 def _rho(blur, depth, used):
@@ -99,25 +135,25 @@ def main():
         times.append(seconds)
         print(f"photo {index:03d}: " + ", ".join(f"{k[0]} {k[1]} {v:.2f}"
                                                  for k, v in found.items()), flush=True)
-    rows = []
-    for name in [*OPTIONS, "edge-based peer (ours)", "HiFST"]:
-        row = [name]
-        for part in ("estimated", "every"):
-            rho = np.array([r.get((name, part), np.nan) for r in results])
-            row.append(f"{np.nanmean(rho):.3f} ({np.nanmedian(rho):.3f})")
-        spent = [t[name] for t in times if name in t]
-        row.append(f"{np.median(spent):.2f}" if spent else "")
-        rows.append(row)
+    held_out = [i for i, index in enumerate(indices) if index not in TUNING]
+    tuning = [i for i, index in enumerate(indices) if index in TUNING]
+    parts = []
+    for title, chosen in ((f"Held out: the {len(held_out)} photographs the defaults for "
+                           "photographs were not chosen on", held_out),
+                          (f"Tuning: the {len(tuning)} photographs they were chosen on "
+                           "(every fourth, 000 to 080)", tuning),
+                          (f"All {len(indices)}", range(len(indices)))):
+        if chosen:
+            parts += [f"## {title}", "", option_table([results[i] for i in chosen],
+                                                      [times[i] for i in chosen]), ""]
     text = "\n".join([
         "# Options of identify on real defocus (DFD indoor photographs)", "",
         f"Machine: {machine()}", "",
         f"Photographs {', '.join(f'{i:03d}' for i in indices)} ({len(indices)}); Gaussian bank "
         f"`{real_data.DFD_BANKS['blurmap Gaussian']}`, 21 x 21 patches, step 10; Spearman "
-        "against |1/d - 1/d_focus|, focus fitted per photograph and method: mean (median).", "",
-        markdown_table(["method", "estimated patches: raw refined values (HiFST: same "
-                        "patches)", "every patch with a depth: regularised",
-                        "seconds per photo (median)"], rows), "",
-        f"Total time {time.perf_counter() - started:.0f} s.",
+        "against |1/d - 1/d_focus|, focus fitted per photograph and method: mean (median). "
+        "The peers' maps are not regularised (their columns repeat their own map).", "",
+        *parts, f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(text)
     (args.out / "real_options.md").write_text(text)

@@ -289,3 +289,17 @@ def test_cli_dither_is_recorded_and_checked(tmp_path):
     assert main(["identify", str(tmp_path / "image.npy"), "--bank", "gaussian:1-3",
                  "--patch", "15", "--dither", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
+
+
+def test_8_bit_colour_with_joint_channels_gets_its_floor_on_every_channel():
+    from blurmap.eight_bit import GAUSSIAN_DITHER
+
+    rgb = data.astronaut()[:96, :96]
+    bank = PSFBank.gaussian([0.5, 1.0, 2.0])
+    default = identify(rgb, bank, patch=21, step=10, channel_axis=-1, channels="joint",
+                       cache=False)
+    assert default.settings["dither"] == GAUSSIAN_DITHER and default.settings["eight_bit"]
+    plain = identify(rgb, bank, patch=21, step=10, channel_axis=-1, channels="joint",
+                     dither=0, cache=False)
+    assert not np.allclose(default.cost[:, default.estimated],
+                           plain.cost[:, plain.estimated])

@@ -125,10 +125,15 @@ def test_cli_scales(tmp_path):
 
 
 def test_an_8_bit_image_with_a_defocus_bank_is_read_on_several_scales_by_default(cache):
+    from blurmap.eight_bit import GAUSSIAN_DITHER
+
     eight_bit = np.round(blurred_camera(6.0) * 255).astype(np.uint8)
     default = identify(eight_bit, BANK, patch=21, step=10, cache=cache)
-    several = identify(eight_bit / 255.0, BANK, patch=21, step=10, scales="auto", cache=cache)
+    several = identify(eight_bit / 255.0, BANK, patch=21, step=10, scales="auto",
+                       dither=GAUSSIAN_DITHER, cache=cache)
     assert np.array_equal(default.label, several.label)
+    assert default.settings == {"eight_bit": True, "scales": [1, 2, 4],
+                                "dither": GAUSSIAN_DITHER}
     assert np.array_equal(default.scale, several.scale) and default.scale.max() > 1
     assert identify(eight_bit / 255.0, BANK, patch=21, step=10, cache=cache).scale is None
     motion = PSFBank.motion([1, 4, 8, 12, 16])

@@ -367,3 +367,25 @@ def test_regularizing_a_regularised_map_starts_again_from_its_raw_labels(raw_map
     np.testing.assert_array_equal(again.posterior, once.posterior)
     zero = regularize(once, smoothness=0.0)  # the raw labels where estimated, not once's
     np.testing.assert_array_equal(zero.label[bmap.estimated], bmap.label[bmap.estimated])
+
+
+def test_the_map_of_an_8_bit_image_gets_the_defaults_for_photographs(raw_map, tmp_path):
+    from blurmap.eight_bit import PHOTO_CONNECTIVITY, PHOTO_SMOOTHNESS
+
+    image, bmap = raw_map
+    photo = identify(np.round(image.clip(0, 1) * 255).astype(np.uint8), BANK, patch=(1, 20),
+                     step=(1, 10), mask=bmap.mask, cache=False)
+    assert photo.settings["eight_bit"] and not bmap.settings["eight_bit"]
+    record = regularize(photo).regularization
+    assert (record["smoothness"], record["connectivity"]) == (PHOTO_SMOOTHNESS,
+                                                              PHOTO_CONNECTIVITY)
+    assert (PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY) != (DEFAULT_SMOOTHNESS, 4)
+    record = regularize(bmap).regularization
+    assert (record["smoothness"], record["connectivity"]) == (DEFAULT_SMOOTHNESS, 4)
+    chosen = regularize(photo, smoothness=1.0, connectivity=4).regularization
+    assert (chosen["smoothness"], chosen["connectivity"]) == (1.0, 4)
+    # the settings travel with the file, so a saved map is regularised the same way
+    photo.save(tmp_path / "photo.npz")
+    loaded = BlurMap.load(tmp_path / "photo.npz")
+    assert loaded == photo and loaded.settings == photo.settings
+    assert regularize(loaded) == regularize(photo)

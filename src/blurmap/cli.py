@@ -340,6 +340,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
                     dither=dither,
                     cache=cache, progress=progress)
+    bmap.settings = {**bmap.settings, "eight_bit": bool(eight_bit)}  # identify saw floats
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur,

@@ -22,7 +22,27 @@ DISK_DITHER = 0.015
 chosen on the tuning scenes brick, grass and coins (worst radius of 1 to 12 px 77 to 79 %
 within one step at 0.015 and 0.02, 67 to 72 % at 0.006, PNG and JPEG 50 to 90), above the
 rounding error of JPEG at quality 50 (about 0.008)."""
+GAUSSIAN_DITHER = 0.006
+"""The white floor added to 8-bit images for Gaussian banks, at about the rounding error of
+JPEG at quality 75: chosen on every fourth DFD indoor photograph (000, 004, ..., 080: the
+regularised map's Spearman against depth 0.527 -> 0.609 with the photograph defaults of
+:func:`blurmap.regularize`, flat from 0.004 to 0.015) and on the price it costs simulated
+wide blurs (sigma 6 px within one step 80 -> 72 % as PNG, 77 -> 72 % as JPEG 75; 69 % at
+0.01); reported on the other 60 photographs in ``benchmarks/results/real_options.md``."""
 DITHER_SEED = 0
+PHOTO_SMOOTHNESS = 8.0
+"""The default smoothness of :func:`blurmap.regularize` for maps of 8-bit images, nats."""
+PHOTO_CONNECTIVITY = 8
+"""The default neighbourhood of :func:`blurmap.regularize` for maps of 8-bit images.
+
+Both chosen on every fourth DFD indoor photograph (``real_options.md``): the regularised
+map's Spearman against depth (every patch with one) 0.547 at the defaults for float images
+(4 nats, 4 neighbours), 0.590 at 8 nats, 0.606 on 8 neighbours, 0.609 at both (dither
+0.006). The posterior's constants come from simulated float images with white noise
+(:mod:`blurmap.posterior`); on a JPEG photograph a patch's evidence is worth less than they
+say (the file's rounding, a scene unlike the prior's), so its neighbours must weigh more.
+On simulated maps 8 neighbours are as good as 4 at half the weight (``maps.py``'s sweep):
+the neighbourhood is not what the photographs need more of, the weight is."""
 
 
 def default_scales(bank, *, eight_bit):
@@ -44,12 +64,15 @@ def default_scales(bank, *, eight_bit):
 
 def default_dither(bank, *, eight_bit):
     """The noise floor :func:`blurmap.identify` adds when given none: :data:`DISK_DITHER`
-    for an 8-bit image and a bank of disks, else 0.
+    for an 8-bit image and a bank of disks, :data:`GAUSSIAN_DITHER` for one of Gaussians,
+    else 0.
 
     A disk tells its radius by its spectral zeros, where the image holds only noise; an 8-bit
     file has rounded that noise away. Gaussians have no zeros, their evidence is the slope of
-    the spectrum, and a floor only costs them signal (sigma 6 px: 80 -> 72 % within one step
-    at 0.006 as PNG), so they get none.
+    the spectrum, and on simulated images a floor only costs them signal (sigma 6 px: 80 ->
+    72 % within one step at 0.006 as PNG); on real JPEG photographs it is what ranks their
+    defocus best, the fitted noise otherwise following JPEG's rounding rather than the
+    sensor's (DFD indoor photographs: see :data:`GAUSSIAN_DITHER`).
 
     Examples
     --------
@@ -57,10 +80,12 @@ def default_dither(bank, *, eight_bit):
     >>> default_dither(PSFBank.disk([1, 4]), eight_bit=True)
     0.015
     >>> default_dither(PSFBank.gaussian([1, 4]), eight_bit=True)
+    0.006
+    >>> default_dither(PSFBank.gaussian([1, 4]), eight_bit=False)
     0.0
     """
-    disks = set(bank.families) == {"disk"}
-    return DISK_DITHER if eight_bit and disks else 0.0
+    floors = {frozenset({"disk"}): DISK_DITHER, frozenset({"gaussian"}): GAUSSIAN_DITHER}
+    return floors.get(frozenset(bank.families), 0.0) if eight_bit else 0.0
 
 
 def check_dither(dither):
@@ -89,3 +114,21 @@ def dithered(image, dither):
     """
     noise = np.random.default_rng(DITHER_SEED).standard_normal(np.shape(image))
     return image + dither * noise.astype(np.asarray(image).dtype, copy=False)
+
+
+def regularize_defaults(bmap):
+    """``(smoothness, connectivity)`` of :func:`blurmap.regularize` for ``bmap``: those for
+    photographs (:data:`PHOTO_SMOOTHNESS`, :data:`PHOTO_CONNECTIVITY`) where its settings
+    say the image had 8 bits, else None for each (the regularizer's own).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> regularize_defaults(SimpleNamespace(settings={"eight_bit": True}))
+    (8.0, 8)
+    >>> regularize_defaults(SimpleNamespace(settings=None))
+    (None, None)
+    """
+    if (bmap.settings or {}).get("eight_bit"):
+        return PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY
+    return None, None

@@ -126,8 +126,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         high-frequency coefficients, noise and detail alike, and the model reads the void
         as blur (small disks as wide ones); a known white floor above the rounding error
         restores the model's noise. None (the default): 0.015 for an 8-bit image (dtype
-        uint8) with a bank of disks, 0 otherwise (:func:`blurmap.eight_bit.default_dither`;
-        measured in ``benchmarks/results/multiscale.md``); 0 on dask arrays.
+        uint8) with a bank of disks, 0.006 with a bank of Gaussians, 0 otherwise
+        (:func:`blurmap.eight_bit.default_dither`; measured in
+        ``benchmarks/results/multiscale.md`` and ``real_options.md``); 0 on dask arrays.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -169,6 +170,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     Returns
     -------
     BlurMap
+        Its ``settings`` record whether the image had 8 bits (``regularize`` then applies
+        its defaults for photographs), the scales and the dither used.
 
     Raises
     ------
@@ -255,8 +258,11 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if dither:
         if mask is None:  # the texture test reads the file's own pixels
             mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
-        image, colour = dithered(image, dither), None if colour is None else dithered(
-            colour, dither)
+        image = dithered(image, dither)
+        if colour is not None:  # a list of channels, each its own noise
+            colour = list(dithered(np.stack(colour), dither))
+    settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
+                "dither": dither}
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
@@ -268,6 +274,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
                                mask=mask, identify_options=options)
         bmap.timings["total_s"] = time.perf_counter() - started
+        bmap.settings = settings
         return bmap
 
     t0 = time.perf_counter()
@@ -299,6 +306,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     timings["aperture_s"] = time.perf_counter() - t0
     bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
     bmap.timings["total_s"] = time.perf_counter() - started
+    bmap.settings = settings
     return bmap
 
 
@@ -329,11 +337,13 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     min_edges, sigma = check_texture_options(min_edges, sigma)
     if mask is not None:
         mask = check_patch_mask(mask, grid)
-    return identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
+    bmap = identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
                          method=method, scene_blur=scene_blur, search=search,
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
+    bmap.settings = {"eight_bit": image.dtype == np.uint8, "scales": [1], "dither": 0.0}
+    return bmap
 
 
 def _default_mask(image, grid, legacy, *, min_edges, sigma):

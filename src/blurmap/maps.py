@@ -13,7 +13,7 @@ from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 5
+FILE_VERSION = 6
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -61,6 +61,11 @@ class BlurMap:
         family has fewer than 3 PSFs. NaN where not estimated.
     regularization : dict or None
         None for a raw map; for a map from :func:`blurmap.regularize`, the settings it used.
+    settings : dict or None
+        What :func:`blurmap.identify` decided for the image: ``eight_bit`` (the image was
+        stored with 8 bits, so the defaults for photographs apply, here and in
+        :func:`blurmap.regularize`), ``scales`` and ``dither`` (the values used); None for
+        a map made otherwise (:func:`blurmap.select`, files of version 5 and before).
     aperture : ApertureEvidence or None
         The orientation of every patch and the profile scores of the ambiguous ones
         (:mod:`blurmap.aperture`); None where not computed (1-D patches, a bank whose PSFs
@@ -95,6 +100,7 @@ class BlurMap:
     regularization: dict | None = None
     scale: np.ndarray | None = None
     aperture: ApertureEvidence | None = None
+    settings: dict | None = None
 
     def __post_init__(self):
         from .selection import scores_posterior  # selection builds maps
@@ -181,6 +187,7 @@ class BlurMap:
         return (self.grid == other.grid and self.bank == other.bank
                 and self.method == other.method and self.scene_blur == other.scene_blur
                 and self.regularization == other.regularization
+                and self.settings == other.settings
                 and mine.keys() == theirs.keys()
                 and all(_same(mine[k], theirs[k]) for k in mine))
 
@@ -259,7 +266,7 @@ class BlurMap:
             return self
         raw = select(self.scores, self.bank, mask=self.mask, timings=self.timings,
                      aperture=self.aperture)
-        raw.scale = self.scale
+        raw.scale, raw.settings = self.scale, self.settings
         return raw
 
     # -- files ----------------------------------------------------------------------------------
@@ -318,6 +325,7 @@ class BlurMap:
             scene_blur=np.float64(self.scene_blur), log_alpha_grid=self.scores.log_alpha_grid,
             version=np.int64(FILE_VERSION),
             regularization=np.str_(io.json_text(self.regularization)),
+            settings=np.str_(io.json_text(self.settings)),
             **io.bank_arrays(self.bank, prefix="bank_"))
 
     @classmethod
@@ -385,8 +393,9 @@ def _from_arrays(data):
             raise ValueError("scale must be a map of the grid of non-negative integers")
         scale = scale.astype(np.int64)
     return BlurMap(scores=scores, bank=bank, mask=np.asarray(mask, dtype=bool), **fields_,
-                   posterior=posterior, regularization=_settings(data), scale=scale,
-                   aperture=_aperture(data, cost.shape))
+                   posterior=posterior, regularization=_record(data, "regularization"),
+                   scale=scale, aperture=_aperture(data, cost.shape),
+                   settings=_record(data, "settings"))
 
 
 def _aperture(data, shape):
@@ -415,17 +424,18 @@ def _scene_blur(data):
     return check_scene_blur(value.item())
 
 
-def _settings(data):
-    """The ``regularization`` record: JSON text of a dict, or of null."""
-    if "regularization" not in data:
+def _record(data, key):
+    """The ``regularization`` or ``settings`` record: JSON text of a dict, or of null
+    (absent: null)."""
+    if key not in data:
         return None
     try:
-        settings = json.loads(str(data["regularization"]))
+        record = json.loads(str(data[key]))
     except json.JSONDecodeError:
-        raise ValueError("regularization is not JSON text") from None
-    if settings is not None and not isinstance(settings, dict):
-        raise ValueError("regularization must be a JSON object or null")
-    return settings
+        raise ValueError(f"{key} is not JSON text") from None
+    if record is not None and not isinstance(record, dict):
+        raise ValueError(f"{key} must be a JSON object or null")
+    return record
 
 
 def _pair_of_counts(data, key):

@@ -34,6 +34,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from .eight_bit import regularize_defaults
 from .posterior import refined_value
 from .selection import label_fields
 
@@ -56,6 +57,7 @@ POLISH_SWEEPS = 1
 SOLVERS = ("auto", "trws", "expansion")
 PAIRWISE_KINDS = ("potts", "linear")
 CONNECTIVITIES = (4, 8)
+DEFAULT_CONNECTIVITY = 4
 
 # Offsets (rows, cols) to the neighbours that come later in the raster order; the first two
 # are those of the 4-connected grid.
@@ -678,7 +680,7 @@ def _neighbour_difference(values, offset):
 # -- the regularised map -----------------------------------------------------------------------
 
 def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
-               connectivity=4, iterations=None):
+               connectivity=None, iterations=None):
     """A complete map from a raw one: every patch labelled, neighbouring patches agreeing.
 
     Minimises ``E(x) = sum_p -log P_p(x_p) + smoothness * sum_{p~q} w_pq V(x_p, x_q)`` over
@@ -691,7 +693,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     smoothness : float, optional
         Cost, in nats of the log posterior, of a full change of label between two
         neighbouring patches (``V = 1``); 0 keeps the raw labels. Default
-        ``DEFAULT_SMOOTHNESS``.
+        ``DEFAULT_SMOOTHNESS``, and for the map of an 8-bit image (``bmap.settings``)
+        :data:`blurmap.eight_bit.PHOTO_SMOOTHNESS` (8 nats: measured on real photographs).
     pairwise : {"linear", "potts"} or array_like (K, K), optional
         The cost ``V`` of a change of label, see :func:`pairwise_matrix`: default
         ``"linear"`` where the values of every family of the bank are distinct (so that they
@@ -703,6 +706,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     solver : {"auto", "trws", "expansion"}, optional
         ``"auto"`` is ``"trws"`` (numpy only); ``"expansion"`` needs PyMaxflow.
     connectivity : {4, 8}, optional
+        The neighbours of a patch: default ``DEFAULT_CONNECTIVITY`` (4), and 8 for the map
+        of an 8-bit image (:data:`blurmap.eight_bit.PHOTO_CONNECTIVITY`).
     iterations : int, optional
         TRW-S iterations (default ``DEFAULT_ITERATIONS``, twice that for a Potts cost) or
         expansion cycles (default: until one lowers the energy no more). TRW-S converges more
@@ -767,8 +772,11 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     >>> bool((smooth.label >= 0).all()), smooth.regularization["solver"]
     (True, 'trws')
     """
-    smoothness = _check_smoothness(smoothness)
+    photo_smoothness, photo_connectivity = regularize_defaults(bmap)
+    smoothness = _check_smoothness(photo_smoothness if smoothness is None else smoothness)
     solver = _check_solver(solver)
+    if connectivity is None:
+        connectivity = photo_connectivity or DEFAULT_CONNECTIVITY
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     _check_iterations(iterations)
