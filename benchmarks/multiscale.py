@@ -9,8 +9,10 @@ patches, step 10, the texture test of each scale. ``identify`` at full resolutio
 as the bank needs, coarsest first), and that with ``scene_blur="auto"`` too (the prior's
 scene blur fitted to each scale's image, ``blurmap.prior``), and ``scales="auto"`` with a
 white noise floor of 0.006 or 0.015 added after the texture test (``dither``,
-``blurmap.eight_bit``: the 8-bit default for disk banks is 0.015, chosen on the tuning scenes
-brick, grass and coins, not these). Cells: the share of the
+``blurmap.eight_bit``: for disks on the full-resolution image, so every scale reads it
+averaged down; for Gaussians on the full-resolution reading only. The 8-bit defaults are
+0.015 for disk banks, chosen on the tuning scenes brick, grass and coins, not these, and
+0.006 for Gaussian banks, chosen on DFD photographs). Cells: the share of the
 estimated patches whose value is within one bank step of the truth, all scenes pooled (and,
 for the time, the median ratio of the seconds per image to one scale's, with the ratio of the
 patches each estimated).
@@ -48,8 +50,8 @@ WAYS = {"one scale": {"scales": 1, "dither": 0}, "scales auto": {"scales": "auto
         "scales auto, dither 0.006": {"scales": "auto", "dither": 0.006},
         "scales auto, dither 0.015": {"scales": "auto", "dither": 0.015}}
 """How each way reads the images (float images: no 8-bit default applies). An 8-bit image
-gets "scales auto" with a Gaussian bank and "scales auto, dither 0.015" with a disk bank by
-default (:mod:`blurmap.eight_bit`)."""
+gets "scales auto, dither 0.006" with a Gaussian bank and "scales auto, dither 0.015" with a
+disk bank by default (:mod:`blurmap.eight_bit`)."""
 QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
          "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224,
          "ways": ("one scale", "scales auto", "scales auto, dither 0.015")}

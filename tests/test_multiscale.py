@@ -170,3 +170,40 @@ def test_the_cli_gives_8_bit_files_with_a_disk_bank_a_noise_floor(tmp_path):
                      "--patch", "21", "--step", "10", "--no-cache", "--quiet",
                      "--out", str(out), *extra]) == 0
         assert json.loads((out / "summary.json").read_text())["settings"]["dither"] == expected
+
+
+def test_the_floor_of_a_gaussian_bank_leaves_the_coarse_readings_alone(cache):
+    two_blurs = np.hstack([blurred_camera(1.0)[:, :128], blurred_camera(6.0)[:, 128:]])
+    eight_bit = np.round(two_blurs * 255).astype(np.uint8)
+    floored = identify(eight_bit, BANK, patch=21, step=10, cache=cache)
+    plain = identify(eight_bit / 255.0, BANK, patch=21, step=10, scales="auto", dither=0,
+                     cache=cache)
+    assert floored.settings["dither"] > 0
+    coarse, fine = floored.scale > 1, floored.scale == 1
+    assert coarse.any() and fine.any()
+    assert np.array_equal(floored.scale > 1, plain.scale > 1)
+    np.testing.assert_allclose(floored.cost[:, coarse], plain.cost[:, coarse], rtol=1e-9)
+    assert not np.allclose(floored.cost[:, fine], plain.cost[:, fine])
+    disks = PSFBank.disk(np.arange(1.0, 13.0))  # a disk bank's floor reaches every scale
+    floored = identify(eight_bit, disks, patch=21, step=10, cache=cache)
+    plain = identify(eight_bit / 255.0, disks, patch=21, step=10, scales="auto", dither=0,
+                     cache=cache)
+    both = (floored.scale > 1) & (plain.scale > 1)
+    assert both.any() and not np.allclose(floored.cost[:, both], plain.cost[:, both])
+
+
+def test_the_cli_regularises_the_map_of_an_8_bit_file_as_a_photograph(tmp_path):
+    from blurmap import io
+    from blurmap.eight_bit import PHOTO_CONNECTIVITY, PHOTO_SMOOTHNESS
+
+    image = blurred_camera(1.0)[:96, :96]
+    io.write_image(tmp_path / "photo.png", image)
+    np.save(tmp_path / "photo.npy", image)
+    for name, expected in (("photo.png", (PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY)),
+                           ("photo.npy", (4.0, 4))):
+        out = tmp_path / name.replace(".", "_")
+        assert main(["identify", str(tmp_path / name), "--bank", "gaussian:0.5-3:0.5",
+                     "--patch", "21", "--step", "10", "--no-cache", "--quiet",
+                     "--regularize", "--out", str(out)]) == 0
+        record = json.loads((out / "summary.json").read_text())["regularization"]
+        assert (record["smoothness"], record["connectivity"]) == expected

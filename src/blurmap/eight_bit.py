@@ -24,12 +24,22 @@ within one step at 0.015 and 0.02, 67 to 72 % at 0.006, PNG and JPEG 50 to 90), 
 rounding error of JPEG at quality 50 (about 0.008)."""
 GAUSSIAN_DITHER = 0.006
 """The white floor added to 8-bit images for Gaussian banks, at about the rounding error of
-JPEG at quality 75: chosen on every fourth DFD indoor photograph (000, 004, ..., 080: the
-regularised map's Spearman against depth 0.527 -> 0.609 with the photograph defaults of
-:func:`blurmap.regularize`, flat from 0.004 to 0.015) and on the price it costs simulated
-wide blurs (sigma 6 px within one step 80 -> 72 % as PNG, 77 -> 72 % as JPEG 75; 69 % at
-0.01); reported on the other 60 photographs in ``benchmarks/results/real_options.md``."""
+JPEG at quality 75, on the full-resolution reading only (:func:`floor_on_coarse_scales`).
+Chosen on every fourth DFD indoor photograph (000, 004, ..., 080: the regularised map's
+Spearman against depth 0.527 -> 0.609 with the photograph defaults of
+:func:`blurmap.regularize`, flat from 0.004 to 0.015) and on simulated blurs (sigma 0.5 to
+8 px, worst within one step as PNG / JPEG 90 / 75 / 50: 80 / 80 / 77 / 69 % against 80 / 80 /
+77 / 67 without; sigma 2 at JPEG 75 84 -> 93 %, sigma 0.5 and 1 lose 2 to 6 points);
+reported on the other 60 photographs in ``benchmarks/results/real_options.md``."""
 DITHER_SEED = 0
+COARSE_FLOOR_FAMILIES = ("disk",)
+"""The banks whose floor is added to the full-resolution image before the block means, so
+that every scale of :mod:`blurmap.multiscale` reads it (averaged down: a block mean of white
+noise is the factor times weaker): disks, whose spectral zeros need it at every scale
+(measured so, ``DISK_DITHER``). Other banks get it on the full-resolution reading only: the
+block means have averaged JPEG's rounding away, and there a floor only costs signal
+(Gaussian sigma 6 px, read at 4 x 4 block means: 80 -> 72 % within one step with 0.006 on
+every scale, as PNG)."""
 PHOTO_SMOOTHNESS = 8.0
 """The default smoothness of :func:`blurmap.regularize` for maps of 8-bit images, nats."""
 PHOTO_CONNECTIVITY = 8
@@ -69,10 +79,10 @@ def default_dither(bank, *, eight_bit):
 
     A disk tells its radius by its spectral zeros, where the image holds only noise; an 8-bit
     file has rounded that noise away. Gaussians have no zeros, their evidence is the slope of
-    the spectrum, and on simulated images a floor only costs them signal (sigma 6 px: 80 ->
-    72 % within one step at 0.006 as PNG); on real JPEG photographs it is what ranks their
-    defocus best, the fitted noise otherwise following JPEG's rounding rather than the
-    sensor's (DFD indoor photographs: see :data:`GAUSSIAN_DITHER`).
+    the spectrum, and where JPEG's rounding is averaged away (block means) a floor only costs
+    them signal; at full resolution it is what ranks the defocus of real JPEG photographs
+    best, the fitted noise otherwise following JPEG's rounding rather than the sensor's
+    (DFD indoor photographs: see :data:`GAUSSIAN_DITHER`).
 
     Examples
     --------
@@ -132,3 +142,17 @@ def regularize_defaults(bmap):
     if (bmap.settings or {}).get("eight_bit"):
         return PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY
     return None, None
+
+
+def floor_on_coarse_scales(bank):
+    """Whether the floor goes to every scale (a bank of :data:`COARSE_FLOOR_FAMILIES` only)
+    or to the full resolution only.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> floor_on_coarse_scales(PSFBank.disk([1, 4])), floor_on_coarse_scales(
+    ...     PSFBank.gaussian([1, 4]))
+    (True, False)
+    """
+    return set(bank.families) <= set(COARSE_FLOOR_FAMILIES)

@@ -19,7 +19,13 @@ from .bank import PSFBank
 from .cache import resolve_cache
 from .channels import CHANNEL_MODES, joint_scores
 from .checks import as_float_channels, as_float_image, check_choice
-from .eight_bit import check_dither, default_dither, default_scales, dithered
+from .eight_bit import (
+    check_dither,
+    default_dither,
+    default_scales,
+    dithered,
+    floor_on_coarse_scales,
+)
 from .engine import METHODS, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
@@ -255,10 +261,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     _check_aperture(aperture, grid)
     dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
         else check_dither(dither)
+    fine_dither = 0.0  # the floor of the full-resolution reading only, when several scales
     if dither:
         if mask is None:  # the texture test reads the file's own pixels
             mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
-        image = dithered(image, dither)
+        if len(factors) > 1 and not floor_on_coarse_scales(bank):
+            fine_dither = dither
+        else:
+            image = dithered(image, dither)
         if colour is not None:  # a list of channels, each its own noise
             colour = list(dithered(np.stack(colour), dither))
     settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
@@ -272,7 +282,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                    "workers": workers, "cache": cache, "chunk_size": chunk_size,
                    "progress": progress, "aperture": aperture}
         bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
-                               mask=mask, identify_options=options)
+                               mask=mask, identify_options=options, fine_dither=fine_dither)
         bmap.timings["total_s"] = time.perf_counter() - started
         bmap.settings = settings
         return bmap

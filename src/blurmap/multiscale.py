@@ -119,7 +119,8 @@ def check_factors(factors):
     return tuple(values)
 
 
-def identify_scales(image, bank, *, patch, step, factors, mask, identify_options):
+def identify_scales(image, bank, *, patch, step, factors, mask, identify_options,
+                    fine_dither=0.0):
     """:func:`blurmap.identify` over the scales ``factors``, merged coarsest first.
 
     Parameters
@@ -135,6 +136,9 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
         The full-resolution patches to estimate (checked); default the texture test.
     identify_options : dict
         The other options of :func:`blurmap.identify`, for every scale.
+    fine_dither : float, optional
+        A white floor for the full-resolution reading only (``dither`` of its
+        :func:`blurmap.identify`; :func:`blurmap.eight_bit.floor_on_coarse_scales`).
 
     Returns
     -------
@@ -175,7 +179,7 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
         _copy_scores(merged, coarse.scores, index, claim, factor)
         scale[claim] = factor
     fine = identify(image, bank, patch=patch, step=step, mask=textured & (scale == 0),
-                    **identify_options)
+                    dither=fine_dither, **identify_options)
     timings["scale_1_s"] = fine.timings["total_s"]
     claim = fine.estimated
     _copy_scores(merged, fine.scores, np.ix_(np.arange(len(grid.rows)),
