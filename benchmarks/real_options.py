@@ -22,7 +22,9 @@ The defaults for photographs were chosen on every fourth photograph (000, 004, .
 ``TUNING``); the report gives the other 60 apart (the held-out figure), then the tuning
 ones and all 81.
 
-Writes ``real_options.md`` to ``--out``. ``--quick``: two photographs at half size.
+Writes ``real_options.md`` and ``real_photo.png`` (two held-out photographs, at the median
+and the lower quartile of the defaults' Spearman: the photo, the truth, the map before and
+after, the confidence) to ``--out``. ``--quick``: two photographs at half size.
 ``--every K``: every K-th photograph (default all).
 
 Usage: python real_options.py [--quick] [--every K] [--out DIR] [--data DIR]
@@ -32,10 +34,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
 from skimage import color
 
 import real_data
 from blurmap import DecompositionCache, PSFBank, identify, regularize
+from blurmap.plot import NOT_ESTIMATED_GREY, save_figure
 from common import benchmark_parser, machine, markdown_table
 from edge_peer import edge_blur_map
 
@@ -103,6 +108,66 @@ def option_table(results, times):
                            "seconds per photo (median)"], rows)
 
 
+def figure_picks(indices, results):
+    """The held-out photographs (all, if none) at the median and the lower quartile of the
+    defaults' Spearman over every patch: typical ones, not the best."""
+    pool = [i for i, index in enumerate(indices) if index not in TUNING] or range(len(indices))
+    rho = np.array([results[i][DEFAULTS, "every"] for i in pool])
+    order = [pool[j] for j in np.argsort(rho)]
+    chosen = {order[len(order) // 2], order[len(order) // 4]}
+    return [indices[i] for i in sorted(chosen)]
+
+
+def before_after_figure(folder, picks, bank, cache, downsample):
+    """Per photograph: the photo, the truth, the paper's regularised map, the defaults' raw
+    and regularised maps (refined values, px) and the regularised map's confidence."""
+    fig = Figure(figsize=(19, 2.9 * len(picks) + 0.4), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(picks), 6))
+    magma = colormaps["magma"].with_extremes(bad=NOT_ESTIMATED_GREY)
+    for row, index in zip(axes, picks, strict=True):
+        photo, depth_mm = real_data.read_photo(folder, index, downsample)
+        grey = color.rgb2gray(photo)
+        maps = {}
+        for name in (PAPER, DEFAULTS):
+            options, smoothing = OPTIONS[name]
+            raw = identify(photo, bank, patch=real_data.DFD_PATCH, step=real_data.DFD_STEP,
+                           channel_axis=-1, cache=cache, **options)
+            maps[name] = raw, regularize(raw, image=grey, **smoothing)
+        raw, smooth = maps[DEFAULTS]
+        depth = real_data.patch_depths(depth_mm, raw.rows, raw.cols, real_data.DFD_PATCH)
+        focus, rho = real_data.fit_focus(smooth.value_refined[np.isfinite(depth)],
+                                         depth[np.isfinite(depth)])
+        paper_rho = _rho(maps[PAPER][1].value_refined, depth, np.isfinite(depth))
+        metres = np.where(depth_mm > 0, depth_mm / 1000.0, np.nan)
+        row[0].imshow(photo)
+        row[0].set_title(f"photo {index:03d} (f/2.8, JPEG)", fontsize=9)
+        defocus = np.abs(1 / metres - 1 / focus)
+        shown = row[1].imshow(defocus, cmap=magma, vmin=0,
+                              vmax=np.nanpercentile(defocus, 99))
+        fig.colorbar(shown, ax=row[1], shrink=0.8).set_label("|1/d - 1/d_f| (1/m)")
+        row[1].set_title(f"truth: defocus, fitted d_f = {focus:.2f} m", fontsize=9)
+        panels = [(maps[PAPER][1], f"before: paper's settings, regularised ({paper_rho:.2f})"),
+                  (raw, "defaults, raw (grey: not estimated)"),
+                  (smooth, f"after: defaults, regularised ({rho:.2f})")]
+        vmin, vmax = np.nanpercentile(np.concatenate(
+            [b.value_refined.ravel() for b, _ in panels]), [1, 99])
+        for ax, (bmap, title) in zip(row[2:5], panels, strict=True):
+            shown = ax.imshow(bmap.to_pixels("value_refined"), cmap=magma, vmin=vmin,
+                              vmax=vmax, interpolation="nearest")
+            ax.set_title(title, fontsize=9)
+        fig.colorbar(shown, ax=row[2:5].tolist(), shrink=0.8).set_label(
+            "Gaussian sigma (px)")
+        shown = row[5].imshow(smooth.to_pixels("confidence"), cmap="viridis", vmin=0, vmax=1,
+                              interpolation="nearest")
+        fig.colorbar(shown, ax=row[5], shrink=0.8).set_label("confidence")
+        row[5].set_title("confidence of the regularised label", fontsize=9)
+        for ax in row:
+            ax.set_axis_off()
+    fig.suptitle("Real defocus before and after the defaults for photographs (Spearman "
+                 "against the truth over every patch with a depth, in brackets)", fontsize=10)
+    return fig
+
+
 def _rho(blur, depth, used):
     used = used & np.isfinite(blur)
     return real_data.fit_focus(blur[used], depth[used])[1] if used.sum() > 10 else np.nan
@@ -157,6 +222,9 @@ def main():
     ]) + "\n"
     print(text)
     (args.out / "real_options.md").write_text(text)
+    picks = figure_picks(indices, results)
+    save_figure(before_after_figure(folder, picks, bank, cache, 2 if args.quick else 1),
+                args.out / "real_photo.png")
 
 
 if __name__ == "__main__":
