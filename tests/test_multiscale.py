@@ -207,3 +207,39 @@ def test_the_cli_regularises_the_map_of_an_8_bit_file_as_a_photograph(tmp_path):
                      "--regularize", "--out", str(out)]) == 0
         record = json.loads((out / "summary.json").read_text())["regularization"]
         assert (record["smoothness"], record["connectivity"]) == expected
+
+
+def test_the_block_mean_scene_blur_fits_the_spectrum_of_block_means_of_the_prior():
+    from blurmap.multiscale import block_mean_scene_blur
+
+    # sample the paper's prior (white first-order differences) on a periodic fine grid,
+    # take 4 x 4 block means, and fit the scene blur to their periodogram
+    n, factor = 512, 4
+    lam = lambda w: 2 - 2 * np.cos(w)  # noqa: E731
+    fine = 2 * np.pi * np.fft.fftfreq(n)
+    power = np.zeros((n // factor, n // factor))
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        white = np.fft.fft2(rng.normal(size=(n, n)))
+        grid = lam(fine)[:, None] + lam(fine)[None, :]
+        field = np.fft.ifft2(white / np.sqrt(np.where(grid > 0, grid, np.inf))).real
+        blocks = field.reshape(n // factor, factor, n // factor, factor).mean(axis=(1, 3))
+        power += np.abs(np.fft.fft2(blocks)) ** 2
+    coarse = 2 * np.pi * np.fft.fftfreq(n // factor)
+    rows, cols = np.meshgrid(coarse, coarse, indexing="ij")
+    inside = (rows > 0) & (cols > 0)  # one quadrant, off the axes' zero
+    ratio = np.log(power[inside] * (lam(rows) + lam(cols))[inside])
+    squared = (rows ** 2 + cols ** 2)[inside]
+    low = squared < 0.1
+    ratio -= ratio[low].mean()
+    fitted = np.sqrt(-np.sum(ratio * squared) / np.sum(squared ** 2))
+    assert fitted == pytest.approx(block_mean_scene_blur(factor), abs=0.03)
+    assert 0 == block_mean_scene_blur(1) < block_mean_scene_blur(2) < block_mean_scene_blur(4)
+
+
+def test_wide_gaussians_read_on_block_means_are_not_biased_wide(cache):
+    for sigma in (4.0, 6.0):
+        eight_bit = np.round(blurred_camera(sigma) * 255).astype(np.uint8)
+        bmap = identify(eight_bit, BANK, patch=21, step=10, cache=cache)
+        assert bmap.scale.max() > 1
+        assert np.median(bmap.value[bmap.estimated]) == pytest.approx(sigma, abs=0.25)

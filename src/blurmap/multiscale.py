@@ -16,10 +16,15 @@ full-resolution meaning): a patch takes the label of the coarsest scale whose re
 coarse patch centred nearest) is a PSF of that scale's range and whose calibrated posterior
 puts more than half its mass on that range; the others are read at full resolution. Each
 decision compares the likelihoods of one image for every PSF of the bank, and the costs a
-map keeps are those of the scale that decided. The scales change how a patch is read, not
+map keeps are those of the scale that decided. A coarse scale reads its image under the prior
+of block means (:func:`block_mean_scene_blur`: the paper's prior seen through the box of
+the block means, a scene blur of 0.25 to 0.31 px of the scale), so that wide blurs are not
+read one step too wide. The scales change how a patch is read, not
 which patches are: flat regions read as wide blurs at every coarse scale, so only the patches
 textured at full resolution are estimated.
 """
+
+import functools
 
 import numpy as np
 from skimage.transform import downscale_local_mean
@@ -36,6 +41,69 @@ shorter side (its length for a 1-row or 1-column patch): 2.1 px for 21 x 21 patc
 Gaussian's 4-sigma support is the patch."""
 LADDER = 2
 """Ratio of two successive scales."""
+_FIT_FREQUENCIES = 64  # per axis, over (0, pi): the grid of the scene blur's fit
+
+
+@functools.cache
+def block_mean_scene_blur(factor):
+    """The prior's scene blur (px of the scale) that stands for ``factor x factor`` block
+    means of a scene under the paper's prior.
+
+    A coarse scale's scene is the block means of the full-resolution one. If that follows
+    the paper's prior (white first-order differences, the spectrum ``1 / lambda``), the
+    block means' spectrum is it seen through the ``f x f`` box and aliased onto the coarse
+    grid: it falls below ``1 / lambda`` towards the coarse Nyquist frequency, to about a
+    third (``1 / lambda - 1 / 6`` along one axis as ``f`` grows). Read with the paper's prior
+    the missing detail is taken for blur, and wide Gaussians read one bank step too wide.
+    This is the scene blur ``s`` whose spectrum ``exp(-s^2 omega^2) / lambda`` is nearest
+    that one: least squares on the log of their ratio over the coarse frequencies (0.25 px
+    for ``f = 2``, 0.30 for 4, 0.31 for 8; 0 for 1). Derived, not fitted to images.
+
+    Examples
+    --------
+    >>> block_mean_scene_blur(1), round(block_mean_scene_blur(2), 2), round(
+    ...     block_mean_scene_blur(4), 2)
+    (0.0, 0.25, 0.3)
+    """
+    if factor == 1:
+        return 0.0
+    omega = (np.arange(_FIT_FREQUENCIES) + 0.5) * np.pi / _FIT_FREQUENCIES
+    rows, cols = np.meshgrid(omega, omega, indexing="ij")
+    spectrum = np.zeros(rows.shape)
+    for a in range(factor):  # the aliases of each coarse frequency on the fine grid
+        for b in range(factor):
+            fine_rows, fine_cols = (rows + 2 * np.pi * a) / factor, (cols + 2 * np.pi * b) / factor
+            spectrum += _box_response(fine_rows, factor) * _box_response(fine_cols, factor) / (
+                _lambda(fine_rows) + _lambda(fine_cols))
+    log_ratio = np.log(spectrum * (_lambda(rows) + _lambda(cols)))
+    log_ratio -= log_ratio[0, 0]
+    squared = rows ** 2 + cols ** 2
+    return float(np.sqrt(max(-np.sum(log_ratio * squared) / np.sum(squared ** 2), 0.0)))
+
+
+def _lambda(omega):
+    return 2.0 - 2.0 * np.cos(omega)
+
+
+def _box_response(omega, width):
+    """``|mean of exp(-i j omega) over j < width|^2``: the power response of a box."""
+    return np.abs(np.exp(-1j * np.outer(np.arange(width), omega.ravel())).mean(axis=0)
+                  ).reshape(omega.shape) ** 2
+
+
+def coarse_scene_blur(scene_blur, factor):
+    """The scene blur of the scale ``factor`` for the identification's ``scene_blur``: the
+    full-resolution one in the scale's pixels, with :func:`block_mean_scene_blur` in
+    quadrature; ``"auto"`` is fitted on each scale's image.
+
+    Examples
+    --------
+    >>> coarse_scene_blur(0.0, 1), coarse_scene_blur("auto", 4)
+    (0.0, 'auto')
+    """
+    if isinstance(scene_blur, str):
+        return scene_blur
+    return float(np.hypot(scene_blur / factor, block_mean_scene_blur(factor)))
 
 
 def psf_spread(psf):
@@ -164,9 +232,10 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
             continue
         coarse_grid = PatchGrid.for_image(small.shape, patch, step=step)
         index = _nearest_patches(coarse_grid, grid, factor)
+        options = {**identify_options, "aperture": False, "scene_blur": coarse_scene_blur(
+            identify_options["scene_blur"], factor)}
         coarse = identify(small, downscale_bank(bank, factor), patch=patch, step=step,
-                          mask=_needed(coarse_grid, index, textured & (scale == 0)),
-                          **{**identify_options, "aperture": False})
+                          mask=_needed(coarse_grid, index, textured & (scale == 0)), **options)
         timings[f"scale_{factor}_s"] = coarse.timings["total_s"]
         # the PSFs this scale is trusted with: wider than the next finer scale's range, and
         # within its own unless it is the coarsest
