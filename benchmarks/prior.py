@@ -28,6 +28,7 @@ part (c) on two photographs at half size (seconds).
 Usage: python prior.py [--quick] [--out DIR] [--data DIR]
 """
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -40,6 +41,7 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.plot import save_figure
+from blurmap.prior import fit_scene_blur
 from blurmap.simulation import accuracy, patch_truth
 from common import benchmark_parser, coded_aperture_bank, machine, markdown_table
 from fig23_coded import natural_strip
@@ -106,6 +108,72 @@ def run_objects(settings):
               *(f"IoU {o['name']} ({o['direction']} {o['length']} px)"
                 for o in fig4_objects.OBJECTS), "identify s"]
     return markdown_table(header, rows), shown
+
+
+# -- (d) what a prior can do on the backgrounds ---------------------------------------------
+
+PER_PATCH = (0.0, 0.5, 1.0, 1.5, 2.0)
+"""The scene blurs among which each patch picks its own (with its PSF and alpha)."""
+
+
+def label_prior_em(posterior, iterations=50):
+    """The label frequencies that make the patches' posteriors most likely (EM)."""
+    prior = np.full(len(posterior), 1.0 / len(posterior))
+    for _ in range(iterations):
+        weights = posterior * prior[:, None]
+        prior = (weights / weights.sum(axis=0, keepdims=True)).mean(axis=1)
+    return prior
+
+
+def with_posterior(bmap, posterior):
+    """The raw map relabelled by ``posterior`` (its mode on the estimated patches)."""
+    posterior = np.where(bmap.estimated[None], posterior, bmap.posterior)
+    label = np.where(bmap.estimated, np.argmax(np.nan_to_num(posterior, nan=-1.0), axis=0), -1)
+    return dataclasses.replace(bmap, posterior=posterior, label=label)
+
+
+def limits_rows(background, settings, bank):
+    """The background's "no motion" share for each way of fitting a prior: per image (the
+    default), per patch, on the true background (an oracle), and a label prior fitted by EM
+    over the per-image map's posteriors."""
+    scene, labels, masks = objects_scene(background, settings["shape"], bank)
+    image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=0)
+    grid = {"patch": settings["patch"], "step": settings["step"]}
+    fitted = identify(image, bank, scene_blur="auto", **grid)
+    static = patch_truth(truth, fitted.grid) == fig4_objects.label_of(bank, "none", 1)
+    per_s = [identify(image, bank, scene_blur=s, **grid) for s in PER_PATCH]
+    cost = np.nanmin(np.stack([m.cost for m in per_s]), axis=0)
+    best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
+    per_patch = dataclasses.replace(fitted, label=np.where(fitted.estimated, best, -1))
+    none = fig4_objects.label_of(bank, "none", 1)
+    oracle_s = fit_scene_blur(image, PSFBank.from_spec("box:1"), patch=settings["patch"],
+                              mask=truth == none).scene_blur
+    oracle = identify(image, bank, scene_blur=oracle_s, **grid)
+    prior = label_prior_em(fitted.posterior[:, fitted.estimated])
+    em = fitted.posterior * prior[:, None, None]
+    em = with_posterior(fitted, em / em.sum(axis=0, keepdims=True))
+    rows = []
+    for name, bmap, smooth in (
+            (f"per image (auto), s = {fitted.scene_blur:.1f}", fitted, True),
+            (f"per patch, s in {PER_PATCH[0]:g}..{PER_PATCH[-1]:g}", per_patch, False),
+            (f"fitted on the true background (oracle), s = {oracle_s:.1f}", oracle, True),
+            (f"per image + label prior by EM (P(none) = {prior[0]:.2f})", em, True)):
+        regularised = regularize(bmap, image=image) if smooth else None
+        iou = object_iou(regularised, masks, bank, every=True) if smooth else {}
+        rows.append([background, name,
+                     f"{100 * np.mean(bmap.label[static & bmap.estimated] == 0):.0f} %",
+                     f"{100 * np.mean(regularised.label[static] == 0):.0f} %" if smooth else "",
+                     *(f"{iou[o['name']]:.2f}" if smooth else "" for o in fig4_objects.OBJECTS)])
+    return rows
+
+
+def run_limits(settings):
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    rows = [row for background in settings["backgrounds"]
+            for row in limits_rows(background, settings, bank)]
+    return markdown_table(["background", "prior", "background 'no motion' raw",
+                           "regularised", *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS)],
+                          rows)
 
 
 # -- (b) the paper's figures ------------------------------------------------------------------
@@ -226,6 +294,8 @@ def main():
     print(objects, flush=True)
     figures = run_figures(settings)
     print(figures, flush=True)
+    limits = run_limits(settings)
+    print(limits, flush=True)
     real = run_real(settings, args.data)
     text = "\n".join([
         "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
@@ -237,6 +307,14 @@ def main():
         "## (b) The paper's figures and Gaussian defocus", "", figures, "",
         "## (c) Real defocus (DFD indoor photographs)", "",
         real or "skipped (no data).", "",
+        "## (d) What a prior can do on these backgrounds (seed 0)", "",
+        "The scene blur fitted per image (the default of `scene_blur=\"auto\"`), chosen per "
+        "patch among a few (each PSF at its best one: the profile likelihood), fitted on the "
+        "true static background with the PSF known (an oracle no image offers), and the "
+        "label frequencies fitted by EM on the per-image map's posteriors (an empirical "
+        "label prior). Not defaults: the evidence that no fit of this prior family brings "
+        "every background to 'no motion'.", "",
+        limits, "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(real or "", flush=True)
