@@ -372,18 +372,27 @@ def test_regularizing_a_regularised_map_starts_again_from_its_raw_labels(raw_map
 def test_the_map_of_an_8_bit_image_gets_the_defaults_for_photographs(raw_map, tmp_path):
     from blurmap.eight_bit import PHOTO_CONNECTIVITY, PHOTO_SMOOTHNESS
 
-    image, bmap = raw_map
-    photo = identify(np.round(image.clip(0, 1) * 255).astype(np.uint8), BANK, patch=(1, 20),
-                     step=(1, 10), mask=bmap.mask, cache=False)
-    assert photo.settings["eight_bit"] and not bmap.settings["eight_bit"]
+    defocus = PSFBank.gaussian([0.5, 1.0, 2.0])
+    image, _ = simulate(np.random.default_rng(1).random((45, 90)), defocus, layout="cols",
+                        noise=0.01, seed=0)
+    eight_bit = np.round(image.clip(0, 1) * 255).astype(np.uint8)
+    photo = identify(eight_bit, defocus, patch=15, step=5, cache=False)
+    floats = identify(eight_bit / 255.0, defocus, patch=15, step=5, cache=False)
+    assert photo.settings["eight_bit"] and not floats.settings["eight_bit"]
     record = regularize(photo).regularization
     assert (record["smoothness"], record["connectivity"]) == (PHOTO_SMOOTHNESS,
                                                               PHOTO_CONNECTIVITY)
     assert (PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY) != (DEFAULT_SMOOTHNESS, 4)
-    record = regularize(bmap).regularization
+    record = regularize(floats).regularization
     assert (record["smoothness"], record["connectivity"]) == (DEFAULT_SMOOTHNESS, 4)
     chosen = regularize(photo, smoothness=1.0, connectivity=4).regularization
     assert (chosen["smoothness"], chosen["connectivity"]) == (1.0, 4)
+    # measured on defocus only: a motion map of an 8-bit image keeps the float defaults
+    motion_image, motion_map = raw_map
+    motion = identify(np.round(motion_image.clip(0, 1) * 255).astype(np.uint8), BANK,
+                      patch=(1, 20), step=(1, 10), mask=motion_map.mask, cache=False)
+    assert motion.settings["eight_bit"]
+    assert regularize(motion).regularization["smoothness"] == DEFAULT_SMOOTHNESS
     # the settings travel with the file, so a saved map is regularised the same way
     photo.save(tmp_path / "photo.npz")
     loaded = BlurMap.load(tmp_path / "photo.npz")

@@ -41,9 +41,10 @@ block means have averaged JPEG's rounding away, and there a floor only costs sig
 (Gaussian sigma 6 px, read at 4 x 4 block means: 80 -> 72 % within one step with 0.006 on
 every scale, as PNG)."""
 PHOTO_SMOOTHNESS = 8.0
-"""The default smoothness of :func:`blurmap.regularize` for maps of 8-bit images, nats."""
+"""The default smoothness of :func:`blurmap.regularize` for maps of 8-bit images with a
+bank of defocus (:data:`SCALED_FAMILIES`), nats."""
 PHOTO_CONNECTIVITY = 8
-"""The default neighbourhood of :func:`blurmap.regularize` for maps of 8-bit images.
+"""The default neighbourhood of :func:`blurmap.regularize` for those maps.
 
 Both chosen on every fourth DFD indoor photograph (``real_options.md``): the regularised
 map's Spearman against depth (every patch with one) 0.547 at the defaults for float images
@@ -129,17 +130,23 @@ def dithered(image, dither):
 def regularize_defaults(bmap):
     """``(smoothness, connectivity)`` of :func:`blurmap.regularize` for ``bmap``: those for
     photographs (:data:`PHOTO_SMOOTHNESS`, :data:`PHOTO_CONNECTIVITY`) where its settings
-    say the image had 8 bits, else None for each (the regularizer's own).
+    say the image had 8 bits and its bank is of defocus (:data:`SCALED_FAMILIES`, where
+    they were measured), else None for each (the regularizer's own).
 
     Examples
     --------
     >>> from types import SimpleNamespace
-    >>> regularize_defaults(SimpleNamespace(settings={"eight_bit": True}))
+    >>> from blurmap import PSFBank
+    >>> photo = {"eight_bit": True}
+    >>> regularize_defaults(SimpleNamespace(settings=photo, bank=PSFBank.gaussian([1, 2])))
     (8.0, 8)
-    >>> regularize_defaults(SimpleNamespace(settings=None))
+    >>> regularize_defaults(SimpleNamespace(settings=photo, bank=PSFBank.motion([1, 2])))
+    (None, None)
+    >>> regularize_defaults(SimpleNamespace(settings=None, bank=PSFBank.gaussian([1, 2])))
     (None, None)
     """
-    if (bmap.settings or {}).get("eight_bit"):
+    defocus = set(bmap.bank.families) <= set(SCALED_FAMILIES)
+    if (bmap.settings or {}).get("eight_bit") and defocus:
         return PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY
     return None, None
 

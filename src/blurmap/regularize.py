@@ -693,8 +693,9 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     smoothness : float, optional
         Cost, in nats of the log posterior, of a full change of label between two
         neighbouring patches (``V = 1``); 0 keeps the raw labels. Default
-        ``DEFAULT_SMOOTHNESS``, and for the map of an 8-bit image (``bmap.settings``)
-        :data:`blurmap.eight_bit.PHOTO_SMOOTHNESS` (8 nats: measured on real photographs).
+        ``DEFAULT_SMOOTHNESS``, and for the map of an 8-bit image (``bmap.settings``) with a
+        Gaussian or disk bank :data:`blurmap.eight_bit.PHOTO_SMOOTHNESS` (8 nats: measured
+        on real photographs).
     pairwise : {"linear", "potts"} or array_like (K, K), optional
         The cost ``V`` of a change of label, see :func:`pairwise_matrix`: default
         ``"linear"`` where the values of every family of the bank are distinct (so that they
@@ -707,7 +708,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
         ``"auto"`` is ``"trws"`` (numpy only); ``"expansion"`` needs PyMaxflow.
     connectivity : {4, 8}, optional
         The neighbours of a patch: default ``DEFAULT_CONNECTIVITY`` (4), and 8 for the map
-        of an 8-bit image (:data:`blurmap.eight_bit.PHOTO_CONNECTIVITY`).
+        of an 8-bit image with a Gaussian or disk bank
+        (:data:`blurmap.eight_bit.PHOTO_CONNECTIVITY`).
     iterations : int, optional
         TRW-S iterations (default ``DEFAULT_ITERATIONS``, twice that for a Potts cost) or
         expansion cycles (default: until one lowers the energy no more). TRW-S converges more
