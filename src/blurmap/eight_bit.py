@@ -48,8 +48,8 @@ PHOTO_CONNECTIVITY = 8
 
 Both chosen on every fourth DFD indoor photograph (``real_options.md``): the regularised
 map's Spearman against depth (every patch with one) 0.547 at the defaults for float images
-(4 nats, 4 neighbours), 0.590 at 8 nats, 0.606 on 8 neighbours, 0.609 at both (dither
-0.006). The posterior's constants come from simulated float images with white noise
+(4 nats, 4 neighbours), 0.590 at 8 nats, 0.606 on 8 neighbours, 0.609 at both (Gaussian
+bank, dither 0.006); with the disk bank ``disk:0.5-6:0.5`` 0.511 -> 0.592. The posterior's constants come from simulated float images with white noise
 (:mod:`blurmap.posterior`); on a JPEG photograph a patch's evidence is worth less than they
 say (the file's rounding, a scene unlike the prior's), so its neighbours must weigh more.
 On simulated maps 8 neighbours are as good as 4 at half the weight (``maps.py``'s sweep):
