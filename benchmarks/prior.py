@@ -112,7 +112,7 @@ def run_objects(settings):
 
 # -- (d) what a prior can do on the backgrounds ---------------------------------------------
 
-PER_PATCH = (0.0, 0.5, 1.0, 1.5, 2.0)
+PER_PATCH = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 """The scene blurs among which each patch picks its own (with its PSF and alpha)."""
 
 
