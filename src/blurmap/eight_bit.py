@@ -28,8 +28,8 @@ JPEG at quality 75, on the full-resolution reading only (:func:`floor_on_coarse_
 Chosen on every fourth DFD indoor photograph (000, 004, ..., 080: the regularised map's
 Spearman against depth 0.527 -> 0.609 with the photograph defaults of
 :func:`blurmap.regularize`, flat from 0.004 to 0.015) and on simulated blurs (sigma 0.5 to
-8 px, worst within one step as PNG / JPEG 90 / 75 / 50: 80 / 80 / 77 / 69 % against 80 / 80 /
-77 / 67 without; sigma 2 at JPEG 75 84 -> 93 %, sigma 0.5 and 1 lose 2 to 6 points);
+8 px, worst within one step as PNG / JPEG 90 / 75 / 50: 84 / 83 / 83 / 70 % against 84 / 83 /
+83 / 66 without; sigma 2 at JPEG 75 84 -> 93 %, sigma 0.5 and 1 lose 3 to 6 points);
 reported on the other 60 photographs in ``benchmarks/results/real_options.md``."""
 DITHER_SEED = 0
 COARSE_FLOOR_FAMILIES = ("disk",)
@@ -39,7 +39,7 @@ noise is the factor times weaker): disks, whose spectral zeros need it at every 
 (measured so, ``DISK_DITHER``). Other banks get it on the full-resolution reading only: the
 block means have averaged JPEG's rounding away, and there a floor only costs signal
 (Gaussian sigma 6 px, read at 4 x 4 block means: 80 -> 72 % within one step with 0.006 on
-every scale, as PNG)."""
+every scale, as PNG, measured before the coarse scales had the prior of block means)."""
 PHOTO_SMOOTHNESS = 8.0
 """The default smoothness of :func:`blurmap.regularize` for maps of 8-bit images with a
 bank of defocus (:data:`SCALED_FAMILIES`), nats."""
@@ -49,9 +49,10 @@ PHOTO_CONNECTIVITY = 8
 Both chosen on every fourth DFD indoor photograph (``real_options.md``): the regularised
 map's Spearman against depth (every patch with one) 0.547 at the defaults for float images
 (4 nats, 4 neighbours), 0.590 at 8 nats, 0.606 on 8 neighbours, 0.609 at both (Gaussian
-bank, dither 0.006); with the disk bank ``disk:0.5-6:0.5`` 0.511 -> 0.592. The posterior's constants come from simulated float images with white noise
-(:mod:`blurmap.posterior`); on a JPEG photograph a patch's evidence is worth less than they
-say (the file's rounding, a scene unlike the prior's), so its neighbours must weigh more.
+bank, dither 0.006); with the disk bank ``disk:0.5-6:0.5`` 0.511 -> 0.592. The posterior's
+constants come from simulated float images with white noise (:mod:`blurmap.posterior`); on
+a JPEG photograph a patch's evidence is worth less than they say (the file's rounding, a
+scene unlike the prior's), so its neighbours must weigh more.
 On simulated maps 8 neighbours are as good as 4 at half the weight (``maps.py``'s sweep):
 the neighbourhood is not what the photographs need more of, the weight is."""
 

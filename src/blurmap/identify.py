@@ -352,7 +352,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                          execution=execution, cache=resolve_cache(cache),
                          score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
                          aperture=aperture)
-    bmap.settings = {"eight_bit": image.dtype == np.uint8, "scales": [1], "dither": 0.0}
+    bmap.settings = {"eight_bit": bool(image.dtype == np.uint8), "scales": [1],
+                     "dither": 0.0}
     return bmap
 
 
