@@ -56,7 +56,7 @@ from fig4_objects import OBJECTS, label_of, superellipse, texture
 PHOTOS = ("camera", "astronaut", "coffee")
 NOISES = (0.003, 0.01, 0.03)
 SHAPE = (240, 240)
-QUICK = {"shape": (90, 90), "photos": ("camera",), "noises": (0.01,)}
+QUICK = {"shape": (72, 72), "photos": ("camera",), "noises": (0.01,)}
 BALANCES = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 RL_ITERATIONS = (10, 20, 40)
 LEVIN_DIAMETERS = np.arange(7.0, 23.5, 1.0)  # the calibrated PSF rescaled, as in real_data.py
