@@ -19,7 +19,7 @@ patches each estimated).
 
 Writes ``multiscale.md`` and ``multiscale.png`` (share within one step against the blur, per
 format and way) to ``--out``. ``--quick``: one scene (its top left 224 x 224), two blurs
-of each family, PNG and JPEG 75, three ways (seconds).
+of each family, JPEG 75, three ways (seconds).
 
 Usage: python multiscale.py [--quick] [--out DIR]
 """
@@ -52,7 +52,7 @@ WAYS = {"one scale": {"scales": 1, "dither": 0}, "scales auto": {"scales": "auto
 """How each way reads the images (float images: no 8-bit default applies). An 8-bit image
 gets "scales auto, dither 0.006" with a Gaussian bank and "scales auto, dither 0.015" with a
 disk bank by default (:mod:`blurmap.eight_bit`)."""
-QUICK = {"scenes": ("camera",), "formats": ("PNG", 75),
+QUICK = {"scenes": ("camera",), "formats": (75,),
          "blurs": {"gaussian": (1, 6), "disk": (2, 10)}, "crop": 224,
          "ways": ("one scale", "scales auto", "scales auto, dither 0.015")}
 

@@ -52,10 +52,10 @@ PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
 NOISE = 0.01
 FULL = {"backgrounds": BACKGROUNDS, "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH,
         "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5, "stripe": 63,
-        "height": 189, "step2": 7, "photos_every": 4, "downsample": 1}
+        "height": 189, "step2": 7, "photos_every": 4, "downsample": 1, "per_patch_every": 1}
 QUICK = {"backgrounds": ("gravel",), "shape": (120, 112), "patch": (15, 15), "step": 5,
          "seeds": 1, "fig1_scale": 0.25, "stripe": 30, "height": 63, "step2": 14,
-         "photos_every": 40, "downsample": 2}
+         "photos_every": 40, "downsample": 2, "per_patch_every": 4}
 
 
 # -- (a) moving objects over natural backgrounds --------------------------------------------
@@ -141,7 +141,8 @@ def limits_rows(background, settings, bank):
     grid = {"patch": settings["patch"], "step": settings["step"]}
     fitted = identify(image, bank, scene_blur="auto", **grid)
     static = patch_truth(truth, fitted.grid) == fig4_objects.label_of(bank, "none", 1)
-    per_s = [identify(image, bank, scene_blur=s, **grid) for s in PER_PATCH]
+    per_s = [identify(image, bank, scene_blur=s, **grid)
+             for s in PER_PATCH[::settings["per_patch_every"]]]
     cost = np.nanmin(np.stack([m.cost for m in per_s]), axis=0)
     best = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)
     per_patch = dataclasses.replace(fitted, label=np.where(fitted.estimated, best, -1))

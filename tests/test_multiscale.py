@@ -152,7 +152,7 @@ def test_the_cli_default_follows_the_file_as_stored(tmp_path):
     np.save(tmp_path / "wide.npy", image)
     for name, expected in (("wide.png", "auto"), ("wide.npy", 1)):
         out = tmp_path / name.replace(".", "_")
-        assert main(["identify", str(tmp_path / name), "--bank", "gaussian:0.5-8:0.5",
+        assert main(["identify", str(tmp_path / name), "--bank", "gaussian:1-7:2",
                      "--patch", "21", "--step", "10", "--no-cache", "--quiet",
                      "--out", str(out)]) == 0
         assert json.loads((out / "summary.json").read_text())["settings"]["scales"] == expected
@@ -184,7 +184,7 @@ def test_the_floor_of_a_gaussian_bank_leaves_the_coarse_readings_alone(cache):
     assert np.array_equal(floored.scale > 1, plain.scale > 1)
     np.testing.assert_allclose(floored.cost[:, coarse], plain.cost[:, coarse], rtol=1e-9)
     assert not np.allclose(floored.cost[:, fine], plain.cost[:, fine])
-    disks = PSFBank.disk(np.arange(1.0, 13.0))  # a disk bank's floor reaches every scale
+    disks = PSFBank.disk([2.0, 6.0, 10.0])  # a disk bank's floor reaches every scale
     floored = identify(eight_bit, disks, patch=21, step=10, cache=cache)
     plain = identify(eight_bit / 255.0, disks, patch=21, step=10, scales="auto", dither=0,
                      cache=cache)
@@ -196,17 +196,15 @@ def test_the_cli_regularises_the_map_of_an_8_bit_file_as_a_photograph(tmp_path):
     from blurmap import io
     from blurmap.eight_bit import PHOTO_CONNECTIVITY, PHOTO_SMOOTHNESS
 
-    image = blurred_camera(1.0)[:96, :96]
-    io.write_image(tmp_path / "photo.png", image)
-    np.save(tmp_path / "photo.npy", image)
-    for name, expected in (("photo.png", (PHOTO_SMOOTHNESS, PHOTO_CONNECTIVITY)),
-                           ("photo.npy", (4.0, 4))):
-        out = tmp_path / name.replace(".", "_")
-        assert main(["identify", str(tmp_path / name), "--bank", "gaussian:0.5-3:0.5",
-                     "--patch", "21", "--step", "10", "--no-cache", "--quiet",
-                     "--regularize", "--out", str(out)]) == 0
-        record = json.loads((out / "summary.json").read_text())["regularization"]
-        assert (record["smoothness"], record["connectivity"]) == expected
+    io.write_image(tmp_path / "photo.png", blurred_camera(1.0)[:96, :96])
+    out = tmp_path / "out"  # float files: the float defaults, as tested in test_regularize
+    assert main(["identify", str(tmp_path / "photo.png"), "--bank", "gaussian:0.5-1.5:0.5",
+                 "--patch", "15", "--step", "10", "--no-cache", "--quiet",
+                 "--regularize", "--out", str(out)]) == 0
+    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert (record["smoothness"], record["connectivity"]) == (PHOTO_SMOOTHNESS,
+                                                              PHOTO_CONNECTIVITY)
+    assert BlurMap.load(out / "blurmap.npz").settings["eight_bit"]
 
 
 def test_the_block_mean_scene_blur_fits_the_spectrum_of_block_means_of_the_prior():
