@@ -17,7 +17,7 @@ from . import __version__, io, plot
 from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
-from .eight_bit import check_dither, default_dither, default_scales
+from .eight_bit import check_dither, default_scales
 from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
@@ -103,7 +103,7 @@ def _identify_options(p):
                    help="white noise of this standard deviation ([0, 1] units) added after "
                         "the texture test, before scoring: JPEG rounds away the noise the "
                         "model expects; default 0.015 for an 8-bit image with a disk bank, "
-                        "else 0")
+                        "0.006 with a Gaussian bank, else 0")
     p.add_argument("--texture", choices=("canny", "none"), default="canny")
     p.add_argument("--min-edges", type=int, help="edge pixels a patch needs (default 2 %%)")
     p.add_argument("--no-cache", action="store_true", help="do not use the disk cache")
@@ -320,32 +320,28 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     started = time.perf_counter()
     smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
-    stored, stored_axis = _load_image(image_path)  # read once: grey for the maps, colour
-    image = as_float_image(stored, channel_axis=stored_axis)  # for --channels joint
+    stored, stored_axis = _load_image(image_path)  # read once; identify gets it as stored
+    image = as_float_image(stored, channel_axis=stored_axis)  # (its 8 bits set defaults)
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
     if args.texture == "none":
         mask = np.ones(grid.shape, dtype=bool)
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
-    colour, channel_axis = ((stored, stored_axis) if args.channels == "joint"
-                            else (image, None))
     eight_bit = stored.dtype == np.uint8  # the file's 8 bits, lost in the float image
     scales = _scales(args.scales, bank=bank, eight_bit=eight_bit, channels=args.channels)
-    dither = (default_dither(bank, eight_bit=eight_bit) if args.dither is None
-              else check_dither(args.dither))
-    bmap = identify(colour, bank, patch=grid.patch, step=grid.step, mask=mask,
-                    channel_axis=channel_axis, channels=args.channels,
+    bmap = identify(stored, bank, patch=grid.patch, step=grid.step, mask=mask,
+                    channel_axis=stored_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
-                    dither=dither,
+                    dither=args.dither,
                     cache=cache, progress=progress)
-    bmap.settings = {**bmap.settings, "eight_bit": bool(eight_bit)}  # identify saw floats
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": bmap.scene_blur,
                 "scene_blur_option": args.scene_blur,
                 "scales": scales if isinstance(scales, (str, int)) else list(scales),
-                "channels": args.channels, "aperture": args.aperture, "dither": dither,
+                "channels": args.channels, "aperture": args.aperture,
+                "dither": bmap.settings["dither"],
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None
                               else default_min_edges(bmap.patch))}
