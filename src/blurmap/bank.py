@@ -328,6 +328,19 @@ class PSFBank:
                 len(members))
         return family, rank
 
+    def no_blur(self):
+        """Index of the bank's PSF that is a unit impulse ("no blur"), or None.
+
+        Examples
+        --------
+        >>> PSFBank.motion([1, 2, 3]).no_blur(), PSFBank.gaussian([1.0, 2.0]).no_blur()
+        (0, None)
+        """
+        for index, psf in enumerate(self._psfs):
+            if psf.max() >= 1.0 - 1e-9:
+                return index
+        return None
+
     def __len__(self):
         return len(self._psfs)
 

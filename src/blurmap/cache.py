@@ -65,7 +65,10 @@ class DecompositionCache:
         """Hex digest naming one decomposition (the paper's prior keeps its old names)."""
         psf = np.ascontiguousarray(psf, dtype=np.float64)
         digest = hashlib.sha256()
-        prior = f"|blur{float(scene_blur)!r}" if scene_blur else ""
+        if isinstance(scene_blur, engine.SceneSpectrum):
+            prior = f"|spectrum{scene_blur.token}"
+        else:
+            prior = f"|blur{float(scene_blur)!r}" if scene_blur else ""
         digest.update(f"v{FORMAT_VERSION}|{method}{prior}|{tuple(patch_shape)}|{psf.shape}|"
                       .encode())
         digest.update(psf.tobytes())

@@ -26,11 +26,11 @@ from .eight_bit import (
     dithered,
     floor_on_coarse_scales,
 )
-from .engine import METHODS, check_scene_blur
+from .engine import METHODS, SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
-from .prior import fit_scene_blur
+from .prior import fit_scene_blur, scene_spectrum
 from .scale_out import identify_dask, is_dask_array
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
@@ -43,6 +43,8 @@ from .scoring import (
 from .selection import select
 from .texture import check_texture_options, edge_mask
 
+SCENE_PRIOR_FITS = ("auto", "sharpest")
+"""The scene priors ``identify`` fits to the image: a scene blur, or a whole spectrum."""
 _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 
@@ -88,14 +90,19 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     method : {"exact", "fourier"}, optional
         "exact": valid convolution, no boundary assumption. "fourier": the same criterion
         under a periodic model of the patch (the paper's comparison).
-    scene_blur : float or "auto", optional
+    scene_blur : float, "auto" or "sharpest", optional
         The blur (px, a Gaussian's sigma) of the sharp scene under the prior: 0, the
         default, is the paper's prior (white first-order differences); ``"auto"`` fits it to
         the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
         photographs, whose sharpest parts are never sharp to the pixel. Blur values are
         then relative to that sharpest level: with Gaussian PSFs the scene blur and the
         defocus are the same thing, and on an image blurred everywhere the fit takes part
-        of the blur as the scene's own (see the README). Recorded in ``bmap.scene_blur``.
+        of the blur as the scene's own (see the README). ``"sharpest"``, for banks with a
+        no-blur PSF: the whole spectrum of the scene, measured on the patches of a pilot map
+        under ``"auto"`` that read as sharp (:func:`blurmap.prior.scene_spectrum`; the
+        pilot doubles the time), for motion scenes whose static regions are smoother or
+        more oriented than the paper's prior; use it with
+        ``regularize(..., label_prior=0.5)``. Recorded in ``bmap.scene_blur``.
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs
@@ -240,8 +247,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
-        if scene_blur != "auto":
-            raise ValueError(f"scene_blur must be a number of px or 'auto', got {scene_blur!r}")
+        if scene_blur not in SCENE_PRIOR_FITS:
+            raise ValueError("scene_blur must be a number of px, 'auto' or 'sharpest', got "
+                             f"{scene_blur!r}")
+        if scene_blur == "sharpest" and bank.no_blur() is None:
+            raise ValueError("scene_blur='sharpest' needs a bank with a no-blur PSF (a unit "
+                             "impulse, e.g. a motion of 1 px)")
     else:
         scene_blur = check_scene_blur(scene_blur)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
@@ -292,29 +303,41 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    if scene_blur == "auto":
+    sharpest = scene_blur == "sharpest"
+    if scene_blur in SCENE_PRIOR_FITS:
         scene_blur = fit_scene_blur(image, bank, patch=grid.patch, method=method,
                                     cache=cache).scene_blur
     fit_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
     scored = np.ones(grid.shape, dtype=bool) if score_all else mask
-    scores = [score_checked(channel, bank, grid, scored, method=method, search=search,
-                            execution=execution, cache=cache, scene_blur=scene_blur)
-              for channel in (colour or [image])]
-    scores = joint_scores(scores) if colour is not None else scores[0]
-    score_s = time.perf_counter() - t0 - scores.timings["decompose_s"]
-    timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
-               **scores.timings,
-               "cache_hits": cache.hits, "cache_misses": cache.misses}
-    t0 = time.perf_counter()
-    evidence = None
-    if aperture and aperture_applies(bank, grid):
-        score = functools.partial(
-            score_checked, method=method, search=search, cache=cache, scene_blur=scene_blur,
-            execution=dataclasses.replace(execution, projection="auto", progress=False))
-        evidence = aperture_evidence(image, bank, grid, mask & scores.scored, score=score)
-    timings["aperture_s"] = time.perf_counter() - t0
-    bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
+
+    def labelled(scene_blur):
+        t0 = time.perf_counter()
+        scores = [score_checked(channel, bank, grid, scored, method=method, search=search,
+                                execution=execution, cache=cache, scene_blur=scene_blur)
+                  for channel in (colour or [image])]
+        scores = joint_scores(scores) if colour is not None else scores[0]
+        score_s = time.perf_counter() - t0 - scores.timings["decompose_s"]
+        timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
+                   **scores.timings, "cache_hits": cache.hits, "cache_misses": cache.misses}
+        t0 = time.perf_counter()
+        evidence = None
+        if aperture and aperture_applies(bank, grid):
+            score = functools.partial(
+                score_checked, method=method, search=search, cache=cache,
+                scene_blur=scene_blur,
+                execution=dataclasses.replace(execution, projection="auto", progress=False))
+            evidence = aperture_evidence(image, bank, grid, mask & scores.scored, score=score)
+        timings["aperture_s"] = time.perf_counter() - t0
+        return select(scores, bank, mask=mask, timings=timings, aperture=evidence)
+
+    bmap = labelled(scene_blur)
+    if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
+        fitted = scene_spectrum(image, bmap)
+        if isinstance(fitted.scene_blur, SceneSpectrum):
+            fit_s = time.perf_counter() - started - texture_s
+            bmap = labelled(fitted.scene_blur)
+            bmap.timings["scene_blur_fit_s"] = fit_s
+        bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = settings
     return bmap
@@ -326,7 +349,7 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     """The checks of :func:`identify` for a dask array, then :func:`identify_dask`."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
-    unsupported = {"scene_blur='auto'": isinstance(scene_blur, str),
+    unsupported = {f"scene_blur={scene_blur!r}": isinstance(scene_blur, str),
                    "several scales": not (scales is None or isinstance(scales, numbers.Integral)
                                           and scales == 1),
                    "channels='joint'": channels == "joint" and channel_axis is not None,

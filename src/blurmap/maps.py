@@ -8,12 +8,12 @@ import numpy as np
 from . import io
 from .aperture import ApertureEvidence
 from .bank import PSFBank
-from .engine import check_scene_blur
+from .engine import SceneSpectrum, check_scene_blur
 from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 6
+FILE_VERSION = 7
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -138,7 +138,8 @@ class BlurMap:
 
     @property
     def scene_blur(self):
-        """The prior's scene blur in px (0: the paper's prior), fitted or given."""
+        """The prior's scene blur in px (0: the paper's prior), fitted or given, or its
+        :class:`blurmap.engine.SceneSpectrum` (``scene_blur="sharpest"``)."""
         return self.scores.scene_blur
 
     @property
@@ -322,7 +323,8 @@ class BlurMap:
             **self._arrays(), rows=grid.rows, cols=grid.cols,
             patch=np.array(grid.patch), step=np.array(grid.step),
             image_shape=np.array(grid.image_shape), method=np.str_(self.method),
-            scene_blur=np.float64(self.scene_blur), log_alpha_grid=self.scores.log_alpha_grid,
+            scene_blur=_scene_blur_array(self.scene_blur),
+            log_alpha_grid=self.scores.log_alpha_grid,
             version=np.int64(FILE_VERSION),
             regularization=np.str_(io.json_text(self.regularization)),
             settings=np.str_(io.json_text(self.settings)),
@@ -414,13 +416,23 @@ def _aperture(data, shape):
     return ApertureEvidence(**fields_)
 
 
+def _scene_blur_array(scene_blur):
+    """The prior as stored: the scene blur, or the table of a scene spectrum (version 7)."""
+    if isinstance(scene_blur, SceneSpectrum):
+        return np.array(scene_blur.ratio)
+    return np.float64(scene_blur)
+
+
 def _scene_blur(data):
-    """The prior's scene blur: 0 in files of version 3 and before."""
+    """The prior's scene blur: 0 in files of version 3 and before; a 2-D table is a scene
+    spectrum."""
     if "scene_blur" not in data:
         return 0.0
     value = np.asarray(data["scene_blur"])
-    if value.shape != () or value.dtype.kind not in "fiu":
-        raise ValueError("scene_blur must be one number")
+    if value.dtype.kind not in "fiu" or value.ndim not in (0, 2):
+        raise ValueError("scene_blur must be one number or a 2-D table of a scene spectrum")
+    if value.ndim == 2:
+        return SceneSpectrum(value)
     return check_scene_blur(value.item())
 
 

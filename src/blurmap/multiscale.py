@@ -30,6 +30,7 @@ import numpy as np
 from skimage.transform import downscale_local_mean
 
 from .bank import PSFBank, _overlap_matrix
+from .engine import SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .scoring import GridScores
 from .selection import select
@@ -101,8 +102,13 @@ def coarse_scene_blur(scene_blur, factor):
     >>> coarse_scene_blur(0.0, 1), coarse_scene_blur("auto", 4)
     (0.0, 'auto')
     """
+    if scene_blur == "sharpest" and factor > 1:
+        return block_mean_scene_blur(factor)  # the spectrum of the full-resolution patches
     if isinstance(scene_blur, str):
         return scene_blur
+    if isinstance(scene_blur, SceneSpectrum):
+        # measured on full-resolution patches: block means have their own spectrum
+        return scene_blur if factor == 1 else block_mean_scene_blur(factor)
     return float(np.hypot(scene_blur / factor, block_mean_scene_blur(factor)))
 
 

@@ -8,16 +8,23 @@ defocused. The prior family of :mod:`blurmap.engine.decomposition` adds a scene 
 (the spectrum ``exp(-s^2 omega^2) / lambda``, the same eigenbasis, exact); here it is fitted
 once per image: the ``s`` of a fixed grid of candidates that maximises the profile
 likelihood of the image's textured patches, each at its best PSF and alpha.
+
+Where the bank holds a no-blur PSF (a motion bank from 1 px), :func:`scene_spectrum`
+goes further: it measures the whole spectrum of the scene (a
+:class:`blurmap.engine.SceneSpectrum`) on the patches that read as sharp, so that a static
+texture smoother or more oriented than the paper's prior is the "no blur" of its own image.
 """
 
 from collections import namedtuple
 
 import numpy as np
+from scipy import fft, ndimage
 
+from . import engine
 from .bank import PSFBank
 from .cache import resolve_cache
 from .checks import as_float_image, check_count
-from .engine import check_scene_blur
+from .engine import SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid, as_pair
 from .scoring import AlphaSearch, check_patch_mask, score_checked
@@ -31,6 +38,20 @@ FIT_PATCHES = 400
 FIT_MAX_PIXELS = 256
 """Larger patches are fitted on 15 x 15 ones: a decomposition costs ``N^3``, and the scene
 blur is a property of the image, not of the patch size."""
+
+MIN_SHARP_PATCHES = 20
+"""Sharp patches :func:`scene_spectrum` needs to measure a spectrum; with fewer it keeps
+the scene blur of its pilot."""
+NO_BLUR_PRIOR = 0.5
+"""The prior probability of the no-blur PSF with which a pilot map tells the sharp patches."""
+_SPECTRUM_FLOOR = 1e-3
+"""The least spectrum kept, as a share of the noise's: where the sharp patches hold no more
+than noise, the scene is taken to have next to nothing."""
+
+SceneSpectrumFit = namedtuple("SceneSpectrumFit", "scene_blur pilot patches")
+SceneSpectrumFit.__doc__ = """The prior to identify with (a SceneSpectrum, or the pilot's
+prior where too few patches read as sharp), the pilot's prior and the count of sharp
+patches the spectrum was measured on."""
 
 SceneBlurFit = namedtuple("SceneBlurFit", "scene_blur candidates log_likelihood patches")
 SceneBlurFit.__doc__ = """The fitted scene blur (px), the candidates evaluated (ascending),
@@ -112,6 +133,100 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
                         candidates=np.array([candidates[i] for i in order]),
                         log_likelihood=np.array([found[i] for i in order]),
                         patches=int(chosen.sum()))
+
+
+def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
+    """The scene's spectrum, measured on the patches of the image that read as sharp.
+
+    The patches of a pilot map whose most probable PSF is the bank's no-blur one, under a
+    prior ``no_blur_prior`` for it (the other PSFs sharing the rest), are the image's
+    sharpest regions. Their mean DCT power, less the noise the pilot found there, over the
+    paper's ``1 / lambda`` is the :class:`blurmap.engine.SceneSpectrum` returned.
+    ``identify(..., scene_blur="sharpest")`` measures it on a pilot under the fitted scene
+    blur (:func:`fit_scene_blur`) and identifies again under it.
+
+    Parameters
+    ----------
+    image : array_like, 2-D
+        The image of the pilot map (see :func:`blurmap.checks.as_float_image`).
+    pilot : BlurMap
+        A raw map of ``image`` on 2-D patches, with a bank that has a no-blur PSF
+        (:meth:`blurmap.PSFBank.no_blur`).
+    no_blur_prior : float, optional
+        In (0, 1): the prior of the no-blur PSF (0.5: as likely sharp as blurred).
+
+    Returns
+    -------
+    SceneSpectrumFit
+        ``scene_blur``: the SceneSpectrum, or the pilot's own prior where fewer than
+        :data:`MIN_SHARP_PATCHES` patches read as sharp.
+
+    Raises
+    ------
+    ValueError
+        A bank without a no-blur PSF, 1-D patches, an image of another shape, a bad prior.
+
+    Notes
+    -----
+    In the DCT-II basis of a patch the paper's prior, and any scene prior of this family,
+    is diagonal: the mean square of a DCT coefficient over the sharp patches, less the
+    noise variance, estimates the scene's spectrum at that mode. Its ratio to
+    ``1 / lambda``, smoothed over 3 x 3 neighbouring modes, is the table of the
+    SceneSpectrum, read at other grids' frequencies by interpolation. On motion scenes whose
+    static background is smoother or more oriented than the paper's prior, more of the
+    background reads as static (``benchmarks/results/prior.md``).
+
+    Examples
+    --------
+    >>> from blurmap import identify
+    >>> from blurmap.simulation import blur
+    >>> from blurmap.bank import gaussian_psf
+    >>> rng = np.random.default_rng(0)
+    >>> scene = blur(np.cumsum(np.cumsum(rng.normal(size=(120, 120)), 0), 1),
+    ...              gaussian_psf(0.8))
+    >>> pilot = identify(scene, PSFBank.motion([1, 3, 5]), patch=(15, 15), step=7,
+    ...                  scene_blur="auto", cache=False)
+    >>> fit = scene_spectrum(scene, pilot)
+    >>> fit.patches >= 20, type(fit.scene_blur).__name__
+    (True, 'SceneSpectrum')
+    """
+    image = as_float_image(image)
+    grid = pilot.grid
+    if image.shape != grid.image_shape:
+        raise ValueError(f"image of shape {image.shape} for a map of {grid.image_shape}")
+    none = pilot.bank.no_blur()
+    if none is None:
+        raise ValueError("a scene spectrum is measured on the patches the bank's no-blur PSF "
+                         "explains best: this bank has none (a unit impulse)")
+    if min(grid.patch) < 2:
+        raise ValueError(f"a scene spectrum needs 2-D patches, got {grid.patch}")
+    if isinstance(no_blur_prior, (bool, np.bool_)) or not 0 < no_blur_prior < 1:
+        raise ValueError(f"no_blur_prior must lie in (0, 1), got {no_blur_prior!r}")
+    weight = np.full(len(pilot.bank), (1.0 - no_blur_prior) / max(len(pilot.bank) - 1, 1))
+    weight[none] = no_blur_prior
+    prob = np.nan_to_num(pilot.posterior, nan=-1.0) * weight[:, None, None]
+    sharp = pilot.estimated & (np.argmax(prob, axis=0) == none) & np.isfinite(
+        pilot.scores.residual[none])
+    if sharp.sum() < MIN_SHARP_PATCHES:
+        return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
+                                patches=int(sharp.sum()))
+    noise = engine.noise_sigma(pilot.scores.residual[none][sharp], grid.n_pixels)
+    spectrum = _spectrum_ratio(grid.windows(image)[sharp], float(np.median(noise)) ** 2)
+    return SceneSpectrumFit(scene_blur=SceneSpectrum(spectrum), pilot=pilot.scene_blur,
+                            patches=int(sharp.sum()))
+
+
+def _spectrum_ratio(windows, noise_variance):
+    """The scene's spectrum over ``1 / lambda`` on the DCT modes of ``windows`` (n, p1, p2)."""
+    centred = windows - windows.mean(axis=(1, 2), keepdims=True)
+    power = np.mean(fft.dctn(centred, type=2, norm="ortho", axes=(1, 2)) ** 2, axis=0)
+    floor = _SPECTRUM_FLOOR * max(noise_variance, 1e-12)
+    eigenvalues = sum(np.meshgrid(*(2.0 - 2.0 * np.cos(np.pi * np.arange(n) / n)
+                                    for n in power.shape), indexing="ij"))
+    ratio = np.maximum(power - noise_variance, floor) * eigenvalues
+    ratio[0, 0] = 0.5 * (ratio[0, 1] + ratio[1, 0])  # the constant: no prior at all
+    return np.maximum(ndimage.uniform_filter(ratio, size=3, mode="nearest"),
+                      floor * eigenvalues.max())
 
 
 def fit_patch_shape(patch):

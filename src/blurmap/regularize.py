@@ -6,10 +6,11 @@ The labels ``x_p`` in ``0 .. K-1`` of the patches minimise
 
 over the 4-connected (optionally 8-connected) patch grid. ``U_p(k) = -log P_p(k)`` is the
 negative log posterior of the raw map (nats), flat (0 for every k) where the patch was not
-estimated so that its neighbours fill it; ``V`` (K, K) is a cost of a change of label (Potts,
-or truncated linear in the rank within a family, see :func:`pairwise_matrix`); ``w_pq`` is the
-smoothness times a weight in [0, 1] that is lower across an image edge (see
-:func:`grid_weights`).
+estimated so that its neighbours fill it, plus ``-log pi_k`` where a label prior ``pi`` is
+given (the raw posterior is that of a uniform prior over the bank); ``V`` (K, K) is a cost
+of a change of label (Potts, or truncated linear in the rank within a family, see
+:func:`pairwise_matrix`); ``w_pq`` is the smoothness times a weight in [0, 1] that is lower
+across an image edge (see :func:`grid_weights`).
 
 Two minimisers, :func:`minimise_energy`:
 
@@ -680,7 +681,7 @@ def _neighbour_difference(values, offset):
 # -- the regularised map -----------------------------------------------------------------------
 
 def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
-               connectivity=None, iterations=None):
+               connectivity=None, iterations=None, label_prior=None):
     """A complete map from a raw one: every patch labelled, neighbouring patches agreeing.
 
     Minimises ``E(x) = sum_p -log P_p(x_p) + smoothness * sum_{p~q} w_pq V(x_p, x_q)`` over
@@ -716,6 +717,12 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
         slowly under a strong smoothness: at 8 times the default it ends some 3 % above the
         graph cut's energy after the default iterations, 1.3 % after 20 (at the default, 0.4
         % and 0.02 %; see ``benchmarks/results/solvers.md``).
+    label_prior : float or array_like (K,), optional
+        The prior probability of each PSF on every patch, instead of the raw posterior's
+        uniform one: positive weights (normalised here), or one number ``p`` in (0, 1), the
+        prior of the bank's no-blur PSF (:func:`no_blur_prior`). ``p = 0.5`` ("a patch is
+        as likely sharp as blurred") keeps static regions of a motion scene static where
+        their own texture is as well explained by a short motion (``benchmarks/prior.py``).
 
     Returns
     -------
@@ -736,7 +743,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     ValueError
         A negative or non-finite smoothness, a pairwise array of the wrong shape or not
         symmetric, negative or non-zero on its diagonal, an image of the wrong shape, an
-        unknown solver or connectivity, iterations that are not a positive integer.
+        unknown solver or connectivity, iterations that are not a positive integer, a label
+        prior of the wrong size or not positive, or a no-blur prior for a bank without one.
     ImportError
         ``solver="expansion"`` without PyMaxflow.
 
@@ -751,8 +759,9 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     ``regularization`` records
     ``smoothness``, ``pairwise`` (``"linear"``, ``"potts"`` or ``"array"``), ``solver``
     (``"trws"`` or ``"expansion"``), ``energy`` (``E`` of the labels), ``contrast`` (whether
-    ``image`` was given), ``connectivity`` and ``iterations`` (TRW-S iterations or expansion
-    cycles); ``timings["regularize_s"]`` the seconds it took.
+    ``image`` was given), ``connectivity``, ``iterations`` (TRW-S iterations or expansion
+    cycles) and ``label_prior`` (the K probabilities, or None for the uniform prior);
+    ``timings["regularize_s"]`` the seconds it took.
 
     The TRW-S marginals are approximate: the softmax of the negative node beliefs, which on a
     tree would be the exact min-marginals of ``E``. The graph cut gives no marginals; its
@@ -782,12 +791,15 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     _check_iterations(iterations)
+    prior = _check_label_prior(label_prior, bmap.bank)
     cost_matrix, pairwise_name = _pairwise_for(bmap.bank, pairwise)
     image = None if image is None else _check_image(image, bmap.grid)
     started = time.perf_counter()
 
     bmap = bmap.raw()  # a regularised map again: from its raw labels, not its marginals
     unary = unary_from_posterior(bmap.posterior, where=bmap.estimated)
+    if prior is not None:
+        unary = unary - np.log(prior)[:, None, None]
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
     solution = minimise_energy(unary, cost_matrix, weights, solver=solver,
                                iterations=iterations)
@@ -798,10 +810,72 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     record = {"smoothness": smoothness, "pairwise": pairwise_name,
               "solver": "expansion" if solver == "expansion" else "trws",
               "energy": solution.energy, "contrast": image is not None,
-              "connectivity": connectivity, "iterations": solution.iterations}
+              "connectivity": connectivity, "iterations": solution.iterations,
+              "label_prior": None if prior is None else prior.tolist()}
     timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
     return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
                                timings=timings, regularization=record)
+
+
+def no_blur_prior(bank, probability=0.5):
+    """A label prior in which the bank's no-blur PSF has ``probability``, the other PSFs
+    sharing the rest evenly.
+
+    Parameters
+    ----------
+    bank : PSFBank
+        A bank with a unit impulse among its PSFs (:meth:`PSFBank.no_blur`), as the motion
+        banks whose shortest length is 1 px.
+    probability : float, optional
+        In (0, 1); 0.5: a patch is as likely sharp as blurred, whatever the number of
+        blurs in the bank.
+
+    Returns
+    -------
+    ndarray, (K,)
+        The prior of each PSF, summing to 1.
+
+    Raises
+    ------
+    ValueError
+        A bank without a no-blur PSF, or of one PSF only; a probability outside (0, 1).
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> no_blur_prior(PSFBank.motion([1, 2, 3])).tolist()
+    [0.5, 0.25, 0.25]
+    """
+    if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):
+        raise TypeError(f"the no-blur prior must be a number, got {probability!r}")
+    if not 0 < probability < 1:
+        raise ValueError(f"the no-blur prior must lie in (0, 1), got {probability}")
+    index = bank.no_blur()
+    if index is None:
+        raise ValueError("the bank has no no-blur PSF (a unit impulse) to give a prior to")
+    if len(bank) < 2:
+        raise ValueError("a no-blur prior needs a bank of at least two PSFs")
+    prior = np.full(len(bank), (1.0 - probability) / (len(bank) - 1))
+    prior[index] = probability
+    return prior
+
+
+def _check_label_prior(label_prior, bank):
+    """The label prior as K probabilities summing to 1, or None for the uniform one."""
+    if label_prior is None:
+        return None
+    if isinstance(label_prior, numbers.Real) and not isinstance(label_prior, (bool, np.bool_)):
+        return no_blur_prior(bank, label_prior)
+    try:
+        prior = np.asarray(label_prior, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError("label_prior must be a number or an array of K numbers, got "
+                        f"{type(label_prior).__name__}") from None
+    if prior.shape != (len(bank),):
+        raise ValueError(f"label_prior of shape {prior.shape} for a bank of {len(bank)} PSFs")
+    if not np.all(np.isfinite(prior)) or np.any(prior <= 0):
+        raise ValueError("label_prior must hold finite positive weights")
+    return prior / prior.sum()
 
 
 def _fields_of_labels(bmap, labels, posterior):

@@ -116,8 +116,8 @@ class GridScores:
         has ``S = 0`` for every PSF: no likelihood at all).
     method : str
         "exact" or "fourier".
-    scene_blur : float
-        The prior's scene blur in px (0: the paper's prior; see
+    scene_blur : float or SceneSpectrum
+        The prior's scene blur in px (0: the paper's prior), or its spectrum (see
         :mod:`blurmap.engine.decomposition`).
     log_alpha_grid : ndarray
         The grid of the search.
@@ -166,8 +166,8 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", scene_blur=0.0, 
     mask : ndarray of bool, grid shape, optional
         Patches to score; default all.
     method : {"exact", "fourier"}, optional
-    scene_blur : float, optional
-        The prior's scene blur in px; 0 (the default) is the paper's prior.
+    scene_blur : float or SceneSpectrum, optional
+        The prior's scene blur in px, or its spectrum; 0 (the default) is the paper's prior.
     search : AlphaSearch, optional
     execution : Execution, optional
     cache : bool, path or DecompositionCache, optional

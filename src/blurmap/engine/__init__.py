@@ -21,6 +21,7 @@ from .criterion import log_gl, log_gl_grid, log_weights, noise_sigma
 from .decomposition import (
     METHODS,
     Decomposition,
+    SceneSpectrum,
     check_scene_blur,
     decompose,
     prior_axes,
@@ -29,7 +30,8 @@ from .decomposition import (
 from .projection import BasisSpectra, basis_spectra, project_windows
 
 __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "GridPass",
-           "PatchScores", "Scorer", "Suspects", "basis_spectra", "check_scene_blur",
+           "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
+           "check_scene_blur",
            "curvature_bounds", "decompose", "log_gl", "log_gl_grid", "log_weights",
            "noise_sigma", "prior_axes", "project_windows", "score_patches",
            "valid_convolution_matrix"]

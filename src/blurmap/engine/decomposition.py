@@ -11,13 +11,18 @@ With a scene blur ``s`` (px) the spectrum is ``exp(-s^2 omega^2) / lambda``, ``o
 frequency of each DCT mode: the scene is that random field seen through a Gaussian of
 ``s`` px, the blur a photograph carries at its sharpest (optics, sensor, demosaicing). It has
 the same eigenbasis and null space (the constant), so everything else is unchanged and
-exact; ``s = 0`` is the paper's prior.
+exact; ``s = 0`` is the paper's prior. More generally a :class:`SceneSpectrum` gives the
+ratio ``r(omega)`` of the scene's spectrum to ``1 / lambda`` at every frequency (the scene
+blur's is ``exp(-s^2 omega^2)``): any stationary scene whose spectrum is symmetric in each
+axis, in the same eigenbasis, for example one measured on the image's sharpest patches.
 """
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import fft, linalg
+from scipy.interpolate import RegularGridInterpolator
 
 METHODS = ("exact", "fourier")
 
@@ -36,6 +41,61 @@ class Decomposition:
 
     g: np.ndarray
     basis: np.ndarray
+
+
+class SceneSpectrum:
+    """A stationary scene prior: its spectrum relative to the paper's ``1 / lambda``.
+
+    Parameters
+    ----------
+    ratio : array_like, 2-D, positive
+        ``r`` at the frequencies ``omega_i = pi k_i / n_i`` (``k_i = 0 .. n_i - 1``, the
+        DCT-II modes of an ``n_1 x n_2`` grid), rows then columns; read at other
+        frequencies by bilinear interpolation of ``log r`` (extrapolated linearly up to
+        ``pi``). Its scale is
+        immaterial (alpha absorbs it): it is kept divided by its mean on the lowest
+        frequencies (``k_1 + k_2 <= 2`` but not 0). ``r`` of ones is the paper's prior.
+
+    Examples
+    --------
+    >>> flat = SceneSpectrum(np.full((5, 5), 3.0))
+    >>> flat.at(np.array([0.1, 3.0]), np.array([2.0, 0.5])).tolist()
+    [1.0, 1.0]
+    >>> flat == SceneSpectrum(np.ones((5, 5)))
+    True
+    """
+
+    def __init__(self, ratio):
+        ratio = np.array(ratio, dtype=np.float64)
+        if ratio.ndim != 2 or min(ratio.shape) < 2:
+            raise ValueError(f"a scene spectrum must be a 2-D table of at least 2 x 2, got "
+                             f"shape {ratio.shape}")
+        if not np.all(np.isfinite(ratio)) or np.any(ratio <= 0):
+            raise ValueError("a scene spectrum must be finite and positive")
+        k1, k2 = np.indices(ratio.shape)
+        low = (k1 + k2 <= 2) & (k1 + k2 > 0)
+        self.ratio = ratio / ratio[low].mean()
+        self.ratio.flags.writeable = False
+        self._interpolate = RegularGridInterpolator(
+            tuple(np.pi * np.arange(n) / n for n in ratio.shape), np.log(self.ratio),
+            bounds_error=False, fill_value=None)
+        self.token = hashlib.sha256(f"{ratio.shape}".encode() + self.ratio.tobytes()
+                                    ).hexdigest()[:16]
+
+    def at(self, omega_1, omega_2):
+        """``r`` at frequencies (rad per px) along rows and columns, broadcast together."""
+        omega_1, omega_2 = np.broadcast_arrays(np.minimum(np.abs(omega_1), np.pi),
+                                               np.minimum(np.abs(omega_2), np.pi))
+        return np.exp(self._interpolate(np.stack([omega_1, omega_2], axis=-1)))
+
+    def __eq__(self, other):
+        return isinstance(other, SceneSpectrum) and self.token == other.token
+
+    def __hash__(self):
+        return hash(self.token)
+
+    def __repr__(self):
+        return f"SceneSpectrum({self.ratio.shape[0]} x {self.ratio.shape[1]}, {self.token})"
 
 
 def prior_axes(patch_shape):
@@ -97,25 +157,33 @@ def _laplacian_eigenvalues(grid_shape, axes, periodic):
 
 def _prior_spectrum(grid_shape, axes, periodic, scene_blur):
     """The prior covariance in the grid's DCT-II (or DFT) basis: ``exp(-s^2 omega^2) / lambda``
-    off the null space, 0 on it."""
+    (or ``r(omega) / lambda``) off the null space, 0 on it."""
     spectrum = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, periodic), axes)
+    if isinstance(scene_blur, SceneSpectrum):
+        omega = [_frequencies(grid_shape, axis, periodic) if axis in axes else np.zeros(1)
+                 for axis in (0, 1)]
+        return spectrum * scene_blur.at(omega[0][:, None], omega[1][None, :])
     if scene_blur > 0:
         spectrum = spectrum * np.exp(-scene_blur ** 2 * _squared_frequencies(grid_shape, axes,
                                                                             periodic))
     return spectrum
 
 
+def _frequencies(grid_shape, axis, periodic):
+    """``|omega|`` (rad per px) of the basis modes along ``axis``; the DFT's folded into
+    [0, pi]."""
+    m = grid_shape[axis]
+    k = np.arange(m)
+    return 2 * np.pi * np.minimum(k, m - k) / m if periodic else np.pi * k / m
+
+
 def _squared_frequencies(grid_shape, axes, periodic):
-    """``omega^2`` (rad^2 per px^2, summed over the prior axes) of each basis mode; the DFT's
-    folded into [-pi, pi]."""
+    """``omega^2`` (rad^2 per px^2, summed over the prior axes) of each basis mode."""
     squared = np.zeros(grid_shape)
     for axis in axes:
-        m = grid_shape[axis]
-        k = np.arange(m)
-        omega = 2 * np.pi * np.minimum(k, m - k) / m if periodic else np.pi * k / m
         shape = [1, 1]
-        shape[axis] = m
-        squared = squared + (omega ** 2).reshape(shape)
+        shape[axis] = grid_shape[axis]
+        squared = squared + (_frequencies(grid_shape, axis, periodic) ** 2).reshape(shape)
     return squared
 
 
@@ -192,7 +260,10 @@ def _complement_times(vectors):
 
 
 def check_scene_blur(scene_blur):
-    """``scene_blur`` as a float, finite and non-negative (px), or a ValueError."""
+    """``scene_blur`` as a float, finite and non-negative (px), or a ValueError; a
+    :class:`SceneSpectrum` as it is."""
+    if isinstance(scene_blur, SceneSpectrum):
+        return scene_blur
     if isinstance(scene_blur, (bool, np.bool_)):
         raise TypeError(f"scene_blur must be a number of px, got {scene_blur!r}")
     try:
@@ -217,9 +288,9 @@ def decompose(psf, patch_shape, *, method="exact", scene_blur=0.0):
         "exact": valid convolution, the prior on the whole enlarged scene grid, no
         boundary assumption (the paper's GSVD route). "fourier": the same criterion under a
         periodic (circulant) model of the patch, as the paper's comparison.
-    scene_blur : float, optional
-        The prior's scene blur ``s`` in px (see the module's notes); 0, the default, is the
-        paper's prior.
+    scene_blur : float or SceneSpectrum, optional
+        The prior's scene blur ``s`` in px, or its whole spectrum (see the module's notes);
+        0, the default, is the paper's prior.
 
     Returns
     -------
