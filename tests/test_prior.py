@@ -7,8 +7,14 @@ from scipy import fft, ndimage, signal
 from blurmap import BlurMap, DecompositionCache, PSFBank, identify
 from blurmap.bank import gaussian_psf
 from blurmap.cli import main
-from blurmap.engine import decompose, log_gl_grid, prior_axes
-from blurmap.prior import SCENE_BLURS, fit_patch_shape, fit_scene_blur
+from blurmap.engine import SceneSpectrum, decompose, log_gl_grid, prior_axes
+from blurmap.prior import (
+    MIN_SHARP_PATCHES,
+    SCENE_BLURS,
+    fit_patch_shape,
+    fit_scene_blur,
+    scene_spectrum,
+)
 from blurmap.simulation import patch_truth, simulate
 from test_engine import convolution_matrix, difference_operator
 
@@ -21,7 +27,8 @@ def dct_basis(m):
 def scene_blur_spectrum(grid_shape, axes, scene_blur, power):
     """``Phi diag((lambda exp(s^2 omega^2))^power) Phi^T`` built densely (0 on the null
     space): the prior precision (power 1) or covariance (-1). The eigenbasis of ``D^T D`` is
-    checked and each mode's frequency read off its eigenvalue."""
+    checked and each mode's frequency read off its eigenvalue. A table ``scene_blur`` of the
+    grid's shape is ``1 / r`` of each mode instead of ``exp(s^2 omega^2)``."""
     laplacian = difference_operator(grid_shape, axes).T @ difference_operator(grid_shape, axes)
     bases = [dct_basis(m) if a in axes else np.eye(m) for a, m in enumerate(grid_shape)]
     phi = np.kron(bases[0], bases[1])
@@ -35,7 +42,10 @@ def scene_blur_spectrum(grid_shape, axes, scene_blur, power):
         shape = [1, 1]
         shape[axis] = m
         squared = squared + (omega ** 2).reshape(shape)
-    spectrum = eigenvalues * np.exp(scene_blur ** 2 * squared.ravel())
+    if np.ndim(scene_blur) == 2:
+        spectrum = eigenvalues / np.asarray(scene_blur).ravel()
+    else:
+        spectrum = eigenvalues * np.exp(scene_blur ** 2 * squared.ravel())
     null = eigenvalues < 1e-12
     spectrum = np.where(null, 0.0, np.where(null, 1.0, spectrum) ** power)
     return phi @ np.diag(spectrum) @ phi.T
@@ -82,6 +92,50 @@ def test_scene_blur_prior_matches_the_dense_formula(patch_shape, psf, scene_blur
                 dense_log_gl(y, psf, patch_shape, log_alpha, scene_blur, form=form), abs=1e-8)
 
 
+@pytest.mark.parametrize("patch_shape, psf", [
+    ((4, 5), gaussian_psf(0.8)), ((5, 4), np.ones((1, 3)) / 3)])
+def test_a_scene_spectrum_matches_the_dense_formula(patch_shape, psf):
+    rng = np.random.default_rng(4)
+    grid = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
+    spectrum = SceneSpectrum(rng.uniform(0.2, 2.0, size=grid))  # read at its own nodes
+    y = rng.normal(size=patch_shape[0] * patch_shape[1])
+    d = decompose(psf, patch_shape, scene_blur=spectrum)
+    for log_alpha in (-6.0, -1.0, 2.0):
+        engine, _ = log_gl_grid((y @ d.basis)[None] ** 2, d.g, np.array([log_alpha]))
+        for form in ("precision", "covariance"):
+            assert engine[0, 0] == pytest.approx(dense_log_gl(
+                y, psf, patch_shape, log_alpha, spectrum.ratio, form=form), abs=1e-8)
+
+
+def test_a_scene_spectrum_of_a_scene_blur_is_that_scene_blur():
+    omega = [np.pi * np.arange(n) / n for n in (30, 24)]
+    table = np.exp(-0.7 ** 2 * (omega[0][:, None] ** 2 + omega[1][None, :] ** 2))
+    psf = gaussian_psf(1.0)
+    by_table = decompose(psf, (7, 7), scene_blur=SceneSpectrum(table))
+    by_blur = decompose(psf, (7, 7), scene_blur=0.7)
+    # the same prior up to the interpolation between the table's frequencies (and a scale)
+    ratio = by_table.g[1:] / by_blur.g[1:]
+    assert np.ptp(np.log(ratio)) < 0.1
+    flat = decompose(psf, (7, 7), scene_blur=SceneSpectrum(np.full((4, 4), 2.0)))
+    np.testing.assert_allclose(flat.g, decompose(psf, (7, 7)).g, atol=1e-10)
+
+
+def test_a_scene_spectrum_is_checked_compared_and_named_in_the_cache():
+    table = np.random.default_rng(0).uniform(1, 2, size=(6, 6))
+    a, b = SceneSpectrum(table), SceneSpectrum(table.copy())
+    assert a == b and hash(a) == hash(b)
+    np.testing.assert_allclose(SceneSpectrum(3 * table).ratio, a.ratio)  # the scale is alpha's
+    assert a != SceneSpectrum(table.T) and a != 0.0
+    key = DecompositionCache.key
+    psf = gaussian_psf(1.0)
+    assert key(psf, (6, 6), "exact", a) == key(psf, (6, 6), "exact", b)
+    assert key(psf, (6, 6), "exact", a) not in {key(psf, (6, 6), "exact", SceneSpectrum(
+        table.T)), key(psf, (6, 6), "exact"), key(psf, (6, 6), "exact", 0.5)}
+    for bad in (np.ones(5), np.ones((1, 5)), -table, table * np.nan):
+        with pytest.raises(ValueError, match="scene spectrum"):
+            SceneSpectrum(bad)
+
+
 def test_no_scene_blur_is_the_papers_prior_and_keeps_its_cache_names():
     psf = gaussian_psf(1.0)
     plain, zero = decompose(psf, (6, 6)), decompose(psf, (6, 6), scene_blur=0.0)
@@ -110,6 +164,9 @@ def test_identify_refuses_an_unknown_scene_blur_before_any_work():
     image = np.random.default_rng(0).random((8, 40))
     with pytest.raises(ValueError, match="'auto'"):
         identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur="fast", cache=False)
+    with pytest.raises(ValueError, match="no-blur PSF"):
+        identify(image, PSFBank.motion([2, 3]), patch=(1, 20), scene_blur="sharpest",
+                 cache=False)
     with pytest.raises(TypeError, match="scene_blur"):
         identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur=[1], cache=False)
 
@@ -224,3 +281,66 @@ def test_cli_scene_blur(tmp_path):
     assert main(["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,5", "--patch",
                  "15", "--scene-blur", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad" / "blurmap.npz").exists()
+
+
+# -- the spectrum of the sharpest patches ------------------------------------------------------
+
+def test_the_spectrum_of_the_static_half_keeps_an_oriented_texture_static():
+    # a scene of the prior seen through an anisotropic Gaussian (1.4 px along the rows, 0.3
+    # across): no scene blur of one width fits it, and a horizontal motion explains it best
+    bank = PSFBank.from_spec("box:1,3,5+box:3,5@90")
+    scene = ndimage.gaussian_filter(gaussian_free_field((96, 160), 0), (0.3, 1.4))
+    labels = np.zeros(scene.shape, dtype=np.int64)
+    labels[:, 80:] = 2
+    image, truth = simulate(scene, bank, labels=labels, noise=0.005, seed=0)
+    cache = DecompositionCache(disk=False)
+    # a pilot that reads the static half as sharp (its only PSF): its spectrum is measured
+    static_half = np.zeros(image.shape, bool)
+    static_half[:, :80] = True
+    pilot = identify(image, PSFBank.from_spec("box:1"), patch=15, step=6, mask=static_half,
+                     scene_blur="auto", cache=cache)
+    fit = scene_spectrum(image, pilot)
+    assert fit.pilot == pilot.scene_blur and fit.patches == pilot.estimated.sum() >= 20
+    ratio = fit.scene_blur.ratio
+    assert ratio[8, 1] > 10 * ratio[1, 8]  # smoother along the rows (axis 1) than across
+    fitted = identify(image, bank, patch=15, step=6, scene_blur="auto", cache=cache)
+    spectral = identify(image, bank, patch=15, step=6, scene_blur=fit.scene_blur, cache=cache)
+    true = patch_truth(truth, fitted.grid)
+    static = (true == 0) & fitted.estimated & spectral.estimated
+    assert np.mean(spectral.label[static] == 0) > np.mean(fitted.label[static] == 0) + 0.5
+    moving = (true == 2) & spectral.estimated
+    assert np.mean(spectral.label[moving] == 2) > 0.6
+
+
+def test_sharpest_measures_the_spectrum_on_its_pilots_sharp_patches(tmp_path):
+    image, _, bank = half_moving(0.8)
+    cache = DecompositionCache(disk=False)
+    pilot = identify(image, bank, patch=15, step=8, scene_blur="auto", cache=cache)
+    fit = scene_spectrum(image, pilot)
+    assert fit.patches >= MIN_SHARP_PATCHES and isinstance(fit.scene_blur, SceneSpectrum)
+    sharpest = identify(image, bank, patch=15, step=8, scene_blur="sharpest", cache=cache)
+    assert sharpest.scene_blur == fit.scene_blur
+    assert sharpest.timings["sharp_patches"] == fit.patches
+    assert sharpest == identify(image, bank, patch=15, step=8, scene_blur=fit.scene_blur,
+                                cache=cache)
+    sharpest.save(tmp_path / "map.npz")
+    loaded = BlurMap.load(tmp_path / "map.npz")
+    assert loaded == sharpest and loaded.scene_blur == fit.scene_blur
+    assert BlurMap.load(tmp_path / "map.npz").scene_blur != pilot.scene_blur
+
+
+def test_too_few_sharp_patches_keep_the_pilots_prior():
+    image, _, bank = half_moving(0.8, seed=1)
+    moving = image[:, 80:]
+    pilot = identify(moving, bank, patch=15, step=6, scene_blur="auto", cache=False)
+    fit = scene_spectrum(moving, pilot)
+    assert fit.patches < MIN_SHARP_PATCHES and fit.scene_blur == pilot.scene_blur
+    with pytest.raises(ValueError, match="no-blur PSF"):
+        scene_spectrum(image, identify(image, PSFBank.gaussian([1.0, 2.0]), patch=15, step=20,
+                                       cache=False))
+    with pytest.raises(ValueError, match="shape"):
+        scene_spectrum(image, pilot)
+    with pytest.raises(ValueError, match="no_blur_prior"):
+        scene_spectrum(moving, pilot, no_blur_prior=1.0)
+    with pytest.raises(ValueError, match="2-D patches"):
+        scene_spectrum(moving, identify(moving, bank, patch=(1, 20), cache=False))

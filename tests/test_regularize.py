@@ -16,6 +16,7 @@ from blurmap.regularize import (
     energy,
     grid_weights,
     minimise_energy,
+    no_blur_prior,
     pairwise_matrix,
     regularize,
     unary_from_posterior,
@@ -398,3 +399,47 @@ def test_the_map_of_an_8_bit_image_gets_the_defaults_for_photographs(raw_map, tm
     loaded = BlurMap.load(tmp_path / "photo.npz")
     assert loaded == photo and loaded.settings == photo.settings
     assert regularize(loaded) == regularize(photo)
+
+
+# -- the label prior -----------------------------------------------------------------------------
+
+def test_a_label_prior_is_bayes_rule_on_each_patch_without_smoothness(raw_map):
+    _, bmap = raw_map
+    prior = np.array([0.7, 0.1, 0.1, 0.1])
+    smooth = regularize(bmap, smoothness=0, label_prior=prior)
+    estimated = bmap.estimated
+    expected = np.argmax(bmap.posterior[:, estimated] * prior[:, None], axis=0)
+    np.testing.assert_array_equal(smooth.label[estimated], expected)
+    assert (smooth.label[~estimated] == 0).all()  # no evidence there: the prior's mode
+    assert (smooth.label[estimated] != bmap.label[estimated]).any()  # it did move labels
+    assert smooth.regularization["label_prior"] == pytest.approx(prior.tolist())
+    # a uniform prior is no prior; a number is the prior of the no-blur PSF
+    plain = regularize(bmap, smoothness=2.0)
+    assert plain.regularization["label_prior"] is None
+    np.testing.assert_array_equal(regularize(bmap, smoothness=2.0, label_prior=[3] * 4).label,
+                                  plain.label)
+    np.testing.assert_array_equal(regularize(bmap, smoothness=2.0, label_prior=0.7).label,
+                                  regularize(bmap, smoothness=2.0, label_prior=prior).label)
+
+
+def test_no_blur_prior_shares_the_rest_evenly():
+    assert no_blur_prior(BANK).tolist() == pytest.approx([0.5, 1 / 6, 1 / 6, 1 / 6])
+    bank = PSFBank.motion([2, 3]) + PSFBank.motion([1], angle=90)
+    assert bank.no_blur() == 2 and no_blur_prior(bank, 0.8).tolist() == pytest.approx(
+        [0.1, 0.1, 0.8])
+    with pytest.raises(ValueError, match="no no-blur PSF"):
+        no_blur_prior(PSFBank.gaussian([1.0, 2.0]))
+    with pytest.raises(ValueError, match=r"\(0, 1\)"):
+        no_blur_prior(BANK, 1.0)
+    with pytest.raises(TypeError, match="number"):
+        no_blur_prior(BANK, "half")
+
+
+@pytest.mark.parametrize("bad, error, match", [
+    ([0.5, 0.5], ValueError, "shape"), ([1, 0, 1, 1], ValueError, "positive"),
+    ([1, np.nan, 1, 1], ValueError, "positive"), (1.5, ValueError, r"\(0, 1\)"),
+    ("half", TypeError, "label_prior"), ({"a": 1}, TypeError, "label_prior")])
+def test_a_bad_label_prior_is_refused(raw_map, bad, error, match):
+    _, bmap = raw_map
+    with pytest.raises(error, match=match):
+        regularize(bmap, label_prior=bad)
