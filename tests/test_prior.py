@@ -1,5 +1,7 @@
 """The prior's scene blur: exact against a dense evaluation, fitted per image, recorded."""
 
+import json
+
 import numpy as np
 import pytest
 from scipy import fft, ndimage, signal
@@ -344,3 +346,28 @@ def test_too_few_sharp_patches_keep_the_pilots_prior():
         scene_spectrum(moving, pilot, no_blur_prior=1.0)
     with pytest.raises(ValueError, match="2-D patches"):
         scene_spectrum(moving, identify(moving, bank, patch=(1, 20), cache=False))
+
+
+def test_cli_sharpest_and_the_no_blur_prior(tmp_path):
+    image, _, _ = half_moving(0.8, seed=1)
+    np.save(tmp_path / "scene.npy", image)
+    out = tmp_path / "out"
+    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,5", "--patch", "15",
+              "--step", "8", "--no-cache", "--quiet"]
+    assert main([*common, "--scene-blur", "sharpest", "--regularize", "--no-blur-prior",
+                 "0.5", "--out", str(out)]) == 0
+    bmap = BlurMap.load(out / "blurmap.npz")
+    assert isinstance(bmap.scene_blur, SceneSpectrum)
+    assert bmap.regularization["label_prior"] == pytest.approx([0.5, 0.25, 0.25])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["scene_blur"] == {"spectrum": list(bmap.scene_blur.ratio.shape)}
+    assert main(["regularize", str(out), "--no-blur-prior", "0.8", "--out",
+                 str(tmp_path / "again")]) == 0
+    again = BlurMap.load(tmp_path / "again" / "blurmap.npz")
+    assert again.regularization["label_prior"] == pytest.approx([0.8, 0.1, 0.1])
+    assert (again.label == 0).sum() >= (bmap.label == 0).sum()
+    for bad in (["--regularize", "--no-blur-prior", "1.5"], ["--no-blur-prior", "0.5"]):
+        assert main([*common, *bad, "--out", str(tmp_path / "bad")]) == 2
+    assert main(["identify", str(tmp_path / "scene.npy"), "--bank", "box:2,3", "--patch",
+                 "15", "--scene-blur", "sharpest", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()

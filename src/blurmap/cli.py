@@ -18,6 +18,7 @@ from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
 from .eight_bit import check_dither, default_scales
+from .engine import SceneSpectrum
 from .grid import PatchGrid
 from .identify import identify
 from .maps import BlurMap
@@ -85,9 +86,11 @@ def _identify_options(p):
     grid.add_argument("--step", type=parse_pair, help="grid step, N or ROWSxCOLS")
     grid.add_argument("--overlap", type=float, help="overlap share in [0, 1)")
     p.add_argument("--method", choices=("exact", "fourier"), default="exact")
-    p.add_argument("--scene-blur", default="0", metavar="S|auto",
+    p.add_argument("--scene-blur", default="0", metavar="S|auto|sharpest",
                    help="blur of the sharp scene under the prior, px (default 0: the "
-                        "paper's prior); 'auto' fits it to the image (photographs)")
+                        "paper's prior); 'auto' fits it to the image (photographs); "
+                        "'sharpest' measures the scene's spectrum on the patches that read "
+                        "as sharp (motion banks from 1 px; twice the time)")
     p.add_argument("--scales", default="default", metavar="auto|1|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, the factors, or 1 (full resolution only); default "
@@ -112,6 +115,10 @@ def _identify_options(p):
                    help="also write a regularised map (every patch labelled, neighbours "
                         "agreeing); SMOOTHNESS in nats of log posterior, default the "
                         "calibrated one")
+    p.add_argument("--no-blur-prior", type=float, metavar="P",
+                   help="with --regularize: the prior probability of the bank's no-blur PSF "
+                        "(e.g. 0.5: static regions of a motion scene), the other PSFs "
+                        "sharing the rest; default a uniform prior")
     p.add_argument("--deblur", nargs="?", const="sparse", choices=METHODS,
                    metavar="METHOD", help="also write the image restored with the map "
                    "(the regularised one with --regularize): deblurred.png and a float "
@@ -156,6 +163,9 @@ def _parser():
     p.add_argument("dir", type=Path, help="directory written by blurmap identify")
     p.add_argument("--smoothness", type=float, help="weight of the pairwise terms "
                    "(nats of log posterior; default the calibrated one)")
+    p.add_argument("--no-blur-prior", type=float, metavar="P",
+                   help="the prior probability of the bank's no-blur PSF, the other PSFs "
+                        "sharing the rest; default a uniform prior")
     p.add_argument("--image", help="the image (default: the one named in summary.json); "
                    "its edges make label changes cheaper")
     p.add_argument("--no-contrast", action="store_true", help="ignore the image's edges")
@@ -275,7 +285,25 @@ def _smoothness(text):
 
 
 def _scene_blur(text):
-    return _non_negative(text, "--scene-blur", keywords={"auto": "auto"})
+    return _non_negative(text, "--scene-blur", keywords={"auto": "auto",
+                                                         "sharpest": "sharpest"})
+
+
+def _scene_blur_record(scene_blur):
+    """The prior for summary.json: the scene blur (px), or the shape of a measured
+    spectrum's table (the table itself is in blurmap.npz)."""
+    if isinstance(scene_blur, SceneSpectrum):
+        return {"spectrum": list(scene_blur.ratio.shape)}
+    return scene_blur
+
+
+def _label_prior(value, bank):
+    """The label prior of ``--no-blur-prior`` for ``bank``, checked before any work."""
+    if value is None:
+        return None
+    from .regularize import no_blur_prior
+
+    return no_blur_prior(bank, value)
 
 
 def _scales(text, *, bank=None, eight_bit=False, channels="luminance"):
@@ -294,10 +322,10 @@ def _scales(text, *, bank=None, eight_bit=False, channels="luminance"):
             from None
 
 
-def _regularized(bmap, image, smoothness):
+def _regularized(bmap, image, smoothness, label_prior=None):
     from .regularize import regularize
 
-    return regularize(bmap, smoothness=smoothness, image=image)
+    return regularize(bmap, smoothness=smoothness, image=image, label_prior=label_prior)
 
 
 def _with_regularization(summary, bmap):
@@ -320,6 +348,10 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     started = time.perf_counter()
     smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
+    if args.no_blur_prior is not None and args.regularize is None:
+        raise CommandError("--no-blur-prior is a prior of the regularised map: give "
+                           "--regularize too")
+    label_prior = _label_prior(args.no_blur_prior, bank)
     stored, stored_axis = _load_image(image_path)  # read once; identify gets it as stored
     image = as_float_image(stored, channel_axis=stored_axis)  # (its 8 bits set defaults)
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
@@ -337,7 +369,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                     dither=args.dither,
                     cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
-                "method": args.method, "scene_blur": bmap.scene_blur,
+                "method": args.method, "scene_blur": _scene_blur_record(bmap.scene_blur),
                 "scene_blur_option": args.scene_blur,
                 "scales": scales if isinstance(scales, (str, int)) else list(scales),
                 "channels": args.channels, "aperture": args.aperture,
@@ -347,7 +379,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                               else default_min_edges(bmap.patch))}
     summary = _summary(settings, image_path, bmap, time.perf_counter() - started)
     if args.regularize is not None:
-        bmap = _regularized(bmap, image, smoothness)
+        bmap = _regularized(bmap, image, smoothness, label_prior)
         summary = _with_regularization(summary, bmap)
     restored = None
     if args.deblur is not None:
@@ -372,6 +404,7 @@ def _cmd_batch(args):
         raise CommandError(f"no file matches {args.pattern!r}")
     bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
     _smoothness(args.regularize)
+    _label_prior(args.no_blur_prior, bank)
     _scales(args.scales)
     if args.dither is not None:
         check_dither(args.dither)
@@ -383,7 +416,7 @@ def _cmd_batch(args):
     # the decompositions of the bank, computed once here and scattered to every worker
     cache = DecompositionCache(disk=not args.no_cache)
     cache.get_many(bank.psfs, args.patch, args.method,
-                   scene_blur if not isinstance(scene_blur, str) else 0.0)
+                   scene_blur if not isinstance(scene_blur, str) else 0.0)  # fitted: per image
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,
                        force=args.force, progress=not args.quiet)
@@ -429,7 +462,8 @@ def _cmd_regularize(args):
     bmap, summary = _result(args.dir)
     image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
-    regularized = _regularized(bmap, image, args.smoothness)
+    regularized = _regularized(bmap, image, args.smoothness,
+                               _label_prior(args.no_blur_prior, bmap.bank))
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))
