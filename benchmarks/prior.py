@@ -20,6 +20,16 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     when absent): every fourth photograph, the Gaussian bank of ``real_data.py``; Spearman
     of the refined raw values (estimated patches) and of the regularised map (every patch
     with a depth), the focus fitted per photograph.
+(d) What a fit of the scene blur can do on the backgrounds of (a): per image, per patch, on
+    the true background (an oracle), with a label prior fitted by EM.
+(e) The scene's whole spectrum measured on its sharp patches (``scene_blur="sharpest"``)
+    and a label prior (``regularize(..., label_prior=0.5)``: the no-blur PSF as likely as
+    all the motions together), against the fitted scene blur, on the scenes of (a), every
+    seed; besides the IoU, the share of each object's patches labelled with its direction
+    (inside) and the share of the patches of its direction that lie in it (precision).
+    Also Fig. 1 regularised with and without the label prior (the paper's own bank has a
+    no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three backgrounds, the
+    regularised maps of both.
 
 Writes ``prior.md`` (and ``prior.png``: the Fig. 4 scene on one background, raw and
 regularised labels for both priors) to ``--out``. ``--quick``: small images, one background,
@@ -177,6 +187,118 @@ def run_limits(settings):
                           rows)
 
 
+# -- (e) the scene's spectrum and a label prior -------------------------------------------------
+
+SPECTRUM_SETTINGS = {
+    "scene blur (auto)": ("auto", None),
+    "scene blur (auto) + P(no blur) = 0.5": ("auto", 0.5),
+    "spectrum (sharpest)": ("sharpest", None),
+    "spectrum (sharpest) + P(no blur) = 0.5": ("sharpest", 0.5),
+}
+SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
+
+
+def object_shares(bmap, masks, bank):
+    """Per object: the share of its patches (centre inside) labelled with its direction, and
+    the share of the patches of its direction whose centre is inside."""
+    centre_r, centre_c = (np.rint(c).astype(int) for c in bmap.grid.centres())
+    directions = fig4_objects.direction_of(bank)[np.maximum(bmap.label, 0)]
+    out = {}
+    for obj in fig4_objects.OBJECTS:
+        inside = masks[obj["name"]][np.ix_(centre_r, centre_c)]
+        found = directions == obj["direction"]
+        out[obj["name"]] = (np.mean(found[inside]), (inside & found).sum() / max(found.sum(), 1))
+    return out
+
+
+def spectrum_rows(background, settings, bank):
+    scene, labels, masks = objects_scene(background, settings["shape"], bank)
+    grid = {"patch": settings["patch"], "step": settings["step"]}
+    found = {name: [] for name in SPECTRUM_SETTINGS}
+    shown = {}
+    for seed in range(settings["seeds"]):
+        image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
+        maps = {prior: identify(image, bank, scene_blur=prior, **grid)
+                for prior in {p for p, _ in SPECTRUM_SETTINGS.values()}}
+        static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
+        for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
+            raw = maps[prior]
+            smooth = regularize(raw, image=image, label_prior=label_prior)
+            iou = object_iou(smooth, masks, bank, every=True)
+            shares = object_shares(smooth, masks, bank)
+            found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
+                                np.mean(smooth.label[static] == 0),
+                                *(iou[o["name"]] for o in fig4_objects.OBJECTS),
+                                *(v for o in fig4_objects.OBJECTS for v in shares[o["name"]]),
+                                raw.timings["total_s"]])
+            if seed == 0:
+                shown[name] = smooth
+    rows = []
+    for name, values in found.items():
+        mean = np.mean(values, axis=0)
+        rows.append([background, name, *(f"{100 * v:.0f} %" for v in mean[:2]),
+                     *(f"{v:.2f}" for v in mean[2:4]),
+                     *(f"{100 * v:.0f} / {100 * w:.0f} %" for v, w in zip(
+                         mean[4:8:2], mean[5:8:2], strict=True)),
+                     f"{mean[8]:.1f}"])
+    return rows, (image, shown)
+
+
+def fig1_regularised_rows(settings):
+    bank = PSFBank.motion(range(1, 11))
+    scene = fig1_motion.scene_image("camera", settings["fig1_scale"])
+    image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
+    bmap = identify(image, bank, patch=(1, 45), step=(1, 45))
+    true = patch_truth(truth, bmap.grid)
+    rows = []
+    for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5)):
+        smooth = regularize(bmap, image=image, label_prior=label_prior)
+        near = np.abs(smooth.label - true) <= 1
+        rows.append([f"Fig. 1 regularised, label prior {name}",
+                     f"{100 * np.mean(smooth.label == true):.1f} %",
+                     f"{100 * np.mean(near):.1f} %",
+                     f"{100 * np.mean(smooth.label[true == 0] == 0):.1f} %",
+                     f"{100 * np.mean(smooth.label[true > 0] == 0):.1f} %"])
+    return markdown_table(["map", "correct", "within one step", "1 px rows read as 1 px",
+                           "moving rows read as 1 px"], rows)
+
+
+def run_spectrum(settings):
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    rows, shown = [], {}
+    for background in settings["backgrounds"]:
+        found, maps = spectrum_rows(background, settings, bank)
+        rows += found
+        if background in SHOWN_BACKGROUNDS or len(settings["backgrounds"]) == 1:
+            shown[background] = maps
+    header = ["background", "prior", "background 'no motion' raw", "regularised",
+              *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
+              *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
+              "identify s"]
+    return markdown_table(header, rows), fig1_regularised_rows(settings), shown
+
+
+def spectrum_figure(shown):
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    code_of = np.array([{"none": 0.0, "horizontal": 1.0, "vertical": 2.0}[d]
+                        for d in fig4_objects.direction_of(bank)])
+    names = ("scene blur (auto)", "spectrum (sharpest) + P(no blur) = 0.5")
+    fig = Figure(figsize=(9, 3 * len(shown)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(shown), 3))
+    for row, (background, (image, maps)) in zip(axes, shown.items(), strict=True):
+        row[0].imshow(image, cmap="gray")
+        row[0].set_title(f"over {background}", fontsize=9)
+        for ax, name in zip(row[1:], names, strict=True):
+            pixels = maps[name].grid.to_pixels(code_of[maps[name].label], uncovered=np.nan)
+            ax.imshow(pixels, cmap="viridis", vmin=0, vmax=2, interpolation="nearest")
+            ax.set_title(f"{name}, regularised", fontsize=9)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    fig.suptitle("Direction of the label: none (dark), horizontal, vertical (yellow)",
+                 fontsize=9)
+    return fig
+
+
 # -- (b) the paper's figures ------------------------------------------------------------------
 
 def fig1_rows(settings):
@@ -297,6 +419,8 @@ def main():
     print(figures, flush=True)
     limits = run_limits(settings)
     print(limits, flush=True)
+    spectrum, fig1_regularised, spectrum_shown = run_spectrum(settings)
+    print(spectrum, fig1_regularised, sep="\n\n", flush=True)
     real = run_real(settings, args.data)
     text = "\n".join([
         "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
@@ -316,12 +440,25 @@ def main():
         "label prior). Not defaults: the evidence that no fit of this prior family brings "
         "every background to 'no motion'.", "",
         limits, "",
+        f"## (e) The scene's spectrum, measured on its sharp patches, and a label prior "
+        f"(mean of {settings['seeds']} seeds)", "",
+        "`identify(..., scene_blur=\"sharpest\")`: a pilot map under the fitted scene blur; "
+        "its patches whose most probable PSF is 'no motion' under a prior of 0.5 for it give "
+        "the scene's DCT spectrum (less the noise), and the image is identified again under "
+        "it. `regularize(..., label_prior=0.5)`: the same prior in the regularised map. "
+        "Inside: the object's patches labelled with its direction; precision: the patches "
+        "of its direction that lie in it.", "",
+        spectrum, "",
+        "The paper's Fig. 1 (its bank starts at 1 px, no motion; 1-D patches, where no "
+        "spectrum is measured), regularised:", "",
+        fig1_regularised, "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(real or "", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "prior.md").write_text(text)
     save_figure(figure(shown), args.out / "prior.png")
+    save_figure(spectrum_figure(spectrum_shown), args.out / "prior_spectrum.png")
 
 
 if __name__ == "__main__":
