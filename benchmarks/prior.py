@@ -50,8 +50,9 @@ import fig1_motion
 import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
+from blurmap.grid import PatchGrid
 from blurmap.plot import save_figure
-from blurmap.prior import fit_scene_blur
+from blurmap.prior import fit_scene_blur, measured_spectrum
 from blurmap.simulation import accuracy, patch_truth
 from common import benchmark_parser, coded_aperture_bank, machine, markdown_table
 from fig23_coded import natural_strip
@@ -160,6 +161,10 @@ def limits_rows(background, settings, bank):
     oracle_s = fit_scene_blur(image, PSFBank.from_spec("box:1"), patch=settings["patch"],
                               mask=truth == none).scene_blur
     oracle = identify(image, bank, scene_blur=oracle_s, **grid)
+    sharp = fig4_objects.texture(background, settings["shape"])  # the background, unblurred
+    windows = PatchGrid.for_image(sharp.shape, settings["patch"], step=settings["step"]
+                                  ).windows(sharp)[static]
+    spectral = identify(image, bank, scene_blur=measured_spectrum(windows), **grid)
     prior = label_prior_em(fitted.posterior[:, fitted.estimated])
     em = fitted.posterior * prior[:, None, None]
     em = with_posterior(fitted, em / em.sum(axis=0, keepdims=True))
@@ -168,6 +173,7 @@ def limits_rows(background, settings, bank):
             (f"per image (auto), s = {fitted.scene_blur:.1f}", fitted, True),
             (f"per patch, s in {PER_PATCH[0]:g}..{PER_PATCH[-1]:g}", per_patch, False),
             (f"fitted on the true background (oracle), s = {oracle_s:.1f}", oracle, True),
+            ("2-D spectrum of the sharp background (oracle)", spectral, True),
             (f"per image + label prior by EM (P(none) = {prior[0]:.2f})", em, True)):
         regularised = regularize(bmap, image=image) if smooth else None
         iou = object_iou(regularised, masks, bank, every=True) if smooth else {}
@@ -435,7 +441,9 @@ def main():
         "## (d) What a prior can do on these backgrounds (seed 0)", "",
         "The scene blur fitted per image (the default of `scene_blur=\"auto\"`), chosen per "
         "patch among a few (each PSF at its best one: the profile likelihood), fitted on the "
-        "true static background with the PSF known (an oracle no image offers), and the "
+        "true static background with the PSF known (an oracle no image offers), the whole "
+        "2-D spectrum measured on the background's own sharp crop (its patches' DCT power, "
+        "`blurmap.prior.measured_spectrum`: another oracle), and the "
         "label frequencies fitted by EM on the per-image map's posteriors (an empirical "
         "label prior). Not defaults: the evidence that no fit of this prior family brings "
         "every background to 'no motion'.", "",

@@ -211,13 +211,38 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
         return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
                                 patches=int(sharp.sum()))
     noise = engine.noise_sigma(pilot.scores.residual[none][sharp], grid.n_pixels)
-    spectrum = _spectrum_ratio(grid.windows(image)[sharp], float(np.median(noise)) ** 2)
-    return SceneSpectrumFit(scene_blur=SceneSpectrum(spectrum), pilot=pilot.scene_blur,
+    spectrum = measured_spectrum(grid.windows(image)[sharp], float(np.median(noise)) ** 2)
+    return SceneSpectrumFit(scene_blur=spectrum, pilot=pilot.scene_blur,
                             patches=int(sharp.sum()))
 
 
-def _spectrum_ratio(windows, noise_variance):
-    """The scene's spectrum over ``1 / lambda`` on the DCT modes of ``windows`` (n, p1, p2)."""
+def measured_spectrum(windows, noise_variance=0.0):
+    """The SceneSpectrum of a set of sharp patches: their mean DCT power, less the noise's,
+    over ``1 / lambda``, smoothed over 3 x 3 neighbouring modes.
+
+    Parameters
+    ----------
+    windows : ndarray, (n, p1, p2)
+        The patches, ``p1, p2 >= 2``.
+    noise_variance : float, optional
+        The variance of their white noise; the spectrum keeps at least a thousandth of it.
+
+    Returns
+    -------
+    SceneSpectrum
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> walks = np.cumsum(np.cumsum(rng.normal(size=(400, 9, 9)), 1), 2)  # ~ 1 / omega^4
+    >>> ratio = measured_spectrum(walks).ratio
+    >>> bool(ratio[1, 1] > ratio[8, 8])
+    True
+    """
+    windows = np.asarray(windows, dtype=np.float64)
+    if windows.ndim != 3 or min(windows.shape[1:]) < 2 or len(windows) < 1:
+        raise ValueError(f"windows must be (n, p1, p2) patches of at least 2 x 2, got shape "
+                         f"{windows.shape}")
     centred = windows - windows.mean(axis=(1, 2), keepdims=True)
     power = np.mean(fft.dctn(centred, type=2, norm="ortho", axes=(1, 2)) ** 2, axis=0)
     floor = _SPECTRUM_FLOOR * max(noise_variance, 1e-12)
@@ -225,8 +250,8 @@ def _spectrum_ratio(windows, noise_variance):
                                     for n in power.shape), indexing="ij"))
     ratio = np.maximum(power - noise_variance, floor) * eigenvalues
     ratio[0, 0] = 0.5 * (ratio[0, 1] + ratio[1, 0])  # the constant: no prior at all
-    return np.maximum(ndimage.uniform_filter(ratio, size=3, mode="nearest"),
-                      floor * eigenvalues.max())
+    return SceneSpectrum(np.maximum(ndimage.uniform_filter(ratio, size=3, mode="nearest"),
+                                    floor * eigenvalues.max()))
 
 
 def fit_patch_shape(patch):
