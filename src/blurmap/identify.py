@@ -102,7 +102,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         under ``"auto"`` that read as sharp (:func:`blurmap.prior.scene_spectrum`; the
         pilot doubles the time), for motion scenes whose static regions are smoother or
         more oriented than the paper's prior; use it with
-        ``regularize(..., label_prior=0.5)``. Recorded in ``bmap.scene_blur``.
+        ``regularize(..., label_prior=0.5)``. Recorded in ``bmap.scene_blur``;
+        ``bmap.timings["sharp_patches"]``: how many patches the spectrum was measured on
+        (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`, the pilot's scene blur
+        stays).
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs
