@@ -342,7 +342,7 @@ def test_too_few_sharp_patches_keep_the_pilots_prior():
                                        cache=False))
     with pytest.raises(ValueError, match="shape"):
         scene_spectrum(image, pilot)
-    with pytest.raises(ValueError, match="no_blur_prior"):
+    with pytest.raises(ValueError, match=r"\(0, 1\)"):
         scene_spectrum(moving, pilot, no_blur_prior=1.0)
     with pytest.raises(ValueError, match="2-D patches"):
         scene_spectrum(moving, identify(moving, bank, patch=(1, 20), cache=False))

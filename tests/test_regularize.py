@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from blurmap import BlurMap, PatchGrid, PSFBank, identify, simulate
+from blurmap.posterior import no_blur_prior
 from blurmap.regularize import (
     DEFAULT_SMOOTHNESS,
     _icm,
@@ -16,7 +17,6 @@ from blurmap.regularize import (
     energy,
     grid_weights,
     minimise_energy,
-    no_blur_prior,
     pairwise_matrix,
     regularize,
     unary_from_posterior,

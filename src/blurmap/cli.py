@@ -301,7 +301,7 @@ def _label_prior(value, bank):
     """The label prior of ``--no-blur-prior`` for ``bank``, checked before any work."""
     if value is None:
         return None
-    from .regularize import no_blur_prior
+    from .posterior import no_blur_prior
 
     return no_blur_prior(bank, value)
 

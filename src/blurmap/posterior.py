@@ -12,6 +12,7 @@ from a probability; :func:`refined_value` reads a continuous value off the poste
 an ordered family of PSFs.
 """
 
+import numbers
 from collections import namedtuple
 
 import numpy as np
@@ -250,6 +251,48 @@ def posterior(cost, patch, *, bank=None, log_alpha=None, n_eff=None, shape=None)
         log_weight = -shape * np.log1p(n_eff * gap / (2 * shape))
     weight = np.exp(log_weight - log_weight.max(axis=0))
     return np.where(unscored, np.nan, weight / weight.sum(axis=0))
+
+
+def no_blur_prior(bank, probability=0.5):
+    """A label prior in which the bank's no-blur PSF has ``probability``, the other PSFs
+    sharing the rest evenly.
+
+    Parameters
+    ----------
+    bank : PSFBank
+        A bank with a unit impulse among its PSFs (:meth:`PSFBank.no_blur`), as the motion
+        banks whose shortest length is 1 px.
+    probability : float, optional
+        In (0, 1); 0.5: a patch is as likely sharp as blurred, whatever the number of
+        blurs in the bank.
+
+    Returns
+    -------
+    ndarray, (K,)
+        The prior of each PSF, summing to 1.
+
+    Raises
+    ------
+    ValueError
+        A bank without a no-blur PSF, or of one PSF only; a probability outside (0, 1).
+
+    Examples
+    --------
+    >>> no_blur_prior(PSFBank.motion([1, 2, 3])).tolist()
+    [0.5, 0.25, 0.25]
+    """
+    if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):
+        raise TypeError(f"the no-blur prior must be a number, got {probability!r}")
+    if not 0 < probability < 1:
+        raise ValueError(f"the no-blur prior must lie in (0, 1), got {probability}")
+    index = bank.no_blur()
+    if index is None:
+        raise ValueError("the bank has no no-blur PSF (a unit impulse) to give a prior to")
+    if len(bank) < 2:
+        raise ValueError("a no-blur prior needs a bank of at least two PSFs")
+    prior = np.full(len(bank), (1.0 - probability) / (len(bank) - 1))
+    prior[index] = probability
+    return prior
 
 
 def _chosen_log_alpha(log_alpha, cost, gap):

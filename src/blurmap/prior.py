@@ -27,6 +27,7 @@ from .checks import as_float_image, check_count
 from .engine import SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid, as_pair
+from .posterior import no_blur_prior as label_prior_of_no_blur
 from .scoring import AlphaSearch, check_patch_mask, score_checked
 from .texture import edge_mask
 
@@ -200,10 +201,8 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
                          "explains best: this bank has none (a unit impulse)")
     if min(grid.patch) < 2:
         raise ValueError(f"a scene spectrum needs 2-D patches, got {grid.patch}")
-    if isinstance(no_blur_prior, (bool, np.bool_)) or not 0 < no_blur_prior < 1:
-        raise ValueError(f"no_blur_prior must lie in (0, 1), got {no_blur_prior!r}")
-    weight = np.full(len(pilot.bank), (1.0 - no_blur_prior) / max(len(pilot.bank) - 1, 1))
-    weight[none] = no_blur_prior
+    weight = (label_prior_of_no_blur(pilot.bank, no_blur_prior) if len(pilot.bank) > 1
+              else np.ones(1))  # the no-blur PSF alone: every patch it scored is sharp
     prob = np.nan_to_num(pilot.posterior, nan=-1.0) * weight[:, None, None]
     sharp = pilot.estimated & (np.argmax(prob, axis=0) == none) & np.isfinite(
         pilot.scores.residual[none])

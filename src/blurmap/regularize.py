@@ -36,7 +36,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 
 from .eight_bit import regularize_defaults
-from .posterior import refined_value
+from .posterior import no_blur_prior, refined_value
 from .selection import label_fields
 
 DEFAULT_SMOOTHNESS = 4.0
@@ -720,9 +720,10 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     label_prior : float or array_like (K,), optional
         The prior probability of each PSF on every patch, instead of the raw posterior's
         uniform one: positive weights (normalised here), or one number ``p`` in (0, 1), the
-        prior of the bank's no-blur PSF (:func:`no_blur_prior`). ``p = 0.5`` ("a patch is
-        as likely sharp as blurred") keeps static regions of a motion scene static where
-        their own texture is as well explained by a short motion (``benchmarks/prior.py``).
+        prior of the bank's no-blur PSF (:func:`blurmap.posterior.no_blur_prior`).
+        ``p = 0.5`` ("a patch is as likely sharp as blurred") keeps static regions of a
+        motion scene static where their own texture is as well explained by a short motion
+        (``benchmarks/prior.py``).
 
     Returns
     -------
@@ -815,49 +816,6 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
     return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
                                timings=timings, regularization=record)
-
-
-def no_blur_prior(bank, probability=0.5):
-    """A label prior in which the bank's no-blur PSF has ``probability``, the other PSFs
-    sharing the rest evenly.
-
-    Parameters
-    ----------
-    bank : PSFBank
-        A bank with a unit impulse among its PSFs (:meth:`PSFBank.no_blur`), as the motion
-        banks whose shortest length is 1 px.
-    probability : float, optional
-        In (0, 1); 0.5: a patch is as likely sharp as blurred, whatever the number of
-        blurs in the bank.
-
-    Returns
-    -------
-    ndarray, (K,)
-        The prior of each PSF, summing to 1.
-
-    Raises
-    ------
-    ValueError
-        A bank without a no-blur PSF, or of one PSF only; a probability outside (0, 1).
-
-    Examples
-    --------
-    >>> from blurmap import PSFBank
-    >>> no_blur_prior(PSFBank.motion([1, 2, 3])).tolist()
-    [0.5, 0.25, 0.25]
-    """
-    if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):
-        raise TypeError(f"the no-blur prior must be a number, got {probability!r}")
-    if not 0 < probability < 1:
-        raise ValueError(f"the no-blur prior must lie in (0, 1), got {probability}")
-    index = bank.no_blur()
-    if index is None:
-        raise ValueError("the bank has no no-blur PSF (a unit impulse) to give a prior to")
-    if len(bank) < 2:
-        raise ValueError("a no-blur prior needs a bank of at least two PSFs")
-    prior = np.full(len(bank), (1.0 - probability) / (len(bank) - 1))
-    prior[index] = probability
-    return prior
 
 
 def _check_label_prior(label_prior, bank):
