@@ -329,6 +329,13 @@ def test_sharpest_measures_the_spectrum_on_its_pilots_sharp_patches(tmp_path):
     loaded = BlurMap.load(tmp_path / "map.npz")
     assert loaded == sharpest and loaded.scene_blur == fit.scene_blur
     assert BlurMap.load(tmp_path / "map.npz").scene_blur != pilot.scene_blur
+    # one image's own prior does not fill the disk cache; the pilot's decompositions do go
+    disk = DecompositionCache(tmp_path / "cache")
+    identify(image, bank, patch=15, step=8, scene_blur="sharpest", cache=disk)
+    assert all(disk.path(disk.key(psf, (15, 15), "exact", pilot.scene_blur)).exists()
+               for psf in bank)
+    assert not any(disk.path(disk.key(psf, (15, 15), "exact", fit.scene_blur)).exists()
+                   for psf in bank)
 
 
 def test_too_few_sharp_patches_keep_the_pilots_prior():

@@ -16,7 +16,7 @@ import numpy as np
 from .aperture import aperture_evidence
 from .aperture import applies as aperture_applies
 from .bank import PSFBank
-from .cache import resolve_cache
+from .cache import DecompositionCache, resolve_cache
 from .channels import CHANNEL_MODES, joint_scores
 from .checks import as_float_channels, as_float_image, check_choice
 from .eight_bit import (
@@ -313,7 +313,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     fit_s = time.perf_counter() - t0
     scored = np.ones(grid.shape, dtype=bool) if score_all else mask
 
-    def labelled(scene_blur):
+    def labelled(scene_blur, cache):
         t0 = time.perf_counter()
         scores = [score_checked(channel, bank, grid, scored, method=method, search=search,
                                 execution=execution, cache=cache, scene_blur=scene_blur)
@@ -333,12 +333,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         timings["aperture_s"] = time.perf_counter() - t0
         return select(scores, bank, mask=mask, timings=timings, aperture=evidence)
 
-    bmap = labelled(scene_blur)
+    bmap = labelled(scene_blur, cache)
     if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
         fitted = scene_spectrum(image, bmap)
         if isinstance(fitted.scene_blur, SceneSpectrum):
             fit_s = time.perf_counter() - started - texture_s
-            bmap = labelled(fitted.scene_blur)
+            # this image's own prior: its decompositions serve no other image, so they
+            # stay in memory for this call instead of filling the disk cache
+            bmap = labelled(fitted.scene_blur, DecompositionCache(disk=False))
             bmap.timings["scene_blur_fit_s"] = fit_s
         bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started
