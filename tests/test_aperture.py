@@ -220,3 +220,34 @@ def test_several_scales_keep_the_aperture_evidence_of_the_full_resolution_patche
     full = bmap.scale == 1
     assert bmap.ambiguous.any() and not bmap.ambiguous[~full].any()
     assert is_vertical(bmap.label[bmap.ambiguous]).mean() > 0.9
+
+
+def test_profiles_read_a_scene_spectrum_along_their_direction():
+    from blurmap.aperture import aperture_evidence
+    from blurmap.engine import SceneSpectrum
+    from blurmap.scoring import score_grid
+
+    omega = [np.pi * np.arange(n) / n for n in (12, 12)]
+    table = np.exp(-(0.2 * omega[0][:, None] ** 2 + 1.5 * omega[1][None, :] ** 2))
+    spectrum = SceneSpectrum(table)
+    # the profiles across a direction read the 2-D spectrum on its line of frequencies
+    w = np.linspace(0, 3, 7)
+    np.testing.assert_allclose(spectrum.along(0.0).at(0, w), spectrum.at(w, 0), rtol=1e-9)
+    np.testing.assert_allclose(spectrum.along(np.pi / 2).at(0, w), spectrum.at(0, w),
+                               rtol=1e-9)
+    np.testing.assert_allclose(spectrum.along(np.pi / 4).at(0, w), spectrum.at(w, w),
+                               rtol=1e-9)
+    seen = []
+
+    def score(image, bank, grid, mask, scene_blur):
+        seen.append(scene_blur)
+        return score_grid(image, bank, grid, mask=mask, scene_blur=scene_blur, cache=False)
+
+    image = planks() + 0.01 * np.random.default_rng(0).standard_normal((100, 100))
+    grid = PatchGrid.for_image(image.shape, (15, 15), step=15)
+    evidence = aperture_evidence(image, MOTION, grid, np.ones(grid.shape, bool), score=score,
+                                 scene_blur=spectrum)
+    assert evidence.ambiguous.any() and seen
+    angles = {round(float(np.mod(a, np.pi)), 6) for a in evidence.angle[evidence.ambiguous]}
+    assert all(isinstance(s, SceneSpectrum) and s != spectrum for s in seen)
+    assert len(seen) <= len(angles) + 1

@@ -126,7 +126,11 @@ def test_a_scene_spectrum_is_checked_compared_and_named_in_the_cache():
     table = np.random.default_rng(0).uniform(1, 2, size=(6, 6))
     a, b = SceneSpectrum(table), SceneSpectrum(table.copy())
     assert a == b and hash(a) == hash(b)
-    np.testing.assert_allclose(SceneSpectrum(3 * table).ratio, a.ratio)  # the scale is alpha's
+    assert SceneSpectrum(4 * table) == a  # the scale is alpha's (kept to a power of two)
+    rng = np.random.default_rng(1)
+    for _ in range(200):  # a table read back from a file is the same prior
+        spectrum = SceneSpectrum(rng.uniform(0.1, 3.0, size=(6, 7)))
+        assert SceneSpectrum(spectrum.ratio) == spectrum
     assert a != SceneSpectrum(table.T) and a != 0.0
     key = DecompositionCache.key
     psf = gaussian_psf(1.0)
@@ -169,6 +173,13 @@ def test_identify_refuses_an_unknown_scene_blur_before_any_work():
     with pytest.raises(ValueError, match="no-blur PSF"):
         identify(image, PSFBank.motion([2, 3]), patch=(1, 20), scene_blur="sharpest",
                  cache=False)
+    with pytest.raises(ValueError, match="2-D patches"):
+        identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur="sharpest",
+                 cache=False)
+    colour = np.random.default_rng(0).random((40, 40, 3))
+    with pytest.raises(ValueError, match="luminance"):
+        identify(colour, PSFBank.motion([1, 2]), patch=15, channel_axis=-1, channels="joint",
+                 scene_blur="sharpest", cache=False)
     with pytest.raises(TypeError, match="scene_blur"):
         identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur=[1], cache=False)
 
@@ -378,3 +389,16 @@ def test_cli_sharpest_and_the_no_blur_prior(tmp_path):
     assert main(["identify", str(tmp_path / "scene.npy"), "--bank", "box:2,3", "--patch",
                  "15", "--scene-blur", "sharpest", "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+    # a batch checks them once, before any image; a bare --patch N works there too
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    np.save(frames / "a.npy", image[:48, :64])
+    np.save(frames / "b.npy", image[48:, :64])
+    batch = ["batch", str(frames / "*.npy"), "--patch", "15", "--no-cache", "--quiet",
+             "--out", str(tmp_path / "batch")]
+    assert main([*batch, "--bank", "box:1,3,5", "--no-blur-prior", "0.5"]) == 2
+    assert main([*batch, "--bank", "box:2,3", "--scene-blur", "sharpest"]) == 2
+    assert not (tmp_path / "batch").exists()
+    assert main([*batch, "--bank", "box:1,3,5", "--scene-blur", "sharpest", "--step", "8"]) == 0
+    assert all(isinstance(BlurMap.load(tmp_path / "batch" / name / "blurmap.npz").scene_blur,
+                          (SceneSpectrum, float)) for name in ("a", "b"))

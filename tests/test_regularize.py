@@ -425,8 +425,13 @@ def test_a_label_prior_is_bayes_rule_on_each_patch_without_smoothness(raw_map):
 def test_no_blur_prior_shares_the_rest_evenly():
     assert no_blur_prior(BANK).tolist() == pytest.approx([0.5, 1 / 6, 1 / 6, 1 / 6])
     bank = PSFBank.motion([2, 3]) + PSFBank.motion([1], angle=90)
-    assert bank.no_blur() == 2 and no_blur_prior(bank, 0.8).tolist() == pytest.approx(
+    assert bank.no_blur() == (2,) and no_blur_prior(bank, 0.8).tolist() == pytest.approx(
         [0.1, 0.1, 0.8])
+    both = PSFBank.from_spec("box:1-3+box:1-3@90")  # two families from 1 px: no blur twice
+    assert both.no_blur() == (0, 3)
+    assert no_blur_prior(both, 0.5).tolist() == pytest.approx([0.25, 0.125, 0.125] * 2)
+    with pytest.raises(ValueError, match="besides"):
+        no_blur_prior(PSFBank.motion([1]))
     with pytest.raises(ValueError, match="no no-blur PSF"):
         no_blur_prior(PSFBank.gaussian([1.0, 2.0]))
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
@@ -438,7 +443,8 @@ def test_no_blur_prior_shares_the_rest_evenly():
 @pytest.mark.parametrize("bad, error, match", [
     ([0.5, 0.5], ValueError, "shape"), ([1, 0, 1, 1], ValueError, "positive"),
     ([1, np.nan, 1, 1], ValueError, "positive"), (1.5, ValueError, r"\(0, 1\)"),
-    ("half", TypeError, "label_prior"), ({"a": 1}, TypeError, "label_prior")])
+    ("half", TypeError, "label_prior"), ({"a": 1}, TypeError, "label_prior"),
+    (True, TypeError, "label_prior")])
 def test_a_bad_label_prior_is_refused(raw_map, bad, error, match):
     _, bmap = raw_map
     with pytest.raises(error, match=match):

@@ -197,3 +197,16 @@ def test_a_tiled_tiff_is_read_tile_by_tile(tmp_path):
     with tifffile.imread(tmp_path / "tiled.tif", aszarr=True) as store:
         lazy = identify(da.from_zarr(zarr.open(store, mode="r")), BANK, cache=False, **GRID)
     assert_same_map(lazy, in_memory(BLURRED.astype(np.float32)))
+
+
+def test_a_map_under_a_scene_spectrum_goes_through_dask_and_zarr(tmp_path):
+    from blurmap.engine import SceneSpectrum
+
+    omega = [np.pi * np.arange(n) / n for n in (9, 9)]
+    spectrum = SceneSpectrum(np.exp(-0.4 * (omega[0][:, None] ** 2 + omega[1][None, :] ** 2)))
+    lazy = identify(da.from_array(BLURRED, chunks=32), BANK, cache=False, scene_blur=spectrum,
+                    **GRID)
+    assert_same_map(lazy, identify(BLURRED, BANK, cache=False, scene_blur=spectrum, **GRID))
+    lazy.to_zarr(tmp_path / "map.zarr")
+    back = BlurMap.from_zarr(tmp_path / "map.zarr")
+    assert back == lazy and back.scene_blur == spectrum

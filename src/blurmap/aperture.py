@@ -26,6 +26,7 @@ from skimage.feature import structure_tensor
 
 from . import posterior as posterior_module
 from .bank import PSFBank
+from .engine import profile_prior
 from .grid import PatchGrid
 
 ANGLES = 36
@@ -276,7 +277,7 @@ def ambiguous_patches(coherence, angle, bank, where):
             & directions_with_pairs[nearest_direction(angle)])
 
 
-def aperture_evidence(image, bank, grid, where, *, score, orientations=None):
+def aperture_evidence(image, bank, grid, where, *, score, scene_blur=0.0, orientations=None):
     """Orientation of every patch and profile scores of the ambiguous patches of ``where``.
 
     Parameters
@@ -288,8 +289,12 @@ def aperture_evidence(image, bank, grid, where, *, score, orientations=None):
     where : ndarray of bool, grid shape
         The patches that may be ambiguous (those to estimate).
     score : callable
-        ``score(image, bank, grid, mask) -> GridScores``: the scoring of the map (its
-        method, prior, alpha search, cache), applied to the profiles.
+        ``score(image, bank, grid, mask, scene_blur=...) -> GridScores``: the scoring of the
+        map (its method, alpha search, cache), applied to the profiles under the prior
+        ``scene_blur`` of each direction's profiles.
+    scene_blur : float or SceneSpectrum, optional
+        The prior of the map's patches; a spectrum is read along each direction's profiles
+        (:func:`blurmap.engine.profile_prior`).
     orientations : (coherence, angle), optional
         Of every patch, if known (a tile of a larger image); default :func:`orientation`.
 
@@ -316,7 +321,8 @@ def aperture_evidence(image, bank, grid, where, *, score, orientations=None):
             ambiguous &= ~here  # a profile too short for the projections: not rescored
             continue
         scores = score(profiles, projected, PatchGrid.for_image(profiles.shape, (1, n)),
-                       np.ones((len(profiles), 1), dtype=bool))
+                       np.ones((len(profiles), 1), dtype=bool),
+                       scene_blur=profile_prior(scene_blur, theta))
         scored = scores.scored[:, 0]
         rows, cols = np.nonzero(here)
         ambiguous[rows[~scored], cols[~scored]] = False

@@ -329,17 +329,20 @@ class PSFBank:
         return family, rank
 
     def no_blur(self):
-        """Index of the bank's PSF that is a unit impulse ("no blur"), or None.
+        """Indices of the bank's PSFs that are a unit impulse ("no blur").
+
+        Returns
+        -------
+        tuple of int
+            Empty where the bank has none; two where, say, two motion families both start
+            at 1 px.
 
         Examples
         --------
         >>> PSFBank.motion([1, 2, 3]).no_blur(), PSFBank.gaussian([1.0, 2.0]).no_blur()
-        (0, None)
+        ((0,), ())
         """
-        for index, psf in enumerate(self._psfs):
-            if psf.max() >= 1.0 - 1e-9:
-                return index
-        return None
+        return tuple(i for i, psf in enumerate(self._psfs) if psf.max() >= 1.0 - 1e-9)
 
     def __len__(self):
         return len(self._psfs)

@@ -19,9 +19,10 @@ from .cache import DecompositionCache
 from .checks import as_float_image
 from .eight_bit import check_dither, default_scales
 from .engine import SceneSpectrum
-from .grid import PatchGrid
+from .grid import PatchGrid, as_pair
 from .identify import identify
 from .maps import BlurMap
+from .prior import check_sharpest
 from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
@@ -297,6 +298,17 @@ def _scene_blur_record(scene_blur):
     return scene_blur
 
 
+def _checked_prior_options(args, bank):
+    """The label prior of ``--no-blur-prior``, and ``--scene-blur sharpest``'s needs, checked
+    before any work (once for a whole batch)."""
+    if args.no_blur_prior is not None and args.regularize is None:
+        raise CommandError("--no-blur-prior is a prior of the regularised map: give "
+                           "--regularize too")
+    if args.scene_blur == "sharpest":
+        check_sharpest(bank, args.patch, args.channels)
+    return _label_prior(args.no_blur_prior, bank)
+
+
 def _label_prior(value, bank):
     """The label prior of ``--no-blur-prior`` for ``bank``, checked before any work."""
     if value is None:
@@ -348,10 +360,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     started = time.perf_counter()
     smoothness = _smoothness(args.regularize)
     bank = PSFBank.from_spec(args.bank)
-    if args.no_blur_prior is not None and args.regularize is None:
-        raise CommandError("--no-blur-prior is a prior of the regularised map: give "
-                           "--regularize too")
-    label_prior = _label_prior(args.no_blur_prior, bank)
+    label_prior = _checked_prior_options(args, bank)
     stored, stored_axis = _load_image(image_path)  # read once; identify gets it as stored
     image = as_float_image(stored, channel_axis=stored_axis)  # (its 8 bits set defaults)
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
@@ -404,7 +413,7 @@ def _cmd_batch(args):
         raise CommandError(f"no file matches {args.pattern!r}")
     bank = PSFBank.from_spec(args.bank)  # bad options are one error, not one per image
     _smoothness(args.regularize)
-    _label_prior(args.no_blur_prior, bank)
+    _checked_prior_options(args, bank)
     _scales(args.scales)
     if args.dither is not None:
         check_dither(args.dither)
@@ -415,7 +424,7 @@ def _cmd_batch(args):
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
     # the decompositions of the bank, computed once here and scattered to every worker
     cache = DecompositionCache(disk=not args.no_cache)
-    cache.get_many(bank.psfs, args.patch, args.method,
+    cache.get_many(bank.psfs, as_pair(args.patch, "--patch"), args.method,
                    scene_blur if not isinstance(scene_blur, str) else 0.0)  # fitted: per image
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,

@@ -30,7 +30,7 @@ from .engine import METHODS, SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
-from .prior import fit_scene_blur, scene_spectrum
+from .prior import check_sharpest, fit_scene_blur, scene_spectrum
 from .scale_out import identify_dask, is_dask_array
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
@@ -90,7 +90,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     method : {"exact", "fourier"}, optional
         "exact": valid convolution, no boundary assumption. "fourier": the same criterion
         under a periodic model of the patch (the paper's comparison).
-    scene_blur : float, "auto" or "sharpest", optional
+    scene_blur : float, "auto", "sharpest" or SceneSpectrum, optional
         The blur (px, a Gaussian's sigma) of the sharp scene under the prior: 0, the
         default, is the paper's prior (white first-order differences); ``"auto"`` fits it to
         the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
@@ -102,7 +102,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         under ``"auto"`` that read as sharp (:func:`blurmap.prior.scene_spectrum`; the
         pilot doubles the time), for motion scenes whose static regions are smoother or
         more oriented than the paper's prior; use it with
-        ``regularize(..., label_prior=0.5)``. Recorded in ``bmap.scene_blur``;
+        ``regularize(..., label_prior=0.5)``; not with ``channels="joint"``. A
+        :class:`blurmap.engine.SceneSpectrum`: that spectrum. Recorded in
+        ``bmap.scene_blur``;
         ``bmap.timings["sharp_patches"]``: how many patches the spectrum was measured on
         (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`, the pilot's scene blur
         stays).
@@ -253,9 +255,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         if scene_blur not in SCENE_PRIOR_FITS:
             raise ValueError("scene_blur must be a number of px, 'auto' or 'sharpest', got "
                              f"{scene_blur!r}")
-        if scene_blur == "sharpest" and bank.no_blur() is None:
-            raise ValueError("scene_blur='sharpest' needs a bank with a no-blur PSF (a unit "
-                             "impulse, e.g. a motion of 1 px)")
+        if scene_blur == "sharpest":
+            check_sharpest(bank, patch, channels if colour is not None else "luminance")
     else:
         scene_blur = check_scene_blur(scene_blur)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
@@ -329,7 +330,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                 score_checked, method=method, search=search, cache=cache,
                 scene_blur=scene_blur,
                 execution=dataclasses.replace(execution, projection="auto", progress=False))
-            evidence = aperture_evidence(image, bank, grid, mask & scores.scored, score=score)
+            evidence = aperture_evidence(image, bank, grid, mask & scores.scored, score=score,
+                                         scene_blur=scene_blur)
         timings["aperture_s"] = time.perf_counter() - t0
         return select(scores, bank, mask=mask, timings=timings, aperture=evidence)
 
@@ -339,8 +341,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         if isinstance(fitted.scene_blur, SceneSpectrum):
             fit_s = time.perf_counter() - started - texture_s
             # this image's own prior: its decompositions serve no other image, so they
-            # stay in memory for this call instead of filling the disk cache
-            bmap = labelled(fitted.scene_blur, DecompositionCache(disk=False))
+            # stay in memory instead of filling the disk cache
+            bmap = labelled(fitted.scene_blur,
+                            cache if not cache.disk else DecompositionCache(disk=False))
             bmap.timings["scene_blur_fit_s"] = fit_s
         bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started

@@ -95,7 +95,9 @@ def _box_response(omega, width):
 def coarse_scene_blur(scene_blur, factor):
     """The scene blur of the scale ``factor`` for the identification's ``scene_blur``: the
     full-resolution one in the scale's pixels, with :func:`block_mean_scene_blur` in
-    quadrature; ``"auto"`` is fitted on each scale's image.
+    quadrature; ``"auto"`` is fitted on each scale's image; a scene spectrum (given, or
+    ``"sharpest"``) holds at full resolution only, the coarse scales reading their block
+    means under :func:`block_mean_scene_blur`.
 
     Examples
     --------

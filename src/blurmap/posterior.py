@@ -254,8 +254,8 @@ def posterior(cost, patch, *, bank=None, log_alpha=None, n_eff=None, shape=None)
 
 
 def no_blur_prior(bank, probability=0.5):
-    """A label prior in which the bank's no-blur PSF has ``probability``, the other PSFs
-    sharing the rest evenly.
+    """A label prior in which the bank's no-blur PSF has ``probability`` (shared evenly
+    where the bank holds it twice), the other PSFs sharing the rest evenly.
 
     Parameters
     ----------
@@ -274,25 +274,34 @@ def no_blur_prior(bank, probability=0.5):
     Raises
     ------
     ValueError
-        A bank without a no-blur PSF, or of one PSF only; a probability outside (0, 1).
+        A bank without a no-blur PSF, or of no-blur PSFs only; a probability outside
+        (0, 1).
+    TypeError
+        A probability that is not a number.
 
     Examples
     --------
     >>> no_blur_prior(PSFBank.motion([1, 2, 3])).tolist()
     [0.5, 0.25, 0.25]
     """
-    if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):
-        raise TypeError(f"the no-blur prior must be a number, got {probability!r}")
-    if not 0 < probability < 1:
-        raise ValueError(f"the no-blur prior must lie in (0, 1), got {probability}")
-    index = bank.no_blur()
-    if index is None:
+    check_probability(probability)
+    sharp = list(bank.no_blur())
+    if not sharp:
         raise ValueError("the bank has no no-blur PSF (a unit impulse) to give a prior to")
-    if len(bank) < 2:
-        raise ValueError("a no-blur prior needs a bank of at least two PSFs")
-    prior = np.full(len(bank), (1.0 - probability) / (len(bank) - 1))
-    prior[index] = probability
+    if len(sharp) == len(bank):
+        raise ValueError("a no-blur prior needs a bank with blurs besides no blur")
+    prior = np.full(len(bank), (1.0 - probability) / (len(bank) - len(sharp)))
+    prior[sharp] = probability / len(sharp)
     return prior
+
+
+def check_probability(probability, name="the no-blur prior"):
+    """``probability`` as a float in (0, 1), or a TypeError / ValueError naming it."""
+    if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {probability!r}")
+    if not 0 < probability < 1:
+        raise ValueError(f"{name} must lie in (0, 1), got {probability}")
+    return float(probability)
 
 
 def _chosen_log_alpha(log_alpha, cost, gap):

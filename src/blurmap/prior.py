@@ -27,6 +27,7 @@ from .checks import as_float_image, check_count
 from .engine import SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid, as_pair
+from .posterior import check_probability
 from .posterior import no_blur_prior as label_prior_of_no_blur
 from .scoring import AlphaSearch, check_patch_mask, score_checked
 from .texture import edge_mask
@@ -40,6 +41,9 @@ FIT_MAX_PIXELS = 256
 """Larger patches are fitted on 15 x 15 ones: a decomposition costs ``N^3``, and the scene
 blur is a property of the image, not of the patch size."""
 
+MAX_SPECTRUM_PATCHES = 2000
+"""Sharp patches the spectrum is measured on at most, evenly spread: its memory stays flat
+in the image size."""
 MIN_SHARP_PATCHES = 20
 """Sharp patches :func:`scene_spectrum` needs to measure a spectrum; with fewer it keeps
 the scene blur of its pilot."""
@@ -196,26 +200,33 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
     if image.shape != grid.image_shape:
         raise ValueError(f"image of shape {image.shape} for a map of {grid.image_shape}")
     none = pilot.bank.no_blur()
-    if none is None:
+    if not none:
         raise ValueError("a scene spectrum is measured on the patches the bank's no-blur PSF "
                          "explains best: this bank has none (a unit impulse)")
     if min(grid.patch) < 2:
         raise ValueError(f"a scene spectrum needs 2-D patches, got {grid.patch}")
-    weight = (label_prior_of_no_blur(pilot.bank, no_blur_prior) if len(pilot.bank) > 1
-              else np.ones(1))  # the no-blur PSF alone: every patch it scored is sharp
+    pilot = pilot.raw()  # the patches' own evidence, not a regularised map's marginals
+    if len(none) < len(pilot.bank):
+        weight = label_prior_of_no_blur(pilot.bank, no_blur_prior)
+    else:  # no blur alone: every patch it scored is sharp
+        check_probability(no_blur_prior)
+        weight = np.ones(len(pilot.bank))
     prob = np.nan_to_num(pilot.posterior, nan=-1.0) * weight[:, None, None]
-    sharp = pilot.estimated & (np.argmax(prob, axis=0) == none) & np.isfinite(
-        pilot.scores.residual[none])
+    none = none[0]  # identical PSFs, identical scores
+    sharp = pilot.estimated & np.isin(np.argmax(prob, axis=0), pilot.bank.no_blur()) \
+        & np.isfinite(pilot.scores.residual[none])
+    sharp = _spread(sharp, MAX_SPECTRUM_PATCHES)
     if sharp.sum() < MIN_SHARP_PATCHES:
         return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
                                 patches=int(sharp.sum()))
     noise = engine.noise_sigma(pilot.scores.residual[none][sharp], grid.n_pixels)
-    spectrum = measured_spectrum(grid.windows(image)[sharp], float(np.median(noise)) ** 2)
+    spectrum = measured_spectrum(grid.windows(image)[sharp],
+                                 noise_variance=float(np.median(noise)) ** 2)
     return SceneSpectrumFit(scene_blur=spectrum, pilot=pilot.scene_blur,
                             patches=int(sharp.sum()))
 
 
-def measured_spectrum(windows, noise_variance=0.0):
+def measured_spectrum(windows, *, noise_variance=0.0):
     """The SceneSpectrum of a set of sharp patches: their mean DCT power, less the noise's,
     over ``1 / lambda``, smoothed over 3 x 3 neighbouring modes.
 
@@ -224,7 +235,8 @@ def measured_spectrum(windows, noise_variance=0.0):
     windows : ndarray, (n, p1, p2)
         The patches, ``p1, p2 >= 2``.
     noise_variance : float, optional
-        The variance of their white noise; the spectrum keeps at least a thousandth of it.
+        The variance of their white noise (>= 0); the spectrum keeps at least a thousandth
+        of it.
 
     Returns
     -------
@@ -242,6 +254,8 @@ def measured_spectrum(windows, noise_variance=0.0):
     if windows.ndim != 3 or min(windows.shape[1:]) < 2 or len(windows) < 1:
         raise ValueError(f"windows must be (n, p1, p2) patches of at least 2 x 2, got shape "
                          f"{windows.shape}")
+    if not (np.isfinite(noise_variance) and noise_variance >= 0):
+        raise ValueError(f"noise_variance must be finite and >= 0, got {noise_variance!r}")
     centred = windows - windows.mean(axis=(1, 2), keepdims=True)
     power = np.mean(fft.dctn(centred, type=2, norm="ortho", axes=(1, 2)) ** 2, axis=0)
     floor = _SPECTRUM_FLOOR * max(noise_variance, 1e-12)
@@ -251,6 +265,39 @@ def measured_spectrum(windows, noise_variance=0.0):
     ratio[0, 0] = 0.5 * (ratio[0, 1] + ratio[1, 0])  # the constant: no prior at all
     return SceneSpectrum(np.maximum(ndimage.uniform_filter(ratio, size=3, mode="nearest"),
                                     floor * eigenvalues.max()))
+
+
+def check_sharpest(bank, patch, channels="luminance"):
+    """Whether ``identify(..., scene_blur="sharpest")`` can run, before any work.
+
+    Parameters
+    ----------
+    bank : PSFBank
+        It needs a no-blur PSF (:meth:`blurmap.PSFBank.no_blur`).
+    patch : int or (int, int)
+        2-D patches: the spectrum is measured on them.
+    channels : {"luminance", "joint"}, optional
+        The spectrum is measured on the luminance: not with joint channels.
+
+    Raises
+    ------
+    ValueError
+        Saying which need is not met.
+
+    Examples
+    --------
+    >>> check_sharpest(PSFBank.motion([1, 3]), 15) is None
+    True
+    """
+    if not bank.no_blur():
+        raise ValueError("scene_blur='sharpest' needs a bank with a no-blur PSF (a unit "
+                         "impulse, e.g. a motion of 1 px)")
+    if min(as_pair(patch, "patch")) < 2:
+        raise ValueError("scene_blur='sharpest' needs 2-D patches: a spectrum is measured on "
+                         "them")
+    if channels == "joint":
+        raise ValueError("scene_blur='sharpest' is measured on the luminance: use "
+                         "channels='luminance'")
 
 
 def fit_patch_shape(patch):

@@ -822,7 +822,10 @@ def _check_label_prior(label_prior, bank):
     """The label prior as K probabilities summing to 1, or None for the uniform one."""
     if label_prior is None:
         return None
-    if isinstance(label_prior, numbers.Real) and not isinstance(label_prior, (bool, np.bool_)):
+    if isinstance(label_prior, (bool, np.bool_)):
+        raise TypeError(f"label_prior must be a number or an array of K numbers, got "
+                        f"{label_prior!r}")
+    if isinstance(label_prior, numbers.Real):
         return no_blur_prior(bank, label_prior)
     try:
         prior = np.asarray(label_prior, dtype=np.float64)

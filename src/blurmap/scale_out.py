@@ -194,7 +194,7 @@ def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search,
     if execution.workers is None:  # the tasks are the parallelism: one thread each
         execution = dataclasses.replace(execution, workers=1)
 
-    def score(image, bank, grid, mask):
+    def score(image, bank, grid, mask, scene_blur=scene_blur):
         return score_checked(image, bank, grid, mask, method=method, search=search,
                              execution=execution, cache=cache, scene_blur=scene_blur)
 
@@ -206,7 +206,8 @@ def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search,
                                                       order="rc")]
         orientations = orientation_of_sums(*(grid.sum_in_patches(t) for t in tensor))
         return scores, aperture_evidence(image, bank, grid, mask & scores.scored,
-                                         score=score, orientations=orientations)
+                                         score=score, scene_blur=scene_blur,
+                                         orientations=orientations)
 
 
 def _empty_evidence(grid, n_psfs):

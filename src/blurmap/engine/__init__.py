@@ -25,6 +25,7 @@ from .decomposition import (
     check_scene_blur,
     decompose,
     prior_axes,
+    profile_prior,
     valid_convolution_matrix,
 )
 from .projection import BasisSpectra, basis_spectra, project_windows
@@ -33,5 +34,5 @@ __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "Grid
            "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
            "check_scene_blur",
            "curvature_bounds", "decompose", "log_gl", "log_gl_grid", "log_weights",
-           "noise_sigma", "prior_axes", "project_windows", "score_patches",
+           "noise_sigma", "prior_axes", "profile_prior", "project_windows", "score_patches",
            "valid_convolution_matrix"]

@@ -51,14 +51,27 @@ class SceneSpectrum:
     ratio : array_like, 2-D, positive
         ``r`` at the frequencies ``omega_i = pi k_i / n_i`` (``k_i = 0 .. n_i - 1``, the
         DCT-II modes of an ``n_1 x n_2`` grid), rows then columns; read at other
-        frequencies by bilinear interpolation of ``log r`` (extrapolated linearly up to
-        ``pi``). Its scale is
-        immaterial (alpha absorbs it): it is kept divided by its mean on the lowest
-        frequencies (``k_1 + k_2 <= 2`` but not 0). ``r`` of ones is the paper's prior.
+        frequencies by bilinear interpolation of ``log r``, and beyond the last ones as at
+        the last. Its scale is immaterial (alpha absorbs it). ``r`` of ones is the paper's
+        prior. A 1-row or 1-column patch reads the first row (``omega_1 = 0``).
+
+    Attributes
+    ----------
+    ratio : ndarray
+        The table, read-only, divided by the power of two nearest its mean on the lowest
+        frequencies (``k_1 + k_2 <= 2`` but not 0): exact, so a table read back from a file
+        is the same prior.
+    token : str
+        A digest of the table: its name in the decomposition cache.
+
+    Raises
+    ------
+    ValueError
+        A table that is not 2-D of at least 2 x 2, or not finite and positive.
 
     Examples
     --------
-    >>> flat = SceneSpectrum(np.full((5, 5), 3.0))
+    >>> flat = SceneSpectrum(np.full((5, 5), 4.0))
     >>> flat.at(np.array([0.1, 3.0]), np.array([2.0, 0.5])).tolist()
     [1.0, 1.0]
     >>> flat == SceneSpectrum(np.ones((5, 5)))
@@ -74,28 +87,70 @@ class SceneSpectrum:
             raise ValueError("a scene spectrum must be finite and positive")
         k1, k2 = np.indices(ratio.shape)
         low = (k1 + k2 <= 2) & (k1 + k2 > 0)
-        self.ratio = ratio / ratio[low].mean()
+        self.ratio = ratio / 2.0 ** np.round(np.log2(ratio[low].mean()))
         self.ratio.flags.writeable = False
-        self._interpolate = RegularGridInterpolator(
-            tuple(np.pi * np.arange(n) / n for n in ratio.shape), np.log(self.ratio),
-            bounds_error=False, fill_value=None)
+        self._nodes = tuple(np.pi * np.arange(n) / n for n in ratio.shape)
+        self._interpolate = RegularGridInterpolator(self._nodes, np.log(self.ratio))
         self.token = hashlib.sha256(f"{ratio.shape}".encode() + self.ratio.tobytes()
                                     ).hexdigest()[:16]
 
     def at(self, omega_1, omega_2):
-        """``r`` at frequencies (rad per px) along rows and columns, broadcast together."""
-        omega_1, omega_2 = np.broadcast_arrays(np.minimum(np.abs(omega_1), np.pi),
-                                               np.minimum(np.abs(omega_2), np.pi))
-        return np.exp(self._interpolate(np.stack([omega_1, omega_2], axis=-1)))
+        """``r`` at frequencies along the rows and the columns.
+
+        Parameters
+        ----------
+        omega_1, omega_2 : array_like
+            rad per px, broadcast together; their signs do not matter (the prior is even).
+
+        Returns
+        -------
+        ndarray
+            ``r`` of their broadcast shape.
+        """
+        omega_1, omega_2 = np.broadcast_arrays(np.abs(omega_1), np.abs(omega_2))
+        points = np.stack([np.minimum(omega_1, self._nodes[0][-1]),
+                           np.minimum(omega_2, self._nodes[1][-1])], axis=-1)
+        return np.exp(self._interpolate(points))
+
+    def along(self, angle):
+        """The spectrum of the profiles across ``angle`` (those of :mod:`blurmap.aperture`:
+        pixels binned by ``i cos + j sin`` in steps of ``w = max(|cos|, |sin|)``), as a
+        table whose first row a 1-row patch reads.
+
+        A profile averages the scene along its edges: its spectrum is the scene's on the
+        line of frequencies ``(omega / w) (|cos|, |sin|)``, ``omega`` per bin.
+
+        Examples
+        --------
+        >>> table = np.outer(np.linspace(1, 2, 8), np.linspace(1, 0.1, 8))
+        >>> rows, cols = SceneSpectrum(table).along(0.0), SceneSpectrum(table).along(np.pi / 2)
+        >>> bool(rows.ratio[0, -1] > 1), bool(cols.ratio[0, -1] < 0.5)
+        (True, True)
+        """
+        cos, sin = abs(np.cos(angle)), abs(np.sin(angle))
+        step = max(cos, sin)
+        n = max(self.ratio.shape)
+        omega = np.pi * np.arange(n) / n
+        line = self.at(omega * cos / step, omega * sin / step)
+        return SceneSpectrum(np.vstack([line, line]))
 
     def __eq__(self, other):
-        return isinstance(other, SceneSpectrum) and self.token == other.token
+        if not isinstance(other, SceneSpectrum):
+            return NotImplemented
+        return self.token == other.token
 
     def __hash__(self):
         return hash(self.token)
 
     def __repr__(self):
         return f"SceneSpectrum({self.ratio.shape[0]} x {self.ratio.shape[1]}, {self.token})"
+
+
+def profile_prior(scene_blur, angle):
+    """The prior of the profiles across ``angle`` for the patches' ``scene_blur``: a scene
+    blur as it is, a :class:`SceneSpectrum` read along the profiles
+    (:meth:`SceneSpectrum.along`)."""
+    return scene_blur.along(angle) if isinstance(scene_blur, SceneSpectrum) else scene_blur
 
 
 def prior_axes(patch_shape):
