@@ -379,6 +379,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                     cache=cache, progress=progress)
     settings = {"bank": args.bank, "patch": list(bmap.patch), "step": list(bmap.step),
                 "method": args.method, "scene_blur": _scene_blur_record(bmap.scene_blur),
+                "sharp_patches": bmap.timings.get("sharp_patches"),
                 "scene_blur_option": args.scene_blur,
                 "scales": scales if isinstance(scales, (str, int)) else list(scales),
                 "channels": args.channels, "aperture": args.aperture,

@@ -17,8 +17,8 @@ The maps come back as numpy arrays in a :class:`BlurMap` (their size is the grid
 for the scores), equal to those of the in-memory ``identify`` on the same image: labels
 equal, costs to rounding (tested on chunkings not aligned with the step). The tasks run on
 dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
-is active. Not on dask arrays yet: ``scene_blur="auto"``, several scales and
-``channels="joint"``.
+is active. Not on dask arrays yet: ``scene_blur="auto"`` or ``"sharpest"`` (a given
+scene spectrum works), several scales and ``channels="joint"``.
 
 :func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
 cluster of processes or a remote ``distributed`` cluster, with the decompositions computed

@@ -133,7 +133,7 @@ class GridScores:
     at_edge: np.ndarray
     scored: np.ndarray
     method: str = "exact"
-    scene_blur: float = 0.0
+    scene_blur: "float | engine.SceneSpectrum" = 0.0
     log_alpha_grid: np.ndarray = field(default_factory=lambda: AlphaSearch().log_grid)
     timings: dict = field(default_factory=dict)
 
