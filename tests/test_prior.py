@@ -336,6 +336,9 @@ def test_sharpest_measures_the_spectrum_on_its_pilots_sharp_patches(tmp_path):
     assert sharpest.timings["sharp_patches"] == fit.patches
     assert sharpest == identify(image, bank, patch=15, step=8, scene_blur=fit.scene_blur,
                                 cache=cache)
+    scaled = identify(image, bank, patch=15, step=8, scene_blur="sharpest", scales=(1, 2),
+                      cache=cache)  # the coarse scale reads block means: its own prior
+    assert isinstance(scaled.scene_blur, SceneSpectrum) and scaled.timings["sharp_patches"] > 0
     sharpest.save(tmp_path / "map.npz")
     loaded = BlurMap.load(tmp_path / "map.npz")
     assert loaded == sharpest and loaded.scene_blur == fit.scene_blur

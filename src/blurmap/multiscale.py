@@ -263,6 +263,8 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
                                              np.arange(len(grid.cols))), claim, 1)
     scale[claim] = 1
     timings["total_s"] = sum(timings.values())
+    if "sharp_patches" in fine.timings:  # the full-resolution reading's measured spectrum
+        timings["sharp_patches"] = fine.timings["sharp_patches"]
     # the aperture evidence of the full-resolution patches: the merged scores are theirs
     bmap = select(merged, bank, mask=scale > 0, timings=timings, aperture=fine.aperture)
     bmap.scale = scale
