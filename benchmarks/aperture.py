@@ -13,7 +13,10 @@ Per scene: the share of patches with one dominant orientation scored on their pr
 (``bmap.ambiguous``), and the share of patches whose label has the right direction (no
 motion or 2 px either way on the background, as in Fig. 4; the objects' direction), raw
 over the estimated patches and after ``regularize`` (default smoothness, contrast weights)
-over every patch, with ``identify(aperture=False)`` (before) and the default (after).
+over every patch, with ``identify(aperture=False)`` (before) and the default (after); and
+regularised with the scene's spectrum measured on its sharp patches and a label prior
+(``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``: the options for moving
+objects over a static scene, see ``prior.py`` (e)).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
 regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: three
@@ -153,6 +156,9 @@ def run_scene(textures, bank, settings):
                               aperture=aperture)
         seconds[name] = time.perf_counter() - started
         maps[f"{name} regularised"] = regularize(maps[name], image=blurred)
+    sharpest = identify(blurred, bank, patch=settings["patch"], step=settings["step"],
+                        scene_blur="sharpest")
+    maps["sharpest regularised"] = regularize(sharpest, image=blurred, label_prior=0.5)
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -173,20 +179,20 @@ def percent(share):
 
 def report(rows, settings):
     header = ["scene (background / lower / upper)", "region", "ambiguous",
-              "raw before", "raw after", "regularised before", "regularised after"]
+              "raw before", "raw after", "regularised before", "regularised after",
+              "regularised, sharpest + P(no blur) = 0.5"]
+    columns = ("before", "after", "before regularised", "after regularised",
+               "sharpest regularised")
     lines, totals = [], {}
     for scene, row in rows.items():
         for region in ("background", "objects"):
-            values = [row[region, n] for n in ("before", "after", "before regularised",
-                                               "after regularised")]
-            for key, value in zip(("raw before", "raw after", "reg before", "reg after"),
-                                  values, strict=True):
+            values = [row[region, n] for n in columns]
+            for key, value in zip(columns, values, strict=True):
                 totals.setdefault((region, key), []).append(value)
             lines.append([scene, region, percent(row[region, "ambiguous share"]),
                           *map(percent, values)])
     for region in ("background", "objects"):
-        means = [np.nanmean(totals[region, k]) for k in ("raw before", "raw after",
-                                                          "reg before", "reg after")]
+        means = [np.nanmean(totals[region, k]) for k in columns]
         lines.append(["**mean over the scenes**", region, "", *map(percent, means)])
     ratio = np.mean([r["seconds"]["after"] / r["seconds"]["before"] for r in rows.values()])
     shape, patch, step = settings["shape"], settings["patch"], settings["step"]
@@ -200,7 +206,9 @@ def report(rows, settings):
         "2 px either way), raw over the estimated patches, regularised (default smoothness, "
         "contrast weights) over every patch; 'before': identify(aperture=False), 'after': "
         "the default (the ambiguous patches scored on their profile). 'ambiguous': share of "
-        "the estimated patches of the region scored on their profile.", "",
+        "the estimated patches of the region scored on their profile. Last column: "
+        "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5 (the options "
+        "for moving objects over a static scene, prior.md (e)).", "",
         markdown_table(header, lines), "",
         f"identify takes {ratio:.2f} times as long with the profile scores (mean over the "
         "scenes; the decompositions of the projected PSFs are cached).", "",
