@@ -150,13 +150,15 @@ def test_the_cli_default_follows_the_file_as_stored(tmp_path):
     image = blurred_camera(6.0)[:160, :160]
     io.write_image(tmp_path / "wide.png", image)
     np.save(tmp_path / "wide.npy", image)
-    for name, expected in (("wide.png", "auto"), ("wide.npy", 1)):
+    for name, several in (("wide.png", True), ("wide.npy", False)):
         out = tmp_path / name.replace(".", "_")
         assert main(["identify", str(tmp_path / name), "--bank", "gaussian:1-7:2",
                      "--patch", "21", "--step", "10", "--no-cache", "--quiet",
                      "--out", str(out)]) == 0
-        assert json.loads((out / "summary.json").read_text())["settings"]["scales"] == expected
-        assert (BlurMap.load(out / "blurmap.npz").scale is None) == (expected == 1)
+        settings = json.loads((out / "summary.json").read_text())["settings"]
+        assert settings["scales_option"] == "default"
+        assert (len(settings["scales"]) > 1) == several and settings["scales"][0] == 1
+        assert (BlurMap.load(out / "blurmap.npz").scale is None) == (not several)
 
 
 def test_the_cli_gives_8_bit_files_with_a_disk_bank_a_noise_floor(tmp_path):

@@ -17,7 +17,7 @@ from . import __version__, io, plot
 from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
-from .eight_bit import check_dither, default_scales
+from .eight_bit import check_dither
 from .engine import SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .identify import identify
@@ -318,13 +318,11 @@ def _label_prior(value, bank):
     return no_blur_prior(bank, value)
 
 
-def _scales(text, *, bank=None, eight_bit=False, channels="luminance"):
-    """The scales of ``--scales``; its default as :func:`blurmap.identify`'s for the image
-    as stored."""
+def _scales(text):
+    """The scales of ``--scales``: None for the default, which :func:`blurmap.identify`
+    decides from the image as stored."""
     if text == "default":
-        if bank is None or channels == "joint":
-            return 1
-        return default_scales(bank, eight_bit=eight_bit)
+        return None
     if text == "auto":
         return text
     try:
@@ -368,8 +366,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
         mask = np.ones(grid.shape, dtype=bool)
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
-    eight_bit = stored.dtype == np.uint8  # the file's 8 bits, lost in the float image
-    scales = _scales(args.scales, bank=bank, eight_bit=eight_bit, channels=args.channels)
+    scales = _scales(args.scales)
     bmap = identify(stored, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=stored_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
@@ -381,7 +378,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                 "method": args.method, "scene_blur": _scene_blur_record(bmap.scene_blur),
                 "sharp_patches": bmap.timings.get("sharp_patches"),
                 "scene_blur_option": args.scene_blur,
-                "scales": scales if isinstance(scales, (str, int)) else list(scales),
+                "scales": bmap.settings["scales"], "scales_option": args.scales,
                 "channels": args.channels, "aperture": args.aperture,
                 "dither": bmap.settings["dither"],
                 "texture": args.texture,
