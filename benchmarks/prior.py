@@ -25,8 +25,10 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
 (e) The scene's whole spectrum measured on its sharp patches (``scene_blur="sharpest"``)
     and a label prior (``regularize(..., label_prior=0.5)``: the no-blur PSF as likely as
     all the motions together), against the fitted scene blur, on the scenes of (a), every
-    seed; besides the IoU, the share of each object's patches labelled with its direction
-    (inside) and the share of the patches of its direction that lie in it (precision).
+    seed, and a two-pass variant (the label prior decides where the moving regions are, a
+    uniform one within half a patch of them: ``regularised_with_outlines``); besides the
+    IoU, the share of each object's patches labelled with its direction (inside) and the
+    share of the patches of its direction that lie in it (precision).
     Also Fig. 1 regularised with and without the label prior (the paper's own bank has a
     no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three backgrounds, the
     regularised maps of both.
@@ -44,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from scipy import ndimage
 from skimage import color
 
 import fig1_motion
@@ -52,6 +55,7 @@ import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.grid import PatchGrid
 from blurmap.plot import save_figure
+from blurmap.posterior import no_blur_prior
 from blurmap.prior import fit_scene_blur, measured_spectrum
 from blurmap.simulation import accuracy, patch_truth
 from common import benchmark_parser, coded_aperture_bank, machine, markdown_table
@@ -200,7 +204,23 @@ SPECTRUM_SETTINGS = {
     "scene blur (auto) + P(no blur) = 0.5": ("auto", 0.5),
     "spectrum (sharpest)": ("sharpest", None),
     "spectrum (sharpest) + P(no blur) = 0.5": ("sharpest", 0.5),
+    "spectrum (sharpest) + P(no blur) = 0.5, outlines uniform": ("sharpest", "outlines"),
 }
+OUTLINE_REACH = 2
+"""Grid steps around the moving regions of the first pass where the second pass takes a
+uniform label prior (half a 25 x 25 patch at step 5)."""
+
+
+def regularised_with_outlines(raw, image, reach=OUTLINE_REACH):
+    """Two passes: the no-blur prior of 0.5 decides where the moving regions are; within
+    ``reach`` grid steps of them, a uniform prior lets the evidence alone place the
+    outline (a per-patch label prior)."""
+    first = regularize(raw, image=image, label_prior=0.5)
+    moving = first.label != raw.bank.no_blur()[0]
+    band = ndimage.binary_dilation(moving, iterations=reach)
+    prior = np.where(band[None], 1.0 / len(raw.bank),
+                     no_blur_prior(raw.bank, 0.5)[:, None, None])
+    return regularize(raw, image=image, label_prior=prior)
 SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
 
 
@@ -229,7 +249,8 @@ def spectrum_rows(background, settings, bank):
         static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
         for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
             raw = maps[prior]
-            smooth = regularize(raw, image=image, label_prior=label_prior)
+            smooth = (regularised_with_outlines(raw, image) if label_prior == "outlines"
+                      else regularize(raw, image=image, label_prior=label_prior))
             iou = object_iou(smooth, masks, bank, every=True)
             shares = object_shares(smooth, masks, bank)
             found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
@@ -455,7 +476,9 @@ def main():
         "the scene's DCT spectrum (less the noise), and the image is identified again under "
         "it. `regularize(..., label_prior=0.5)`: the same prior in the regularised map. "
         "Inside: the object's patches labelled with its direction; precision: the patches "
-        "of its direction that lie in it.", "",
+        "of its direction that lie in it. 'Outlines uniform': a second `regularize` with a "
+        f"uniform label prior within {OUTLINE_REACH} grid steps of the first pass's moving "
+        "regions (a label prior per patch), the no-blur prior elsewhere.", "",
         spectrum, "",
         "The paper's Fig. 1 (its bank starts at 1 px, no motion; 1-D patches, where no "
         "spectrum is measured), regularised:", "",

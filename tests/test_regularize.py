@@ -422,6 +422,24 @@ def test_a_label_prior_is_bayes_rule_on_each_patch_without_smoothness(raw_map):
                                   regularize(bmap, smoothness=2.0, label_prior=prior).label)
 
 
+def test_a_label_prior_per_patch_acts_on_its_own_patches(raw_map):
+    _, bmap = raw_map
+    strong = np.array([0.9, 0.1 / 3, 0.1 / 3, 0.1 / 3])
+    per_patch = np.full((4, *bmap.grid.shape), 0.25)
+    left = np.zeros(bmap.grid.shape, bool)
+    left[:, : bmap.grid.shape[1] // 2] = True
+    per_patch[:, left] = strong[:, None]
+    smooth = regularize(bmap, smoothness=0, label_prior=per_patch)
+    expected = np.where(left, np.argmax(np.nan_to_num(bmap.posterior) * strong[:, None, None],
+                                        axis=0), bmap.label)
+    estimated = bmap.estimated
+    np.testing.assert_array_equal(smooth.label[estimated], expected[estimated])
+    assert (smooth.label[left & estimated] != bmap.label[left & estimated]).any()
+    assert smooth.regularization["label_prior"] == "per patch"
+    with pytest.raises(ValueError, match="grid"):
+        regularize(bmap, label_prior=per_patch[:, :-1])
+
+
 def test_no_blur_prior_shares_the_rest_evenly():
     assert no_blur_prior(BANK).tolist() == pytest.approx([0.5, 1 / 6, 1 / 6, 1 / 6])
     bank = PSFBank.motion([2, 3]) + PSFBank.motion([1], angle=90)

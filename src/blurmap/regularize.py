@@ -717,10 +717,11 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
         slowly under a strong smoothness: at 8 times the default it ends some 3 % above the
         graph cut's energy after the default iterations, 1.3 % after 20 (at the default, 0.4
         % and 0.02 %; see ``benchmarks/results/solvers.md``).
-    label_prior : float or array_like (K,), optional
-        The prior probability of each PSF on every patch, instead of the raw posterior's
-        uniform one: positive weights (normalised here), or one number ``p`` in (0, 1), the
-        prior of the bank's no-blur PSF (:func:`blurmap.posterior.no_blur_prior`).
+    label_prior : float, array_like (K,) or (K, rows, cols), optional
+        The prior probability of each PSF, instead of the raw posterior's uniform one:
+        positive weights (normalised here over the PSFs), the same on every patch or one
+        set per patch of the grid; or one number ``p`` in (0, 1), the prior of the bank's
+        no-blur PSF on every patch (:func:`blurmap.posterior.no_blur_prior`).
         ``p = 0.5`` ("a patch is as likely sharp as blurred") keeps static regions of a
         motion scene static where their own texture is as well explained by a short motion
         (``benchmarks/prior.py``).
@@ -761,7 +762,8 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     ``smoothness``, ``pairwise`` (``"linear"``, ``"potts"`` or ``"array"``), ``solver``
     (``"trws"`` or ``"expansion"``), ``energy`` (``E`` of the labels), ``contrast`` (whether
     ``image`` was given), ``connectivity``, ``iterations`` (TRW-S iterations or expansion
-    cycles) and ``label_prior`` (the K probabilities, or None for the uniform prior);
+    cycles) and ``label_prior`` (the K probabilities, ``"per patch"``, or None for the
+    uniform prior);
     ``timings["regularize_s"]`` the seconds it took.
 
     The TRW-S marginals are approximate: the softmax of the negative node beliefs, which on a
@@ -792,7 +794,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     _check_iterations(iterations)
-    prior = _check_label_prior(label_prior, bmap.bank)
+    prior = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_matrix, pairwise_name = _pairwise_for(bmap.bank, pairwise)
     image = None if image is None else _check_image(image, bmap.grid)
     started = time.perf_counter()
@@ -800,7 +802,7 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     bmap = bmap.raw()  # a regularised map again: from its raw labels, not its marginals
     unary = unary_from_posterior(bmap.posterior, where=bmap.estimated)
     if prior is not None:
-        unary = unary - np.log(prior)[:, None, None]
+        unary = unary - np.log(prior if prior.ndim == 3 else prior[:, None, None])
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
     solution = minimise_energy(unary, cost_matrix, weights, solver=solver,
                                iterations=iterations)
@@ -812,14 +814,16 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
               "solver": "expansion" if solver == "expansion" else "trws",
               "energy": solution.energy, "contrast": image is not None,
               "connectivity": connectivity, "iterations": solution.iterations,
-              "label_prior": None if prior is None else prior.tolist()}
+              "label_prior": None if prior is None else (
+                  prior.tolist() if prior.ndim == 1 else "per patch")}
     timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
     return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
                                timings=timings, regularization=record)
 
 
-def _check_label_prior(label_prior, bank):
-    """The label prior as K probabilities summing to 1, or None for the uniform one."""
+def _check_label_prior(label_prior, bank, grid_shape):
+    """The label prior as K probabilities summing to 1 (per patch: (K, rows, cols)), or
+    None for the uniform one."""
     if label_prior is None:
         return None
     if isinstance(label_prior, (bool, np.bool_)):
@@ -832,11 +836,13 @@ def _check_label_prior(label_prior, bank):
     except (TypeError, ValueError):
         raise TypeError("label_prior must be a number or an array of K numbers, got "
                         f"{type(label_prior).__name__}") from None
-    if prior.shape != (len(bank),):
-        raise ValueError(f"label_prior of shape {prior.shape} for a bank of {len(bank)} PSFs")
+    if prior.shape not in ((len(bank),), (len(bank), *grid_shape)):
+        raise ValueError(f"label_prior of shape {prior.shape} for a bank of {len(bank)} PSFs "
+                         f"on a grid of {grid_shape}: need ({len(bank)},) or "
+                         f"({len(bank)}, {grid_shape[0]}, {grid_shape[1]})")
     if not np.all(np.isfinite(prior)) or np.any(prior <= 0):
         raise ValueError("label_prior must hold finite positive weights")
-    return prior / prior.sum()
+    return prior / prior.sum(axis=0)
 
 
 def _fields_of_labels(bmap, labels, posterior):
