@@ -290,6 +290,37 @@ def fig1_regularised_rows(settings):
                            "moving rows read as 1 px"], rows)
 
 
+COVER_BINS = (0.0, 1e-9, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0 + 1e-9)
+"""Edges of the share of a patch's window that the lower object covers."""
+COVER_NAMES = ("0", "< 0.1", "0.1 - 0.2", "0.2 - 0.3", "0.3 - 0.5", "0.5 - 0.7", ">= 0.7")
+
+
+def cover_rows(settings, bank, background="gravel"):
+    """Where the IoU is lost: the share of patches labelled with the lower object's
+    direction, by how much of their window the object covers (seed 0)."""
+    scene, labels, masks = objects_scene(background, settings["shape"], bank)
+    image, _ = simulate(scene, bank, labels=labels, noise=NOISE, seed=0)
+    raw = identify(image, bank, patch=settings["patch"], step=settings["step"],
+                   scene_blur="sharpest")
+    obj = fig4_objects.OBJECTS[0]
+    label = fig4_objects.label_of(bank, obj["direction"], obj["length"])
+    cover = (raw.grid.windows(labels) == label).mean(axis=(2, 3))
+    directions = fig4_objects.direction_of(bank)
+    maps = {"spectrum (sharpest), raw": raw,
+            "+ P(no blur) = 0.5, regularised": regularize(raw, image=image, label_prior=0.5),
+            "+ P(no blur) = 0.5, outlines uniform": regularised_with_outlines(raw, image)}
+    rows = []
+    for name, bmap in maps.items():
+        found = (directions[np.maximum(bmap.label, 0)] == obj["direction"]) & (bmap.label >= 0)
+        cells = []
+        for low, high in zip(COVER_BINS[:-1], COVER_BINS[1:], strict=True):
+            where = (cover >= low) & (cover < high) & (bmap.label >= 0)
+            cells.append(f"{100 * found[where].mean():.0f} % ({where.sum()})"
+                         if where.any() else "-")
+        rows.append([name, *cells])
+    return markdown_table(["map", *COVER_NAMES], rows)
+
+
 def run_spectrum(settings):
     bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
     rows, shown = [], {}
@@ -302,7 +333,8 @@ def run_spectrum(settings):
               *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
               *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
               "identify s"]
-    return markdown_table(header, rows), fig1_regularised_rows(settings), shown
+    return (markdown_table(header, rows), fig1_regularised_rows(settings),
+            cover_rows(settings, bank), shown)
 
 
 def spectrum_figure(shown):
@@ -446,8 +478,8 @@ def main():
     print(figures, flush=True)
     limits = run_limits(settings)
     print(limits, flush=True)
-    spectrum, fig1_regularised, spectrum_shown = run_spectrum(settings)
-    print(spectrum, fig1_regularised, sep="\n\n", flush=True)
+    spectrum, fig1_regularised, covers, spectrum_shown = run_spectrum(settings)
+    print(spectrum, fig1_regularised, covers, sep="\n\n", flush=True)
     real = run_real(settings, args.data)
     text = "\n".join([
         "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
@@ -480,6 +512,12 @@ def main():
         f"uniform label prior within {OUTLINE_REACH} grid steps of the first pass's moving "
         "regions (a label prior per patch), the no-blur prior elsewhere.", "",
         spectrum, "",
+        "Where the IoU is lost (gravel, seed 0): the share of patches labelled with the "
+        "lower object's direction (count in brackets), by the share of their window that "
+        "the object covers. A patch whose centre lies in the object has about half its "
+        "window or more in it; a map labelling each patch with its window's majority would "
+        "have IoUs near 0.98.", "",
+        covers, "",
         "The paper's Fig. 1 (its bank starts at 1 px, no motion; 1-D patches, where no "
         "spectrum is measured), regularised:", "",
         fig1_regularised, "",
