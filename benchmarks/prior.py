@@ -216,7 +216,7 @@ def regularised_with_outlines(raw, image, reach=OUTLINE_REACH):
     ``reach`` grid steps of them, a uniform prior lets the evidence alone place the
     outline (a per-patch label prior)."""
     first = regularize(raw, image=image, label_prior=0.5)
-    moving = first.label != raw.bank.no_blur()[0]
+    moving = ~np.isin(first.label, raw.bank.no_blur())
     band = ndimage.binary_dilation(moving, iterations=reach)
     prior = np.where(band[None], 1.0 / len(raw.bank),
                      no_blur_prior(raw.bank, 0.5)[:, None, None])

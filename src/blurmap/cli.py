@@ -22,6 +22,7 @@ from .engine import SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .identify import identify
 from .maps import BlurMap
+from .posterior import no_blur_prior
 from .prior import check_sharpest
 from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
@@ -311,11 +312,7 @@ def _checked_prior_options(args, bank):
 
 def _label_prior(value, bank):
     """The label prior of ``--no-blur-prior`` for ``bank``, checked before any work."""
-    if value is None:
-        return None
-    from .posterior import no_blur_prior
-
-    return no_blur_prior(bank, value)
+    return None if value is None else no_blur_prior(bank, value)
 
 
 def _scales(text):

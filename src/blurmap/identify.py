@@ -104,10 +104,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         more oriented than the paper's prior; use it with
         ``regularize(..., label_prior=0.5)``; not with ``channels="joint"``. A
         :class:`blurmap.engine.SceneSpectrum`: that spectrum. Recorded in
-        ``bmap.scene_blur``;
-        ``bmap.timings["sharp_patches"]``: how many patches the spectrum was measured on
-        (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`, the pilot's scene blur
-        stays).
+        ``bmap.scene_blur``; ``bmap.timings["sharp_patches"]``: how many patches the
+        spectrum was measured on (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`,
+        the pilot's scene blur stays).
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs
@@ -342,9 +341,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
             fit_s = time.perf_counter() - started - texture_s
             # this image's own prior: its decompositions serve no other image, so they
             # stay in memory instead of filling the disk cache
-            bmap = labelled(fitted.scene_blur,
+            bmap = labelled(fitted.scene_blur,  # its timings count the pilot in fit_s
                             cache if not cache.disk else DecompositionCache(disk=False))
-            bmap.timings["scene_blur_fit_s"] = fit_s
         bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = settings

@@ -104,13 +104,11 @@ def coarse_scene_blur(scene_blur, factor):
     >>> coarse_scene_blur(0.0, 1), coarse_scene_blur("auto", 4)
     (0.0, 'auto')
     """
-    if scene_blur == "sharpest" and factor > 1:
-        return block_mean_scene_blur(factor)  # the spectrum of the full-resolution patches
+    if scene_blur == "sharpest" or isinstance(scene_blur, SceneSpectrum):
+        # a spectrum of full-resolution patches: block means have their own
+        return scene_blur if factor == 1 else block_mean_scene_blur(factor)
     if isinstance(scene_blur, str):
         return scene_blur
-    if isinstance(scene_blur, SceneSpectrum):
-        # measured on full-resolution patches: block means have their own spectrum
-        return scene_blur if factor == 1 else block_mean_scene_blur(factor)
     return float(np.hypot(scene_blur / factor, block_mean_scene_blur(factor)))
 
 

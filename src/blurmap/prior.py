@@ -212,14 +212,13 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
         check_probability(no_blur_prior)
         weight = np.ones(len(pilot.bank))
     prob = np.nan_to_num(pilot.posterior, nan=-1.0) * weight[:, None, None]
-    none = none[0]  # identical PSFs, identical scores
-    sharp = pilot.estimated & np.isin(np.argmax(prob, axis=0), pilot.bank.no_blur()) \
-        & np.isfinite(pilot.scores.residual[none])
+    residual = pilot.scores.residual[none[0]]  # identical PSFs, identical scores
+    sharp = pilot.estimated & np.isin(np.argmax(prob, axis=0), none) & np.isfinite(residual)
     sharp = _spread(sharp, MAX_SPECTRUM_PATCHES)
     if sharp.sum() < MIN_SHARP_PATCHES:
         return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
                                 patches=int(sharp.sum()))
-    noise = engine.noise_sigma(pilot.scores.residual[none][sharp], grid.n_pixels)
+    noise = engine.noise_sigma(residual[sharp], grid.n_pixels)
     spectrum = measured_spectrum(grid.windows(image)[sharp],
                                  noise_variance=float(np.median(noise)) ** 2)
     return SceneSpectrumFit(scene_blur=spectrum, pilot=pilot.scene_blur,
@@ -259,8 +258,7 @@ def measured_spectrum(windows, *, noise_variance=0.0):
     centred = windows - windows.mean(axis=(1, 2), keepdims=True)
     power = np.mean(fft.dctn(centred, type=2, norm="ortho", axes=(1, 2)) ** 2, axis=0)
     floor = _SPECTRUM_FLOOR * max(noise_variance, 1e-12)
-    eigenvalues = sum(np.meshgrid(*(2.0 - 2.0 * np.cos(np.pi * np.arange(n) / n)
-                                    for n in power.shape), indexing="ij"))
+    eigenvalues = engine.laplacian_eigenvalues(power.shape)
     ratio = np.maximum(power - noise_variance, floor) * eigenvalues
     ratio[0, 0] = 0.5 * (ratio[0, 1] + ratio[1, 0])  # the constant: no prior at all
     return SceneSpectrum(np.maximum(ndimage.uniform_filter(ratio, size=3, mode="nearest"),

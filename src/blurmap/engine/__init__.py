@@ -24,6 +24,7 @@ from .decomposition import (
     SceneSpectrum,
     check_scene_blur,
     decompose,
+    laplacian_eigenvalues,
     prior_axes,
     profile_prior,
     valid_convolution_matrix,
@@ -32,7 +33,7 @@ from .projection import BasisSpectra, basis_spectra, project_windows
 
 __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "GridPass",
            "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
-           "check_scene_blur",
-           "curvature_bounds", "decompose", "log_gl", "log_gl_grid", "log_weights",
+           "check_scene_blur", "curvature_bounds", "decompose", "laplacian_eigenvalues",
+           "log_gl", "log_gl_grid", "log_weights",
            "noise_sigma", "prior_axes", "profile_prior", "project_windows", "score_patches",
            "valid_convolution_matrix"]

@@ -197,8 +197,15 @@ def valid_convolution_matrix(psf, patch_shape):
     return matrix
 
 
-def _laplacian_eigenvalues(grid_shape, axes, periodic):
-    """Eigenvalues of the grid Laplacian in its DCT-II (Neumann) or DFT (periodic) basis."""
+def laplacian_eigenvalues(grid_shape, axes=(0, 1), periodic=False):
+    """Eigenvalues of the grid Laplacian ``D^T D`` (first differences along ``axes``) in
+    its DCT-II (Neumann) or DFT (periodic) basis, one per mode of ``grid_shape``.
+
+    Examples
+    --------
+    >>> laplacian_eigenvalues((1, 4), axes=(1,)).round(3).tolist()
+    [[0.0, 0.586, 2.0, 3.414]]
+    """
     eig = np.zeros(grid_shape)
     for axis in axes:
         m = grid_shape[axis]
@@ -213,7 +220,7 @@ def _laplacian_eigenvalues(grid_shape, axes, periodic):
 def _prior_spectrum(grid_shape, axes, periodic, scene_blur):
     """The prior covariance in the grid's DCT-II (or DFT) basis: ``exp(-s^2 omega^2) / lambda``
     (or ``r(omega) / lambda``) off the null space, 0 on it."""
-    spectrum = _pseudo_inverse(_laplacian_eigenvalues(grid_shape, axes, periodic), axes)
+    spectrum = _pseudo_inverse(laplacian_eigenvalues(grid_shape, axes, periodic), axes)
     if isinstance(scene_blur, SceneSpectrum):
         omega = [_frequencies(grid_shape, axis, periodic) if axis in axes else np.zeros(1)
                  for axis in (0, 1)]
