@@ -295,6 +295,91 @@ def no_blur_prior(bank, probability=0.5):
     return prior
 
 
+def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count=1e-3,
+                       tol=1e-9, max_iter=500):
+    """A label prior with a fixed share for no blur and the blurs' shares fitted to a map.
+
+    The no-blur PSF keeps ``no_blur`` (as in :func:`no_blur_prior`); the blurs share the rest
+    in the proportions that maximise the likelihood of the patches' posteriors, by EM: a
+    scene holds a few motions, so the prior should favour those that the image shows rather
+    than spread itself evenly over the bank.
+
+    Parameters
+    ----------
+    posterior : array_like, (K, ...)
+        The raw posterior of each patch under a uniform prior (``bmap.raw().posterior``);
+        patches with NaN are left out.
+    bank : PSFBank
+        A bank with a no-blur PSF and blurs besides it.
+    no_blur : float, optional
+        The no-blur PSF's prior, in (0, 1) (0.7 by default: ``benchmarks/prior.py`` (e)).
+    where : ndarray of bool, optional
+        The patches to fit on (``posterior.shape[1:]``), e.g. ``bmap.estimated``.
+    pseudo_count : float, optional
+        Patches' worth of each blur's share added before normalising (times the count of
+        patches): no blur falls to zero, so a region the fit missed can still be labelled.
+    tol, max_iter : float, int, optional
+        EM stops when no share moves by more than ``tol``, or after ``max_iter`` rounds.
+
+    Returns
+    -------
+    ndarray, (K,)
+        The prior, summing to 1, for :func:`blurmap.regularize` (``label_prior``).
+
+    Raises
+    ------
+    ValueError
+        A bank without a no-blur PSF or of no-blur PSFs only, a posterior of another bank, a
+        ``no_blur`` outside (0, 1), a negative pseudo-count, no patch to fit on.
+
+    Notes
+    -----
+    With ``p_ik`` the posterior of PSF ``k`` on patch ``i`` under a uniform prior, the
+    likelihood of a prior ``pi`` is ``sum_i log sum_k p_ik pi_k``; EM alternates the
+    responsibilities ``r_ik ~ p_ik pi_k`` and the shares of the blurs
+    ``pi_k = (1 - no_blur) (sum_i r_ik + c n) / sum_j (sum_i r_ij + c n)`` (``c`` the
+    pseudo-count, ``n`` the patches), each step raising the likelihood. A prior fitted
+    with the no-blur share free drives it to zero where static textures read as short
+    motions, hence the fixed share.
+
+    Examples
+    --------
+    >>> bank = PSFBank.motion([1, 2, 3])
+    >>> post = np.array([[0.2, 0.2], [0.7, 0.7], [0.1, 0.1]])
+    >>> prior = fitted_label_prior(post, bank, no_blur=0.5)
+    >>> prior.round(2).tolist()
+    [0.5, 0.5, 0.0]
+    """
+    no_blur = check_probability(no_blur)
+    prior = no_blur_prior(bank, no_blur)
+    blurred = ~np.isin(np.arange(len(bank)), bank.no_blur())
+    posterior = np.asarray(posterior, dtype=np.float64)
+    if posterior.ndim < 1 or posterior.shape[0] != len(bank):
+        raise ValueError(f"posterior of shape {posterior.shape} for a bank of {len(bank)} "
+                         "PSFs: need the PSFs first")
+    if isinstance(pseudo_count, (bool, np.bool_)) or not isinstance(pseudo_count, numbers.Real) \
+            or not 0 <= pseudo_count < np.inf:
+        raise ValueError(f"pseudo_count must be a finite number >= 0, got {pseudo_count!r}")
+    patches = posterior.reshape(len(bank), -1)
+    keep = ~np.isnan(patches).any(axis=0)
+    if where is not None:
+        keep &= np.asarray(where, dtype=bool).ravel()
+    patches = patches[:, keep]
+    if patches.shape[1] == 0:
+        raise ValueError("no patch with a posterior to fit the label prior on")
+    for _ in range(max_iter):
+        joint = patches * prior[:, None]
+        responsibility = joint / np.maximum(joint.sum(axis=0), np.finfo(float).tiny)
+        share = responsibility[blurred].sum(axis=1) + pseudo_count * patches.shape[1]
+        updated = prior.copy()
+        updated[blurred] = (1.0 - no_blur) * share / share.sum()
+        moved = np.max(np.abs(updated - prior))
+        prior = updated
+        if moved <= tol:
+            break
+    return prior
+
+
 def check_probability(probability, name="the no-blur prior"):
     """``probability`` as a float in (0, 1), or a TypeError / ValueError naming it."""
     if isinstance(probability, (bool, np.bool_)) or not isinstance(probability, numbers.Real):

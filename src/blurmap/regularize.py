@@ -786,6 +786,65 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     >>> bool((smooth.label >= 0).all()), smooth.regularization["solver"]
     (True, 'trws')
     """
+    started = time.perf_counter()
+    problem = energy_problem(bmap, smoothness=smoothness, pairwise=pairwise, image=image,
+                             solver=solver, connectivity=connectivity, iterations=iterations,
+                             label_prior=label_prior)
+    solution = problem.solve(problem.unary)
+    return problem.labelled_map(solution, started=started)
+
+
+class EnergyProblem(NamedTuple):
+    """The terms of a map's energy, as :func:`regularize` builds them, and how it solves
+    them: what a refinement of the labels (:mod:`blurmap.outlines`) builds on."""
+
+    bmap: object
+    """The raw map (a BlurMap)."""
+    unary: np.ndarray
+    """``U`` (K, rows, cols): ``-log`` of the raw posterior times the label prior."""
+    pairwise: np.ndarray
+    """``V`` (K, K)."""
+    weights: np.ndarray
+    """The smoothness times the edge weights (:func:`grid_weights`)."""
+    solver: str
+    iterations: int | None
+    record: dict
+    """The settings for ``regularization``, all but ``energy`` and ``iterations``."""
+
+    def solve(self, unary):
+        """The :class:`Solution` for ``unary`` (this problem's or a changed one)."""
+        return minimise_energy(unary, self.pairwise, self.weights, solver=self.solver,
+                               iterations=self.iterations)
+
+    def labelled_map(self, solution, *, unary=None, started, **record):
+        """The regularised BlurMap of ``solution`` (of ``unary``, default this problem's),
+        with ``record`` added to its ``regularization`` and the seconds since ``started``."""
+        unary = self.unary if unary is None else unary
+        posterior = solution.marginals
+        if posterior is None:
+            posterior = conditional_posterior(solution.labels, unary, self.pairwise,
+                                              self.weights)
+        record = {**self.record, "energy": solution.energy,
+                  "iterations": solution.iterations, **record}
+        timings = {**self.bmap.timings, "regularize_s": time.perf_counter() - started}
+        return dataclasses.replace(
+            self.bmap, **_fields_of_labels(self.bmap, solution.labels, posterior),
+            timings=timings, regularization=record)
+
+
+def energy_problem(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
+                   connectivity=None, iterations=None, label_prior=None):
+    """The :class:`EnergyProblem` of :func:`regularize` (same options, same checks).
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> image = np.random.default_rng(0).random((12, 60))
+    >>> bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(1, 20), cache=False)
+    >>> problem = energy_problem(bmap, label_prior=0.5)
+    >>> problem.unary.shape, problem.record["label_prior"]
+    ((3, 12, 3), [0.5, 0.25, 0.25])
+    """
     photo_smoothness, photo_connectivity = regularize_defaults(bmap)
     smoothness = _check_smoothness(photo_smoothness if smoothness is None else smoothness)
     solver = _check_solver(solver)
@@ -797,28 +856,18 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     prior = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_matrix, pairwise_name = _pairwise_for(bmap.bank, pairwise)
     image = None if image is None else _check_image(image, bmap.grid)
-    started = time.perf_counter()
 
     bmap = bmap.raw()  # a regularised map again: from its raw labels, not its marginals
     unary = unary_from_posterior(bmap.posterior, where=bmap.estimated)
     if prior is not None:
         unary = unary - np.log(prior if prior.ndim == 3 else prior[:, None, None])
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
-    solution = minimise_energy(unary, cost_matrix, weights, solver=solver,
-                               iterations=iterations)
-    labels = solution.labels
-    posterior = solution.marginals
-    if posterior is None:
-        posterior = conditional_posterior(labels, unary, cost_matrix, weights)
     record = {"smoothness": smoothness, "pairwise": pairwise_name,
               "solver": "expansion" if solver == "expansion" else "trws",
-              "energy": solution.energy, "contrast": image is not None,
-              "connectivity": connectivity, "iterations": solution.iterations,
+              "contrast": image is not None, "connectivity": connectivity,
               "label_prior": None if prior is None else (
                   prior.tolist() if prior.ndim == 1 else "per patch")}
-    timings = {**bmap.timings, "regularize_s": time.perf_counter() - started}
-    return dataclasses.replace(bmap, **_fields_of_labels(bmap, labels, posterior),
-                               timings=timings, regularization=record)
+    return EnergyProblem(bmap, unary, cost_matrix, weights, solver, iterations, record)
 
 
 def _check_label_prior(label_prior, bank, grid_shape):

@@ -1,0 +1,218 @@
+"""The outlines of blurred regions over a sharp background, placed by smaller windows.
+
+A patch that straddles the outline of a moving object holds both a blurred and a sharp
+part. No blur explains both (a sharp scene may be smooth), while the object's motion cannot
+explain the sharp part, so such a patch reads as sharp until the object covers most of its
+window, and the regularised object comes out smaller than it is by about a quarter of a
+patch on every side (``benchmarks/prior.py`` (e)). :func:`refine_outlines` regularises the
+map, then rescores the patches within a few grid steps of its outlines with windows about
+half as wide at the same centres, where the same share of a window is half as many pixels,
+and lets each choose between the two labels that meet there: no blur, or the label of the
+blurred region next to it. The regions then grow or shrink, round after round, until the
+outlines stop moving.
+"""
+
+import numbers
+import time
+
+import numpy as np
+from scipy import ndimage
+
+from .grid import as_pair
+from .identify import identify
+from .maps import BlurMap
+from .regularize import _MAX_UNARY, energy_problem
+
+DEFAULT_REACH = 2
+"""Grid steps on each side of an outline rescored in each round (``benchmarks/prior.py``
+(e): 1 to 3 give the same maps within 0.02 of IoU)."""
+DEFAULT_ROUNDS = 6
+"""The most rounds; the outlines usually stop moving after 3 to 5."""
+BAND_NO_BLUR_PRIOR = 0.5
+"""The prior of no blur on a patch near an outline: the share of sharp patches at one or two
+grid steps from a moving region's outline, measured on scenes not used for the figures of
+``benchmarks/prior.py``, is 0.4 to 0.6."""
+
+
+def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFAULT_ROUNDS,
+                    cache=True, **regularize_options):
+    """A regularised map whose blurred regions' outlines are placed by smaller windows.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A map of one scale from :func:`blurmap.identify` (or a regularised one: its raw map
+        is used), with a bank that holds a no-blur PSF (:meth:`PSFBank.no_blur`).
+    image : array_like, 2-D
+        The image ``bmap`` was identified on (grey, as given to :func:`identify`).
+    patch : int or (int, int), optional
+        The smaller windows: default about half the map's patch, of the same parity (13 for
+        25), so that their centres are those of the map's patches.
+    reach : int, optional
+        Grid steps on each side of an outline whose patches are rescored each round.
+    rounds : int, optional
+        The most rounds of rescoring and regularising (at least 1).
+    cache : bool, path or DecompositionCache, optional
+        As in :func:`identify`, for the smaller windows' decompositions.
+    **regularize_options
+        Passed to :func:`blurmap.regularize` for the first map and for the energy of every
+        round (``smoothness``, ``pairwise``, ``solver``, ``connectivity``, ``iterations``,
+        ``label_prior``); ``image`` is this function's.
+
+    Returns
+    -------
+    BlurMap
+        As from :func:`blurmap.regularize`, with ``regularization["outlines"]``: ``patch``,
+        ``reach``, ``rounds`` (those run), ``changed`` (patches whose label differs from the
+        regularised map's) and ``rescored`` (patches rescored); ``timings["outlines_s"]``.
+
+    Raises
+    ------
+    ValueError
+        A bank without a no-blur PSF, a map of several scales or of joint channels, an image
+        of another shape, windows not smaller than the patch, a bad reach or count of rounds,
+        a bad option of :func:`blurmap.regularize`.
+    TypeError
+        A map that is not a BlurMap, or a bad option type.
+
+    Notes
+    -----
+    Outside the rescored band every patch keeps the unary of :func:`blurmap.regularize`.
+    Inside it, a patch on the sharp side of an outline chooses between no blur and the label
+    of the nearest blurred patch, one on the blurred side between its own label and no blur,
+    with the smaller windows' posterior restricted to those two labels and a prior of
+    :data:`BAND_NO_BLUR_PRIOR` for no blur; every other label is ruled out there. The
+    smaller windows are scored with :func:`identify`'s defaults and the map's scene prior
+    (``bmap.scene_blur``) and noise floor (``bmap.settings["dither"]``), on the patches the
+    map estimated; elsewhere they carry no evidence.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify, simulate
+    >>> rng = np.random.default_rng(0)
+    >>> bank = PSFBank.motion([1, 4])
+    >>> labels = np.zeros((60, 60), int)
+    >>> labels[:, 30:] = 1
+    >>> image, _ = simulate(rng.random((60, 60)), bank, labels=labels, noise=0.01, seed=0)
+    >>> bmap = identify(image, bank, patch=15, step=3, cache=False)
+    >>> refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    >>> refined.regularization["outlines"]["patch"]
+    (7, 7)
+    """
+    started = time.perf_counter()
+    if not isinstance(bmap, BlurMap):
+        raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
+    sharp = _sharp_label(bmap)
+    image = _checked_image(image, bmap)
+    small = _small_patch(bmap.grid.patch, patch)
+    reach = _positive_int(reach, "reach")
+    rounds = _positive_int(rounds, "rounds")
+    if "image" in regularize_options:
+        raise TypeError("refine_outlines takes the image as its second argument, not image=")
+    problem = energy_problem(bmap, image=image, **regularize_options)
+    solution = problem.solve(problem.unary)
+    first = solution.labels
+    sharp_side = _band_posterior(bmap.raw(), image, small, cache=cache)
+
+    unary, done, rescored = problem.unary, 0, np.zeros(first.shape, dtype=bool)
+    for done in range(1, rounds + 1):
+        band, other = _band(solution.labels, sharp, reach)
+        if not band.any():
+            break
+        rescored |= band
+        unary = _band_unary(problem.unary, band, other, sharp, sharp_side)
+        previous = solution.labels
+        solution = problem.solve(unary)
+        if np.array_equal(solution.labels, previous):
+            break
+    record = {"patch": small, "reach": reach, "rounds": done,
+              "changed": int(np.count_nonzero(solution.labels != first)),
+              "rescored": int(np.count_nonzero(rescored))}
+    refined = problem.labelled_map(solution, unary=unary, started=started, outlines=record)
+    refined.timings["outlines_s"] = time.perf_counter() - started
+    return refined
+
+
+def _band(labels, sharp, reach):
+    """The patches within ``reach`` steps of an outline between sharp and blurred ones, and
+    for each patch the blurred label across it (its own where blurred)."""
+    blurred = labels != sharp
+    if blurred.all() or not blurred.any():
+        return np.zeros(labels.shape, dtype=bool), labels
+    outside, (rows, cols) = ndimage.distance_transform_edt(~blurred, return_indices=True)
+    inside = ndimage.distance_transform_edt(blurred)
+    band = np.where(blurred, inside <= reach, outside <= reach)
+    return band, np.where(blurred, labels, labels[rows, cols])
+
+
+def _band_unary(unary, band, other, sharp, sharp_side):
+    """``unary`` with the band's patches choosing between no blur and ``other``."""
+    changed = unary.copy()
+    rows, cols = np.nonzero(band)
+    blurred = other[rows, cols]
+    p_sharp = sharp_side[blurred, rows, cols]
+    changed[:, rows, cols] = _MAX_UNARY
+    changed[sharp, rows, cols] = -np.log(p_sharp * BAND_NO_BLUR_PRIOR)
+    changed[blurred, rows, cols] = -np.log((1.0 - p_sharp) * (1.0 - BAND_NO_BLUR_PRIOR))
+    return changed
+
+
+def _band_posterior(raw, image, small, *, cache):
+    """``P(no blur | no blur or k)`` (K, rows, cols) of the smaller windows at the patches'
+    centres; 0.5 where they were not scored."""
+    grid = raw.grid
+    offset = tuple((p - s) // 2 for p, s in zip(grid.patch, small))
+    extent = tuple((n - 1) * st + s for n, st, s in zip(grid.shape, grid.step, small))
+    crop = image[offset[0]:offset[0] + extent[0], offset[1]:offset[1] + extent[1]]
+    windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
+                       scene_blur=raw.scene_blur, scales=1, aperture=False,
+                       dither=(raw.settings or {}).get("dither"), cache=cache)
+    sharp = _sharp_label(raw)
+    posterior = windows.posterior
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p_sharp = posterior[sharp] / (posterior[sharp] + posterior)
+    p_sharp = np.where(np.isfinite(p_sharp), p_sharp, 0.5)
+    return np.clip(p_sharp, 1e-12, 1 - 1e-12)
+
+
+def _sharp_label(bmap):
+    sharp = bmap.bank.no_blur()
+    if not sharp:
+        raise ValueError("refine_outlines needs a bank with a no-blur PSF (a unit impulse): "
+                         "the outlines it places are those of blurred regions over sharp ones")
+    if len(sharp) == len(bmap.bank):
+        raise ValueError("refine_outlines needs a bank with blurs besides no blur")
+    return sharp[0]
+
+
+def _checked_image(image, bmap):
+    if isinstance(image, (str, bytes)):
+        raise TypeError(f"image must be an array, got {type(image).__name__}")
+    image = np.asarray(image)
+    if image.shape != tuple(bmap.image_shape):
+        raise ValueError(f"image of shape {image.shape} for a map of an image of "
+                         f"{tuple(bmap.image_shape)}: give the grey image it was identified on")
+    settings = bmap.settings or {}
+    if len(settings.get("scales", [1])) > 1 or bmap.scale is not None:
+        raise ValueError("refine_outlines needs a map of one scale (identify(..., scales=1))")
+    return image
+
+
+def _small_patch(patch, small):
+    if small is None:  # half the side, rounded to its parity
+        small = tuple(1 if p == 1 else p // 2 + (p - p // 2) % 2 for p in patch)
+    small = as_pair(small, "patch")
+    for p, s in zip(patch, small):
+        if not (s == p == 1 or 1 <= s < p and (p - s) % 2 == 0):
+            raise ValueError(f"patch {small} of the smaller windows for the map's {patch}: "
+                             "need each side smaller and of the same parity (a 1-px side "
+                             "stays 1)")
+    return tuple(small)
+
+
+def _positive_int(value, name):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if value < 1:
+        raise ValueError(f"{name} must be at least 1, got {value}")
+    return int(value)
