@@ -24,14 +24,15 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     the true background (an oracle), with a label prior fitted by EM.
 (e) The scene's whole spectrum measured on its sharp patches (``scene_blur="sharpest"``)
     and a label prior (``regularize(..., label_prior=0.5)``: the no-blur PSF as likely as
-    all the motions together), against the fitted scene blur, on the scenes of (a), every
-    seed, and a two-pass variant (the label prior decides where the moving regions are, a
-    uniform one within half a patch of them: ``regularised_with_outlines``); besides the
-    IoU, the share of each object's patches labelled with its direction (inside) and the
-    share of the patches of its direction that lie in it (precision).
-    Also Fig. 1 regularised with and without the label prior (the paper's own bank has a
-    no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three backgrounds, the
-    regularised maps of both.
+    all the motions together) or a fitted one (``fitted_label_prior``: P(no blur) fixed,
+    the motions' shares fitted by EM), against the fitted scene blur, on the scenes of (a),
+    every seed, with and without the outlines refined by smaller windows
+    (``refine_outlines``); besides the IoU, the share of each object's patches labelled
+    with its direction (inside) and the share of the patches of its direction that lie in
+    it (precision). Also Fig. 1 regularised with and without the label priors (the paper's
+    own bank has a no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
+    backgrounds, the regularised maps of the fitted scene blur, of the spectrum with
+    P(no blur) = 0.5 and of the recommended setting (fitted prior, outlines refined).
 
 Writes ``prior.md`` (and ``prior.png``: the Fig. 4 scene on one background, raw and
 regularised labels for both priors) to ``--out``. ``--quick``: small images, one background,
@@ -46,7 +47,6 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from scipy import ndimage
 from skimage import color
 
 import fig1_motion
@@ -54,8 +54,9 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.grid import PatchGrid
+from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
-from blurmap.posterior import no_blur_prior
+from blurmap.posterior import fitted_label_prior
 from blurmap.prior import fit_scene_blur, measured_spectrum
 from blurmap.simulation import accuracy, patch_truth
 from common import benchmark_parser, coded_aperture_bank, machine, markdown_table
@@ -204,23 +205,29 @@ SPECTRUM_SETTINGS = {
     "scene blur (auto) + P(no blur) = 0.5": ("auto", 0.5),
     "spectrum (sharpest)": ("sharpest", None),
     "spectrum (sharpest) + P(no blur) = 0.5": ("sharpest", 0.5),
-    "spectrum (sharpest) + P(no blur) = 0.5, outlines uniform": ("sharpest", "outlines"),
+    "spectrum (sharpest) + P(no blur) = 0.5, outlines refined": ("sharpest", "outlines"),
+    "spectrum (sharpest) + fitted prior": ("sharpest", "fitted"),
+    "spectrum (sharpest) + fitted prior, outlines refined": ("sharpest", "fitted outlines"),
 }
-OUTLINE_REACH = 2
-"""Grid steps around the moving regions of the first pass where the second pass takes a
-uniform label prior (half a 25 x 25 patch at step 5)."""
+FITTED_NO_BLUR = 0.7
+"""The no-blur share of the fitted label prior (``fitted_label_prior``): 0.6 and 0.8 trade
+the upper object for coffee's and chelsea's backgrounds (scratch sweep, this scene)."""
 
 
-def regularised_with_outlines(raw, image, reach=OUTLINE_REACH):
-    """Two passes: the no-blur prior of 0.5 decides where the moving regions are; within
-    ``reach`` grid steps of them, a uniform prior lets the evidence alone place the
-    outline (a per-patch label prior)."""
-    first = regularize(raw, image=image, label_prior=0.5)
-    moving = ~np.isin(first.label, raw.bank.no_blur())
-    band = ndimage.binary_dilation(moving, iterations=reach)
-    prior = np.where(band[None], 1.0 / len(raw.bank),
-                     no_blur_prior(raw.bank, 0.5)[:, None, None])
-    return regularize(raw, image=image, label_prior=prior)
+def regularised(raw, image, label_prior):
+    """The regularised map of one setting of ``SPECTRUM_SETTINGS``: a label prior (None, a
+    no-blur probability, or "fitted"), outlines refined where the setting says so."""
+    if isinstance(label_prior, str):
+        prior = 0.5
+        if label_prior.startswith("fitted"):
+            prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
+                                       where=raw.estimated)
+        if label_prior.endswith("outlines"):
+            return refine_outlines(raw, image, label_prior=prior)
+        return regularize(raw, image=image, label_prior=prior)
+    return regularize(raw, image=image, label_prior=label_prior)
+
+
 SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
 
 
@@ -249,15 +256,15 @@ def spectrum_rows(background, settings, bank):
         static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
         for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
             raw = maps[prior]
-            smooth = (regularised_with_outlines(raw, image) if label_prior == "outlines"
-                      else regularize(raw, image=image, label_prior=label_prior))
+            smooth = regularised(raw, image, label_prior)
             iou = object_iou(smooth, masks, bank, every=True)
             shares = object_shares(smooth, masks, bank)
             found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
                                 np.mean(smooth.label[static] == 0),
                                 *(iou[o["name"]] for o in fig4_objects.OBJECTS),
                                 *(v for o in fig4_objects.OBJECTS for v in shares[o["name"]]),
-                                raw.timings["total_s"]])
+                                raw.timings["total_s"],
+                                smooth.timings.get("outlines_s", np.nan)])
             if seed == 0:
                 shown[name] = smooth
     rows = []
@@ -267,7 +274,7 @@ def spectrum_rows(background, settings, bank):
                      *(f"{v:.2f}" for v in mean[2:4]),
                      *(f"{100 * v:.0f} / {100 * w:.0f} %" for v, w in zip(
                          mean[4:8:2], mean[5:8:2], strict=True)),
-                     f"{mean[8]:.1f}"])
+                     f"{mean[8]:.1f}", "" if np.isnan(mean[9]) else f"{mean[9]:.2f}"])
     return rows, (image, shown)
 
 
@@ -278,8 +285,10 @@ def fig1_regularised_rows(settings):
     bmap = identify(image, bank, patch=(1, 45), step=(1, 45))
     true = patch_truth(truth, bmap.grid)
     rows = []
-    for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5)):
-        smooth = regularize(bmap, image=image, label_prior=label_prior)
+    for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5),
+                              (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted"),
+                              ("fitted, outlines refined", "fitted outlines")):
+        smooth = regularised(bmap, image, label_prior)
         near = np.abs(smooth.label - true) <= 1
         rows.append([f"Fig. 1 regularised, label prior {name}",
                      f"{100 * np.mean(smooth.label == true):.1f} %",
@@ -308,7 +317,8 @@ def cover_rows(settings, bank, background="gravel"):
     directions = fig4_objects.direction_of(bank)
     maps = {"spectrum (sharpest), raw": raw,
             "+ P(no blur) = 0.5, regularised": regularize(raw, image=image, label_prior=0.5),
-            "+ P(no blur) = 0.5, outlines uniform": regularised_with_outlines(raw, image)}
+            "+ P(no blur) = 0.5, outlines refined": regularised(raw, image, "outlines"),
+            "+ fitted prior, outlines refined": regularised(raw, image, "fitted outlines")}
     rows = []
     for name, bmap in maps.items():
         found = (directions[np.maximum(bmap.label, 0)] == obj["direction"]) & (bmap.label >= 0)
@@ -332,7 +342,7 @@ def run_spectrum(settings):
     header = ["background", "prior", "background 'no motion' raw", "regularised",
               *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
               *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
-              "identify s"]
+              "identify s", "outlines s"]
     return (markdown_table(header, rows), fig1_regularised_rows(settings),
             cover_rows(settings, bank), shown)
 
@@ -341,16 +351,19 @@ def spectrum_figure(shown):
     bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
     code_of = np.array([{"none": 0.0, "horizontal": 1.0, "vertical": 2.0}[d]
                         for d in fig4_objects.direction_of(bank)])
-    names = ("scene blur (auto)", "spectrum (sharpest) + P(no blur) = 0.5")
-    fig = Figure(figsize=(9, 3 * len(shown)), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(len(shown), 3))
+    names = {"scene blur (auto)": "scene blur (auto)",
+             "spectrum (sharpest) + P(no blur) = 0.5": "spectrum + P(no blur) = 0.5",
+             "spectrum (sharpest) + fitted prior, outlines refined":
+                 "spectrum + fitted prior,\noutlines refined"}
+    fig = Figure(figsize=(12, 3 * len(shown)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(shown), 4))
     for row, (background, (image, maps)) in zip(axes, shown.items(), strict=True):
         row[0].imshow(image, cmap="gray")
         row[0].set_title(f"over {background}", fontsize=9)
-        for ax, name in zip(row[1:], names, strict=True):
+        for ax, (name, title) in zip(row[1:], names.items(), strict=True):
             pixels = maps[name].grid.to_pixels(code_of[maps[name].label], uncovered=np.nan)
             ax.imshow(pixels, cmap="viridis", vmin=0, vmax=2, interpolation="nearest")
-            ax.set_title(f"{name}, regularised", fontsize=9)
+            ax.set_title(title, fontsize=9)
     for ax in axes.ravel():
         ax.set_axis_off()
     fig.suptitle("Direction of the label: none (dark), horizontal, vertical (yellow)",
@@ -508,9 +521,13 @@ def main():
         "the scene's DCT spectrum (less the noise), and the image is identified again under "
         "it. `regularize(..., label_prior=0.5)`: the same prior in the regularised map. "
         "Inside: the object's patches labelled with its direction; precision: the patches "
-        "of its direction that lie in it. 'Outlines uniform': a second `regularize` with a "
-        f"uniform label prior within {OUTLINE_REACH} grid steps of the first pass's moving "
-        "regions (a label prior per patch), the no-blur prior elsewhere.", "",
+        "of its direction that lie in it. 'Fitted prior': `blurmap.posterior."
+        f"fitted_label_prior`, P(no blur) = {FITTED_NO_BLUR} and the motions' shares fitted "
+        "by EM on the raw posterior. 'Outlines refined': `blurmap.outlines.refine_outlines`"
+        " (the patches within 2 grid steps of an outline rescored with 13 x 13 windows at "
+        "the same centres, each choosing between no motion and the motion across the "
+        "outline, in rounds); 'outlines s' is its time (the first regularisation "
+        "included).", "",
         spectrum, "",
         "Where the IoU is lost (gravel, seed 0): the share of patches labelled with the "
         "lower object's direction (count in brackets), by the share of their window that "

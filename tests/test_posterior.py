@@ -12,6 +12,7 @@ from blurmap.posterior import (
     calibration_model,
     effective_pixels,
     expected_calibration_error,
+    fitted_label_prior,
     posterior,
     refined_value,
     reliability,
@@ -287,3 +288,83 @@ def test_the_calibration_benchmark_fits_on_other_scenes_than_it_tests(monkeypatc
     spec.loader.exec_module(module)
     assert len(module.TRAIN_SCENES) >= 5 and len(module.TEST_SCENES) >= 5
     assert not set(module.TRAIN_SCENES) & set(module.TEST_SCENES)
+
+
+# -- fitted_label_prior ------------------------------------------------------------------------
+
+MOTIONS = PSFBank.motion([1, 2, 3, 4])
+
+
+def random_posterior(shape, rng, k=4):
+    p = rng.dirichlet(np.full(k, 0.3), size=shape)
+    return np.moveaxis(p, -1, 0)
+
+
+def log_likelihood(post, prior):
+    return float(np.sum(np.log(np.tensordot(prior, post.reshape(len(prior), -1), axes=1))))
+
+
+def test_fitted_label_prior_keeps_the_no_blur_share_and_maximises_the_likelihood():
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(3)
+    post = random_posterior((6, 7), rng)
+    prior = fitted_label_prior(post, MOTIONS, no_blur=0.6, pseudo_count=0.0, tol=1e-12,
+                               max_iter=5000)
+    assert prior[0] == pytest.approx(0.6) and prior.sum() == pytest.approx(1.0)
+    assert np.all(prior > 0)
+
+    def negative(logits):  # the blurs' shares, free, under the same fixed no-blur share
+        shares = np.exp(logits - logits.max())
+        return -log_likelihood(post, np.concatenate([[0.6], 0.4 * shares / shares.sum()]))
+
+    best = minimize(negative, np.zeros(3), method="Nelder-Mead",
+                    options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20000})
+    assert -best.fun <= log_likelihood(post, prior) + 1e-6
+    even = np.array([0.6, 0.4 / 3, 0.4 / 3, 0.4 / 3])
+    assert log_likelihood(post, prior) > log_likelihood(post, even)
+
+
+def test_fitted_label_prior_follows_the_blurs_the_map_shows():
+    post = np.zeros((4, 10, 10))
+    post[0], post[2] = 0.2, 0.8  # every patch: mostly the 3 px motion
+    prior = fitted_label_prior(post, MOTIONS, no_blur=0.5)
+    assert np.argmax(prior[1:]) == 1 and prior[2] > 0.49
+    # the pseudo-count keeps the unseen blurs possible, in proportion to it
+    assert prior[1] == pytest.approx(prior[3]) and 0 < prior[1] < 0.01
+    assert fitted_label_prior(post, MOTIONS, no_blur=0.5, pseudo_count=0.1)[1] > prior[1]
+
+
+def test_fitted_label_prior_leaves_out_unscored_and_unmasked_patches():
+    rng = np.random.default_rng(1)
+    post = random_posterior((5, 5), rng)
+    where = rng.random((5, 5)) < 0.6
+    with_nan = post.copy()
+    with_nan[:, ~where] = np.nan
+    expected = fitted_label_prior(post[:, where], MOTIONS)
+    assert fitted_label_prior(with_nan, MOTIONS) == pytest.approx(expected)
+    assert fitted_label_prior(post, MOTIONS, where=where) == pytest.approx(expected)
+
+
+def test_fitted_label_prior_shares_no_blur_among_duplicates():
+    bank = PSFBank.motion([1, 2, 3]) + PSFBank.motion([1, 2], angle=90)
+    post = random_posterior((4, 4), np.random.default_rng(2), k=len(bank))
+    prior = fitted_label_prior(post, bank, no_blur=0.7)
+    assert prior[list(bank.no_blur())].tolist() == pytest.approx([0.35, 0.35])
+    assert prior.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("kwargs, error", [
+    ({"bank": PSFBank.gaussian([1.0, 2.0])}, ValueError),
+    ({"bank": PSFBank.motion([1])}, ValueError),
+    ({"no_blur": 1.0}, ValueError),
+    ({"no_blur": "most"}, TypeError),
+    ({"pseudo_count": -1.0}, ValueError),
+    ({"pseudo_count": True}, TypeError),
+    ({"where": np.zeros((3, 3), bool)}, ValueError),
+    ({"posterior": np.full((3, 3, 3), 1 / 3)}, ValueError),
+])
+def test_fitted_label_prior_refuses_bad_input(kwargs, error):
+    args = {"posterior": np.full((4, 3, 3), 0.25), "bank": MOTIONS, **kwargs}
+    with pytest.raises(error):
+        fitted_label_prior(args.pop("posterior"), args.pop("bank"), **args)

@@ -22,7 +22,7 @@ from .engine import SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .identify import identify
 from .maps import BlurMap
-from .posterior import no_blur_prior
+from .posterior import fitted_label_prior, no_blur_prior
 from .prior import check_sharpest
 from .restoration import METHODS, deblur
 from .simulation import LAYOUTS, accuracy, simulate
@@ -121,10 +121,21 @@ def _identify_options(p):
                    help="with --regularize: the prior probability of the bank's no-blur PSF "
                         "(e.g. 0.5: static regions of a motion scene), the other PSFs "
                         "sharing the rest; default a uniform prior")
+    _refinement_options(p)
     p.add_argument("--deblur", nargs="?", const="sparse", choices=METHODS,
                    metavar="METHOD", help="also write the image restored with the map "
                    "(the regularised one with --regularize): deblurred.png and a float "
                    "deblurred.tif; METHOD sparse (default: total variation) or gaussian")
+
+
+def _refinement_options(p):
+    p.add_argument("--fitted-prior", action="store_true",
+                   help="with --no-blur-prior: the blurs share the rest of the prior as the "
+                        "map shows them (fitted by EM), not evenly")
+    p.add_argument("--outlines", action="store_true",
+                   help="place the outlines of blurred regions over sharp ones with windows "
+                        "half the patch's size (needs a no-blur PSF in the bank and the "
+                        "image)")
 
 
 def _parser():
@@ -168,6 +179,7 @@ def _parser():
     p.add_argument("--no-blur-prior", type=float, metavar="P",
                    help="the prior probability of the bank's no-blur PSF, the other PSFs "
                         "sharing the rest; default a uniform prior")
+    _refinement_options(p)
     p.add_argument("--image", help="the image (default: the one named in summary.json); "
                    "its edges make label changes cheaper")
     p.add_argument("--no-contrast", action="store_true", help="ignore the image's edges")
@@ -300,19 +312,29 @@ def _scene_blur_record(scene_blur):
 
 
 def _checked_prior_options(args, bank):
-    """The label prior of ``--no-blur-prior``, and ``--scene-blur sharpest``'s needs, checked
-    before any work (once for a whole batch)."""
-    if args.no_blur_prior is not None and args.regularize is None:
-        raise CommandError("--no-blur-prior is a prior of the regularised map: give "
-                           "--regularize too")
+    """The label prior of ``--no-blur-prior``, and the needs of ``--scene-blur sharpest``,
+    ``--fitted-prior`` and ``--outlines``, checked before any work (once for a whole
+    batch)."""
+    for option, given in (("--no-blur-prior", args.no_blur_prior is not None),
+                          ("--fitted-prior", args.fitted_prior), ("--outlines", args.outlines)):
+        if given and args.regularize is None:
+            raise CommandError(f"{option} is an option of the regularised map: give "
+                               "--regularize too")
     if args.scene_blur == "sharpest":
         check_sharpest(bank, args.patch, args.channels)
-    return _label_prior(args.no_blur_prior, bank)
+    return _label_prior(args, bank)
 
 
-def _label_prior(value, bank):
-    """The label prior of ``--no-blur-prior`` for ``bank``, checked before any work."""
-    return None if value is None else no_blur_prior(bank, value)
+def _label_prior(args, bank):
+    """The label prior of ``--no-blur-prior`` for ``bank`` (the fitted one's no-blur share
+    for ``--fitted-prior``), and the needs of ``--outlines``, checked before any work."""
+    if args.fitted_prior and args.no_blur_prior is None:
+        raise CommandError("--fitted-prior fits the blurs' shares beside a fixed no-blur "
+                           "prior: give --no-blur-prior P too")
+    if args.outlines and not bank.no_blur():
+        raise CommandError("--outlines places the outlines of blurred regions over sharp "
+                           "ones: the bank needs a no-blur PSF (e.g. box:1-10)")
+    return None if args.no_blur_prior is None else no_blur_prior(bank, args.no_blur_prior)
 
 
 def _scales(text):
@@ -329,10 +351,24 @@ def _scales(text):
             from None
 
 
-def _regularized(bmap, image, smoothness, label_prior=None):
+def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
+    """The regularised map of the options: ``label_prior`` (or the one fitted to the map
+    with ``--fitted-prior``), outlines refined with ``--outlines``."""
+    from .outlines import refine_outlines
     from .regularize import regularize
 
-    return regularize(bmap, smoothness=smoothness, image=image, label_prior=label_prior)
+    if args.fitted_prior:
+        raw = bmap.raw()
+        label_prior = fitted_label_prior(raw.posterior, bmap.bank, no_blur=args.no_blur_prior,
+                                         where=raw.estimated)
+    if args.outlines:
+        regularized = refine_outlines(bmap, image, smoothness=smoothness,
+                                      label_prior=label_prior, cache=cache)
+    else:
+        regularized = regularize(bmap, smoothness=smoothness, image=image,
+                                 label_prior=label_prior)
+    regularized.regularization["fitted_prior"] = bool(args.fitted_prior)
+    return regularized
 
 
 def _with_regularization(summary, bmap):
@@ -383,7 +419,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                               else default_min_edges(bmap.patch))}
     summary = _summary(settings, image_path, bmap, time.perf_counter() - started)
     if args.regularize is not None:
-        bmap = _regularized(bmap, image, smoothness, label_prior)
+        bmap = _regularized(bmap, image, smoothness, label_prior, args, cache=cache)
         summary = _with_regularization(summary, bmap)
     restored = None
     if args.deblur is not None:
@@ -466,8 +502,11 @@ def _cmd_regularize(args):
     bmap, summary = _result(args.dir)
     image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
-    regularized = _regularized(bmap, image, args.smoothness,
-                               _label_prior(args.no_blur_prior, bmap.bank))
+    label_prior = _label_prior(args, bmap.bank)
+    if args.outlines and image is None:
+        raise CommandError("--outlines rescores the image: give --image (and not "
+                           "--no-contrast), or keep the image that summary.json names")
+    regularized = _regularized(bmap, image, args.smoothness, label_prior, args)
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))

@@ -63,13 +63,15 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     -------
     BlurMap
         As from :func:`blurmap.regularize`, with ``regularization["outlines"]``: ``patch``,
-        ``reach``, ``rounds`` (those run), ``changed`` (patches whose label differs from the
-        regularised map's) and ``rescored`` (patches rescored); ``timings["outlines_s"]``.
+        ``reach``, ``rounds`` (those run: 0 where the map has no outline; near an outline
+        the labels may swing between two states, so ``rounds`` may be the most),
+        ``changed`` (patches whose label differs from the regularised map's) and
+        ``rescored`` (patches rescored); ``timings["outlines_s"]``.
 
     Raises
     ------
     ValueError
-        A bank without a no-blur PSF, a map of several scales or of joint channels, an image
+        A bank without a no-blur PSF, a map of several scales, an image
         of another shape, windows not smaller than the patch, a bad reach or count of rounds,
         a bad option of :func:`blurmap.regularize`.
     TypeError
@@ -107,25 +109,24 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     small = _small_patch(bmap.grid.patch, patch)
     reach = _positive_int(reach, "reach")
     rounds = _positive_int(rounds, "rounds")
-    if "image" in regularize_options:
-        raise TypeError("refine_outlines takes the image as its second argument, not image=")
     problem = energy_problem(bmap, image=image, **regularize_options)
     solution = problem.solve(problem.unary)
     first = solution.labels
     sharp_side = _band_posterior(bmap.raw(), image, small, cache=cache)
 
-    unary, done, rescored = problem.unary, 0, np.zeros(first.shape, dtype=bool)
-    for done in range(1, rounds + 1):
+    unary, run, rescored = problem.unary, 0, np.zeros(first.shape, dtype=bool)
+    while run < rounds:
         band, other = _band(solution.labels, sharp, reach)
         if not band.any():
             break
+        run += 1
         rescored |= band
         unary = _band_unary(problem.unary, band, other, sharp, sharp_side)
         previous = solution.labels
         solution = problem.solve(unary)
         if np.array_equal(solution.labels, previous):
             break
-    record = {"patch": small, "reach": reach, "rounds": done,
+    record = {"patch": small, "reach": reach, "rounds": run,
               "changed": int(np.count_nonzero(solution.labels != first)),
               "rescored": int(np.count_nonzero(rescored))}
     refined = problem.labelled_map(solution, unary=unary, started=started, outlines=record)
@@ -161,9 +162,7 @@ def _band_posterior(raw, image, small, *, cache):
     """``P(no blur | no blur or k)`` (K, rows, cols) of the smaller windows at the patches'
     centres; 0.5 where they were not scored."""
     grid = raw.grid
-    offset = tuple((p - s) // 2 for p, s in zip(grid.patch, small))
-    extent = tuple((n - 1) * st + s for n, st, s in zip(grid.shape, grid.step, small))
-    crop = image[offset[0]:offset[0] + extent[0], offset[1]:offset[1] + extent[1]]
+    crop = image[_window_crop(grid, small)]
     windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
                        scene_blur=raw.scene_blur, scales=1, aperture=False,
                        dither=(raw.settings or {}).get("dither"), cache=cache)
@@ -173,6 +172,14 @@ def _band_posterior(raw, image, small, *, cache):
         p_sharp = posterior[sharp] / (posterior[sharp] + posterior)
     p_sharp = np.where(np.isfinite(p_sharp), p_sharp, 0.5)
     return np.clip(p_sharp, 1e-12, 1 - 1e-12)
+
+
+def _window_crop(grid, small):
+    """The slices of the image whose grid of ``small`` windows, at the grid's step, has the
+    grid's shape and centres."""
+    offset = [(p - s) // 2 for p, s in zip(grid.patch, small, strict=True)]
+    extent = [(n - 1) * st + s for n, st, s in zip(grid.shape, grid.step, small, strict=True)]
+    return tuple(slice(o, o + e) for o, e in zip(offset, extent, strict=True))
 
 
 def _sharp_label(bmap):
@@ -202,7 +209,7 @@ def _small_patch(patch, small):
     if small is None:  # half the side, rounded to its parity
         small = tuple(1 if p == 1 else p // 2 + (p - p // 2) % 2 for p in patch)
     small = as_pair(small, "patch")
-    for p, s in zip(patch, small):
+    for p, s in zip(patch, small, strict=True):
         if not (s == p == 1 or 1 <= s < p and (p - s) % 2 == 0):
             raise ValueError(f"patch {small} of the smaller windows for the map's {patch}: "
                              "need each side smaller and of the same parity (a 1-px side "

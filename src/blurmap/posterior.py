@@ -331,6 +331,8 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     ValueError
         A bank without a no-blur PSF or of no-blur PSFs only, a posterior of another bank, a
         ``no_blur`` outside (0, 1), a negative pseudo-count, no patch to fit on.
+    TypeError
+        A ``no_blur`` or pseudo-count that is not a number.
 
     Notes
     -----
@@ -357,9 +359,10 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     if posterior.ndim < 1 or posterior.shape[0] != len(bank):
         raise ValueError(f"posterior of shape {posterior.shape} for a bank of {len(bank)} "
                          "PSFs: need the PSFs first")
-    if isinstance(pseudo_count, (bool, np.bool_)) or not isinstance(pseudo_count, numbers.Real) \
-            or not 0 <= pseudo_count < np.inf:
-        raise ValueError(f"pseudo_count must be a finite number >= 0, got {pseudo_count!r}")
+    if isinstance(pseudo_count, (bool, np.bool_)) or not isinstance(pseudo_count, numbers.Real):
+        raise TypeError(f"pseudo_count must be a number, got {pseudo_count!r}")
+    if not 0 <= pseudo_count < np.inf:
+        raise ValueError(f"pseudo_count must be finite and >= 0, got {pseudo_count!r}")
     patches = posterior.reshape(len(bank), -1)
     keep = ~np.isnan(patches).any(axis=0)
     if where is not None:

@@ -1,0 +1,172 @@
+"""refine_outlines: the band it rescores, its smaller windows' centres, its outlines against
+regularize's on a scene where only the outline is in doubt, its refusals."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
+from blurmap.outlines import _band, _band_unary, _small_patch, _window_crop, refine_outlines
+from blurmap.regularize import _MAX_UNARY, energy_problem
+from blurmap.simulation import patch_truth
+
+BANK = PSFBank.motion([1, 3, 6])
+
+
+@pytest.fixture(scope="module")
+def ellipse_scene():
+    """A 6 px horizontal motion inside an ellipse, over a static texture of the same
+    statistics: the raw and regularised maps are right but for the outline."""
+    scene = ndimage.gaussian_filter(np.random.default_rng(7).random((90, 120)), 0.7)
+    rows, cols = np.mgrid[:90, :120]
+    labels = np.where((rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 35 ** 2 <= 1, 2, 0)
+    image, truth = simulate(scene, BANK, labels=labels, noise=0.01, seed=0)
+    bmap = identify(image, BANK, patch=15, step=3, cache=False)
+    return image, bmap, patch_truth(truth, bmap.grid) != 0
+
+
+def shares(labels, moving):
+    found = labels != 0
+    return (found & moving).sum() / moving.sum(), (found & moving).sum() / found.sum()
+
+
+def test_refined_outlines_recover_the_ring_regularize_loses(ellipse_scene):
+    image, bmap, moving = ellipse_scene
+    before_inside, before_precision = shares(regularize(bmap, image=image,
+                                                        label_prior=0.5).label, moving)
+    refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    inside, precision = shares(refined.label, moving)
+    assert before_precision > 0.95 and before_inside < 0.66  # the object shrunk by a ring
+    assert inside > before_inside + 0.07 and precision > 0.9
+    record = refined.regularization
+    assert record["outlines"]["patch"] == (7, 7) and record["outlines"]["changed"] > 0
+    assert record["label_prior"] == pytest.approx([0.5, 0.25, 0.25])
+    assert refined.timings["outlines_s"] > 0
+
+
+def test_a_map_with_no_outline_is_regularize_s(ellipse_scene):
+    image, bmap, _ = ellipse_scene
+    static = np.zeros(bmap.grid.shape, dtype=int)
+    band, other = _band(static, 0, 2)
+    assert not band.any() and np.array_equal(other, static)
+    # a prior that leaves no blurred patch: the outlines have nothing to move
+    prior = np.array([1 - 2e-9, 1e-9, 1e-9])
+    refined = refine_outlines(bmap, image, label_prior=prior, cache=False)
+    plain = regularize(bmap, image=image, label_prior=prior)
+    assert np.array_equal(refined.label, plain.label) and (refined.label == 0).all()
+    assert refined.regularization["outlines"]["changed"] == 0
+    assert refined.regularization["outlines"]["rounds"] == 0
+
+
+def test_the_band_lies_within_reach_of_the_outline_on_both_sides():
+    labels = np.zeros((9, 12), dtype=int)
+    labels[2:7, 6:] = 2
+    band, other = _band(labels, 0, 2)
+    moving = labels != 0
+    outside = ndimage.distance_transform_edt(~moving)
+    inside = ndimage.distance_transform_edt(moving)
+    assert np.array_equal(band, np.where(moving, inside <= 2, outside <= 2))
+    assert band[4, 4] and band[4, 7] and not band[4, 3] and not band[0, 0]
+    assert (other == 2).all()  # the sharp side's label across is the region's
+
+
+def test_the_band_unary_leaves_two_labels_and_the_rest_untouched():
+    rng = np.random.default_rng(0)
+    unary = rng.random((3, 4, 5))
+    band = np.zeros((4, 5), dtype=bool)
+    band[1, 2] = True
+    other = np.full((4, 5), 2)
+    p_sharp = np.full((3, 4, 5), 0.8)
+    changed = _band_unary(unary, band, other, 0, p_sharp)
+    assert np.array_equal(changed[:, ~band], unary[:, ~band])
+    assert changed[1, 1, 2] == _MAX_UNARY
+    assert changed[0, 1, 2] == pytest.approx(-np.log(0.8 * 0.5))
+    assert changed[2, 1, 2] == pytest.approx(-np.log(0.2 * 0.5))
+
+
+@pytest.mark.parametrize("patch, step", [(25, 5), ((21, 15), (3, 4)), ((1, 45), (1, 9))])
+def test_the_smaller_windows_share_the_patches_centres(patch, step):
+    grid = PatchGrid.for_image((101, 160), patch, step=step)
+    small = _small_patch(grid.patch, None)
+    crop = _window_crop(grid, small)
+    windows = PatchGrid.for_image(np.zeros((101, 160))[crop].shape, small, step=grid.step)
+    assert windows.shape == grid.shape
+    for centre, window_centre, start in zip(grid.centres(), windows.centres(), crop, strict=True):
+        assert np.array_equal(window_centre + start.start, centre)
+
+
+def test_the_default_windows_are_half_the_patch_of_its_parity():
+    assert _small_patch((25, 25), None) == (13, 13)
+    assert _small_patch((21, 16), None) == (11, 8)
+    assert _small_patch((1, 45), None) == (1, 23)
+
+
+def test_energy_problem_solves_to_regularize_s_map(ellipse_scene):
+    image, bmap, _ = ellipse_scene
+    problem = energy_problem(bmap, image=image, label_prior=0.5)
+    solution = problem.solve(problem.unary)
+    assert np.array_equal(solution.labels, regularize(bmap, image=image,
+                                                      label_prior=0.5).label)
+
+
+@pytest.mark.parametrize("change, error", [
+    ({"bank": PSFBank.gaussian([1.0, 2.0])}, ValueError),
+    ({"image": np.zeros((10, 10))}, ValueError),
+    ({"image": "photo.png"}, TypeError),
+    ({"patch": 15}, ValueError),
+    ({"patch": 8}, ValueError),
+    ({"reach": 0}, ValueError),
+    ({"reach": 1.5}, TypeError),
+    ({"rounds": 0}, ValueError),
+    ({"smoothness": -1.0}, ValueError),
+    ({"bmap": "map"}, TypeError),
+])
+def test_refine_outlines_refuses_bad_input(ellipse_scene, change, error):
+    image, bmap, _ = ellipse_scene
+    args = {"bmap": bmap, "image": image, **change}
+    if "bank" in args:
+        args["bmap"] = identify(image, args.pop("bank"), patch=15, step=15, cache=False)
+    with pytest.raises(error):
+        refine_outlines(args.pop("bmap"), args.pop("image"), cache=False, **args)
+
+
+def test_refine_outlines_refuses_a_map_of_several_scales():
+    rng = np.random.default_rng(0)
+    image = rng.random((96, 96))
+    bank = PSFBank.motion([1, 2, 12])
+    bmap = identify(image, bank, patch=15, step=5, scales=(1, 2), cache=False)
+    with pytest.raises(ValueError, match="one scale"):
+        refine_outlines(bmap, image, cache=False)
+
+
+def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
+    import json
+
+    from blurmap import BlurMap
+    from blurmap.cli import main
+
+    image, _, _ = ellipse_scene
+    np.save(tmp_path / "scene.npy", image)
+    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,6", "--patch", "15",
+              "--step", "3", "--no-cache", "--quiet"]
+    out = tmp_path / "out"
+    assert main([*common, "--regularize", "--no-blur-prior", "0.5", "--fitted-prior",
+                 "--outlines", "--out", str(out)]) == 0
+    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert record["fitted_prior"] and record["outlines"]["patch"] == [7, 7]
+    assert record["label_prior"][0] == pytest.approx(0.5)
+    assert record["label_prior"][2] > record["label_prior"][1]  # the 6 px motion it shows
+    saved = BlurMap.load(out / "blurmap.npz")
+    assert saved.regularization["outlines"]["changed"] == record["outlines"]["changed"]
+    assert main(["regularize", str(out), "--outlines", "--out", str(tmp_path / "again")]) == 0
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    assert again["label_prior"] is None and not again["fitted_prior"] and "outlines" in again
+    bad = tmp_path / "bad"
+    for options in (["--outlines"], ["--regularize", "--fitted-prior"],
+                    ["--fitted-prior", "--no-blur-prior", "0.5"]):
+        assert main([*common, *options, "--out", str(bad)]) == 2
+    assert main([*common[:3], "gaussian:1,2", *common[4:], "--regularize", "--outlines",
+                 "--out", str(bad)]) == 2
+    assert main(["regularize", str(out), "--outlines", "--no-contrast", "--out",
+                 str(bad)]) == 2
+    assert not bad.exists()
