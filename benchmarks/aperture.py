@@ -15,8 +15,9 @@ motion or 2 px either way on the background, as in Fig. 4; the objects' directio
 over the estimated patches and after ``regularize`` (default smoothness, contrast weights)
 over every patch, with ``identify(aperture=False)`` (before) and the default (after); and
 regularised with the scene's spectrum measured on its sharp patches and a label prior
-(``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``: the options for moving
-objects over a static scene, see ``prior.py`` (e)).
+(``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``), and with a fitted label
+prior and the outlines refined (``fitted_label_prior``, ``refine_outlines``): the options for
+moving objects over a static scene, see ``prior.py`` (e).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
 regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: three
@@ -32,7 +33,9 @@ from matplotlib.figure import Figure
 from skimage.transform import downscale_local_mean
 
 from blurmap import PSFBank, identify, regularize, simulate
+from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
+from blurmap.posterior import fitted_label_prior
 from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 from fig4_objects import (
@@ -45,6 +48,7 @@ from fig4_objects import (
     superellipse,
     texture,
 )
+from prior import FITTED_NO_BLUR
 
 SHAPE, PATCH, STEP, NOISE = (225, 210), (25, 25), 5, 0.01
 QUICK = {"shape": (90, 84), "patch": (15, 15), "step": 3}
@@ -159,6 +163,10 @@ def run_scene(textures, bank, settings):
     sharpest = identify(blurred, bank, patch=settings["patch"], step=settings["step"],
                         scene_blur="sharpest")
     maps["sharpest regularised"] = regularize(sharpest, image=blurred, label_prior=0.5)
+    fitted = fitted_label_prior(sharpest.posterior, bank, no_blur=FITTED_NO_BLUR,
+                                where=sharpest.estimated)
+    maps["fitted regularised"] = regularize(sharpest, image=blurred, label_prior=fitted)
+    maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -180,9 +188,10 @@ def percent(share):
 def report(rows, settings):
     header = ["scene (background / lower / upper)", "region", "ambiguous",
               "raw before", "raw after", "regularised before", "regularised after",
-              "regularised, sharpest + P(no blur) = 0.5"]
+              "regularised, sharpest + P(no blur) = 0.5", "sharpest + fitted prior",
+              "sharpest + fitted prior, outlines refined"]
     columns = ("before", "after", "before regularised", "after regularised",
-               "sharpest regularised")
+               "sharpest regularised", "fitted regularised", "fitted outlines regularised")
     lines, totals = [], {}
     for scene, row in rows.items():
         for region in ("background", "objects"):
@@ -206,9 +215,11 @@ def report(rows, settings):
         "2 px either way), raw over the estimated patches, regularised (default smoothness, "
         "contrast weights) over every patch; 'before': identify(aperture=False), 'after': "
         "the default (the ambiguous patches scored on their profile). 'ambiguous': share of "
-        "the estimated patches of the region scored on their profile. Last column: "
-        "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5 (the options "
-        "for moving objects over a static scene, prior.md (e)).", "",
+        "the estimated patches of the region scored on their profile. Last columns: "
+        "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5, with a "
+        f"fitted label prior (fitted_label_prior, P(no blur) = {FITTED_NO_BLUR}), and with "
+        "it and the outlines refined (refine_outlines): the options for moving objects over "
+        "a static scene, prior.md (e).", "",
         markdown_table(header, lines), "",
         f"identify takes {ratio:.2f} times as long with the profile scores (mean over the "
         "scenes; the decompositions of the projected PSFs are cached).", "",

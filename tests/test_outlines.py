@@ -58,6 +58,19 @@ def test_a_map_with_no_outline_is_regularize_s(ellipse_scene):
     assert refined.regularization["outlines"]["rounds"] == 0
 
 
+def test_textureless_patches_near_an_outline_keep_the_label_prior():
+    scene = ndimage.gaussian_filter(np.random.default_rng(7).random((90, 120)), 0.7)
+    scene[:, 90:] = 0.5  # a flat strip beside the object: no evidence there
+    rows, cols = np.mgrid[:90, :120]
+    labels = np.where((rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 35 ** 2 <= 1, 2, 0)
+    image, _ = simulate(scene, BANK, labels=labels, noise=0.0, seed=0)
+    bmap = identify(image, BANK, patch=15, step=3, cache=False)
+    assert not bmap.estimated[:, -5:].any()
+    refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    assert refined.regularization["outlines"]["rescored"] <= bmap.estimated.sum()
+    assert np.mean(refined.label[:, -5:] != 0) < 0.1
+
+
 def test_the_band_lies_within_reach_of_the_outline_on_both_sides():
     labels = np.zeros((9, 12), dtype=int)
     labels[2:7, 6:] = 2

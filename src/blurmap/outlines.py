@@ -86,7 +86,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     :data:`BAND_NO_BLUR_PRIOR` for no blur; every other label is ruled out there. The
     smaller windows are scored with :func:`identify`'s defaults and the map's scene prior
     (``bmap.scene_blur``) and noise floor (``bmap.settings["dither"]``), on the patches the
-    map estimated; elsewhere they carry no evidence.
+    map estimated; the band leaves out the others (textureless, or outside the mask), where
+    the label prior keeps deciding.
 
     Examples
     --------
@@ -113,6 +114,9 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     solution = problem.solve(problem.unary)
     first = solution.labels
     sharp_side = _band_posterior(bmap.raw(), image, small, cache=cache)
+    # where a smaller window holds no evidence of its own (textureless, or one orientation:
+    # the aperture problem), the label prior keeps deciding
+    scored = np.isfinite(sharp_side).all(axis=0) & ~bmap.raw().ambiguous
 
     unary, run, rescored = problem.unary, 0, np.zeros(first.shape, dtype=bool)
     while run < rounds:
@@ -120,6 +124,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
         if not band.any():
             break
         run += 1
+        band &= scored
         rescored |= band
         unary = _band_unary(problem.unary, band, other, sharp, sharp_side)
         previous = solution.labels
@@ -160,7 +165,7 @@ def _band_unary(unary, band, other, sharp, sharp_side):
 
 def _band_posterior(raw, image, small, *, cache):
     """``P(no blur | no blur or k)`` (K, rows, cols) of the smaller windows at the patches'
-    centres; 0.5 where they were not scored."""
+    centres; NaN where they were not scored."""
     grid = raw.grid
     crop = image[_window_crop(grid, small)]
     windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
@@ -168,9 +173,7 @@ def _band_posterior(raw, image, small, *, cache):
                        dither=(raw.settings or {}).get("dither"), cache=cache)
     sharp = _sharp_label(raw)
     posterior = windows.posterior
-    with np.errstate(invalid="ignore", divide="ignore"):
-        p_sharp = posterior[sharp] / (posterior[sharp] + posterior)
-    p_sharp = np.where(np.isfinite(p_sharp), p_sharp, 0.5)
+    p_sharp = posterior[sharp] / (posterior[sharp] + posterior)  # NaN where not scored
     return np.clip(p_sharp, 1e-12, 1 - 1e-12)
 
 
