@@ -183,3 +183,14 @@ def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
     assert main(["regularize", str(out), "--outlines", "--no-contrast", "--out",
                  str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_the_windows_under_an_image_s_own_spectrum_stay_out_of_the_disk_cache(
+        ellipse_scene, tmp_path):
+    image, _, _ = ellipse_scene
+    own = identify(image, BANK, patch=15, step=3, scene_blur="sharpest", cache=False)
+    refine_outlines(own, image, label_prior=0.5, cache=tmp_path / "own")
+    assert not any((tmp_path / "own").rglob("*.npz"))
+    blurred = identify(image, BANK, patch=15, step=3, scene_blur=0.3, cache=False)
+    refine_outlines(blurred, image, label_prior=0.5, cache=tmp_path / "fixed")
+    assert any((tmp_path / "fixed").rglob("*.npz"))

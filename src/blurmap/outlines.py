@@ -18,6 +18,8 @@ import time
 import numpy as np
 from scipy import ndimage
 
+from .cache import DecompositionCache, resolve_cache
+from .engine import SceneSpectrum
 from .grid import as_pair
 from .identify import identify
 from .maps import BlurMap
@@ -53,7 +55,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     rounds : int, optional
         The most rounds of rescoring and regularising (at least 1).
     cache : bool, path or DecompositionCache, optional
-        As in :func:`identify`, for the smaller windows' decompositions.
+        As in :func:`identify`, for the smaller windows' decompositions (those under a
+        spectrum measured on this image, ``scene_blur="sharpest"``, stay in memory).
     **regularize_options
         Passed to :func:`blurmap.regularize` for the first map and for the energy of every
         round (``smoothness``, ``pairwise``, ``solver``, ``connectivity``, ``iterations``,
@@ -168,6 +171,9 @@ def _band_posterior(raw, image, small, *, cache):
     centres; NaN where they were not scored."""
     grid = raw.grid
     crop = image[_window_crop(grid, small)]
+    cache = resolve_cache(cache)
+    if isinstance(raw.scene_blur, SceneSpectrum) and cache.disk:
+        cache = DecompositionCache(disk=False)  # this image's own prior: as in identify
     windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
                        scene_blur=raw.scene_blur, scales=1, aperture=False,
                        dither=(raw.settings or {}).get("dither"), cache=cache)
