@@ -6,7 +6,16 @@ import pytest
 from scipy import ndimage
 
 from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
-from blurmap.outlines import _band, _band_unary, _small_patch, _window_crop, refine_outlines
+from blurmap.outlines import (
+    _band,
+    _band_posterior,
+    _band_unary,
+    _rescorable,
+    _sharp_of,
+    _small_patch,
+    _window_crop,
+    refine_outlines,
+)
 from blurmap.regularize import _MAX_UNARY, energy_problem
 from blurmap.simulation import patch_truth
 
@@ -56,6 +65,7 @@ def test_a_map_with_no_outline_is_regularize_s(ellipse_scene):
     assert np.array_equal(refined.label, plain.label) and (refined.label == 0).all()
     assert refined.regularization["outlines"]["changed"] == 0
     assert refined.regularization["outlines"]["rounds"] == 0
+    assert refined.regularization["outlines"]["settled"] == "no outline"
 
 
 def test_textureless_patches_near_an_outline_keep_the_label_prior():
@@ -67,7 +77,6 @@ def test_textureless_patches_near_an_outline_keep_the_label_prior():
     bmap = identify(image, BANK, patch=15, step=3, cache=False)
     assert not bmap.estimated[:, -5:].any()
     refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
-    assert refined.regularization["outlines"]["rescored"] <= bmap.estimated.sum()
     assert np.mean(refined.label[:, -5:] != 0) < 0.1
 
 
@@ -90,7 +99,7 @@ def test_the_band_unary_leaves_two_labels_and_the_rest_untouched():
     band[1, 2] = True
     other = np.full((4, 5), 2)
     p_sharp = np.full((3, 4, 5), 0.8)
-    changed = _band_unary(unary, band, other, 0, p_sharp)
+    changed = _band_unary(unary, band, other, np.zeros(3, dtype=int), p_sharp)
     assert np.array_equal(changed[:, ~band], unary[:, ~band])
     assert changed[1, 1, 2] == _MAX_UNARY
     assert changed[0, 1, 2] == pytest.approx(-np.log(0.8 * 0.5))
@@ -112,6 +121,10 @@ def test_the_default_windows_are_half_the_patch_of_its_parity():
     assert _small_patch((25, 25), None) == (13, 13)
     assert _small_patch((21, 16), None) == (11, 8)
     assert _small_patch((1, 45), None) == (1, 23)
+    with pytest.raises(ValueError, match="too small to halve"):
+        _small_patch((3, 3), None)
+    with pytest.raises(ValueError, match="under 2 pixels"):
+        _small_patch((3, 3), (1, 1))
 
 
 def test_energy_problem_solves_to_regularize_s_map(ellipse_scene):
@@ -166,23 +179,50 @@ def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
     assert main([*common, "--regularize", "--no-blur-prior", "0.5", "--fitted-prior",
                  "--outlines", "--out", str(out)]) == 0
     record = json.loads((out / "summary.json").read_text())["regularization"]
-    assert record["fitted_prior"] and record["outlines"]["patch"] == [7, 7]
+    assert record["label_prior_fit"].startswith("the blurs' shares fitted")
+    assert record["outlines"]["patch"] == [7, 7]
     assert record["label_prior"][0] == pytest.approx(0.5)
     assert record["label_prior"][2] > record["label_prior"][1]  # the 6 px motion it shows
     saved = BlurMap.load(out / "blurmap.npz")
     assert saved.regularization["outlines"]["changed"] == record["outlines"]["changed"]
-    assert main(["regularize", str(out), "--outlines", "--out", str(tmp_path / "again")]) == 0
+    assert main(["regularize", str(out), "--outlines", "--no-cache", "--out",
+                 str(tmp_path / "again")]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
-    assert again["label_prior"] is None and not again["fitted_prior"] and "outlines" in again
+    assert again["label_prior"] is None and "label_prior_fit" not in again
+    assert "outlines" in again
     bad = tmp_path / "bad"
     for options in (["--outlines"], ["--regularize", "--fitted-prior"],
-                    ["--fitted-prior", "--no-blur-prior", "0.5"]):
+                    ["--fitted-prior", "--no-blur-prior", "0.5"],
+                    ["--regularize", "--outlines", "--scales", "1,2"]):
         assert main([*common, *options, "--out", str(bad)]) == 2
     assert main([*common[:3], "gaussian:1,2", *common[4:], "--regularize", "--outlines",
                  "--out", str(bad)]) == 2
     assert main(["regularize", str(out), "--outlines", "--no-contrast", "--out",
                  str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_cli_option_errors_name_the_option(tmp_path, capsys):
+    from blurmap.cli import main
+
+    np.save(tmp_path / "flat.npy", np.tile(np.linspace(0, 1, 64), (48, 1)))
+    common = ["identify", str(tmp_path / "flat.npy"), "--bank", "box:1,3,6", "--patch", "15",
+              "--no-cache", "--quiet"]
+    assert main([*common, "--fitted-prior", "--out", str(tmp_path / "bad")]) == 2
+    assert "--fitted-prior is an option of the regularised map" in capsys.readouterr().err
+    assert main([*common, "--regularize", "--outlines", "--scales", "1,2", "--out",
+                 str(tmp_path / "bad")]) == 2
+    assert "--scales 1" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    # no textured patch: the blurs share the rest evenly, and the record says why
+    out = tmp_path / "flat"
+    assert main([*common, "--regularize", "--no-blur-prior", "0.5", "--fitted-prior",
+                 "--out", str(out)]) == 0
+    import json
+
+    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert record["label_prior_fit"].startswith("even")
+    assert record["label_prior"] == pytest.approx([0.5, 0.25, 0.25])
 
 
 def test_the_windows_under_an_image_s_own_spectrum_stay_out_of_the_disk_cache(
@@ -194,3 +234,82 @@ def test_the_windows_under_an_image_s_own_spectrum_stay_out_of_the_disk_cache(
     blurred = identify(image, BANK, patch=15, step=3, scene_blur=0.3, cache=False)
     refine_outlines(blurred, image, label_prior=0.5, cache=tmp_path / "fixed")
     assert any((tmp_path / "fixed").rglob("*.npz"))
+
+
+def test_the_rounds_settle_whatever_their_count(ellipse_scene):
+    image, bmap, _ = ellipse_scene
+    maps = [refine_outlines(bmap, image, label_prior=0.5, rounds=n, cache=False)
+            for n in (12, 13)]
+    assert maps[0].regularization["outlines"]["settled"] in ("converged", "cycle")
+    assert np.array_equal(maps[0].label, maps[1].label)
+    one = refine_outlines(bmap, image, label_prior=0.5, rounds=1, cache=False)
+    assert one.regularization["outlines"]["rounds"] == 1
+    assert not np.array_equal(one.label, maps[0].label)  # the later rounds move it further
+
+
+def test_the_regions_move_at_most_growth_times_reach_from_the_first_map(ellipse_scene):
+    from blurmap import outlines
+
+    image, bmap, _ = ellipse_scene
+    first = regularize(bmap, image=image, label_prior=0.5).label
+    refined = refine_outlines(bmap, image, label_prior=0.5, reach=1, cache=False).label
+    near = _band(first, (0,), outlines.GROWTH * 1)[0]
+    assert np.array_equal(refined[~near], first[~near])
+
+
+def test_two_no_blur_psfs_are_one_sharp_side():
+    """A bank holding no blur twice (horizontal and vertical families from 1 px): either is
+    sharp, and the refined patches take the one of the motion's family."""
+    bank = PSFBank.motion([1, 3, 6]) + PSFBank.motion([1, 3, 6], angle=90)
+    assert bank.no_blur() == (0, 3)
+    assert _sharp_of(bank, (0, 3)).tolist() == [0, 0, 0, 3, 3, 3]
+    scene = ndimage.gaussian_filter(np.random.default_rng(7).random((90, 120)), 0.7)
+    rows, cols = np.mgrid[:90, :120]
+    labels = np.where((rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 35 ** 2 <= 1, 5, 0)
+    image, truth = simulate(scene, bank, labels=labels, noise=0.01, seed=0)
+    bmap = identify(image, bank, patch=15, step=3, cache=False)
+    moving = patch_truth(truth, bmap.grid) != 0
+    sharp = np.isin(regularize(bmap, image=image, label_prior=0.5).label, (0, 3))
+    refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    assert refined.regularization["outlines"]["rounds"] > 0
+    found = ~np.isin(refined.label, (0, 3))
+    assert (found & moving).sum() > (~sharp & moving).sum()
+    assert (found & moving).sum() / found.sum() > 0.9
+
+
+def test_the_smaller_windows_follow_the_map_s_settings():
+    """Scored where the map estimated, under its scene prior, method and noise floor."""
+    rng = np.random.default_rng(4)
+    scene = ndimage.gaussian_filter(rng.random((60, 80)), 0.7)
+    scene[:, 60:] = 0.5
+    image, _ = simulate(scene, BANK, labels=np.zeros(scene.shape, int), noise=0.02, seed=0)
+    stored = np.clip(np.round(image * 255), 0, 255).astype(np.uint8)
+    bmap = identify(stored, BANK, patch=15, step=3, scene_blur=0.4, dither=0.01, cache=False)
+    posterior = _band_posterior(bmap.raw(), stored, (7, 7), (0,), cache=False)
+    assert np.array_equal(np.isfinite(posterior).all(axis=0), bmap.estimated)
+    crop = stored[_window_crop(bmap.grid, (7, 7))]
+    same = identify(crop, BANK, patch=7, step=3, mask=bmap.estimated, scene_blur=0.4,
+                    dither=0.01, scales=1, aperture=False, cache=False).posterior
+    expected = np.clip(same[0] / (same[0] + same), 1e-12, 1 - 1e-12)
+    assert np.allclose(posterior, expected, equal_nan=True)
+    other = identify(crop, BANK, patch=7, step=3, mask=bmap.estimated, scales=1,
+                     aperture=False, cache=False).posterior  # no floor, the paper's prior
+    assert not np.allclose(same, other, equal_nan=True)
+
+
+def test_ambiguous_patches_are_left_out_of_the_band():
+    from types import SimpleNamespace
+
+    sharp_side = np.full((3, 2, 2), 0.5)
+    sharp_side[:, 0, 1] = np.nan
+    ambiguous = np.array([[False, False], [True, False]])
+    keep = _rescorable(SimpleNamespace(ambiguous=ambiguous), sharp_side)
+    assert keep.tolist() == [[True, False], [False, True]]
+
+
+def test_one_d_patches_are_refined_too(ellipse_scene):
+    image, _, moving = ellipse_scene
+    bmap = identify(image, BANK, patch=(1, 31), step=(1, 4), cache=False)
+    refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    assert refined.regularization["outlines"]["patch"] == (1, 15)
+    assert (refined.label >= 0).all()

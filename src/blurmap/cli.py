@@ -183,6 +183,8 @@ def _parser():
     p.add_argument("--image", help="the image (default: the one named in summary.json); "
                    "its edges make label changes cheaper")
     p.add_argument("--no-contrast", action="store_true", help="ignore the image's edges")
+    p.add_argument("--no-cache", action="store_true",
+                   help="with --outlines: do not use the disk cache")
     p.add_argument("--out", type=Path, help="output directory (default: DIR)")
 
     p = sub.add_parser("inspect", help="draw one patch, its costs and its posterior")
@@ -334,6 +336,9 @@ def _label_prior(args, bank):
     if args.outlines and not bank.no_blur():
         raise CommandError("--outlines places the outlines of blurred regions over sharp "
                            "ones: the bank needs a no-blur PSF (e.g. box:1-10)")
+    if args.outlines and getattr(args, "scales", "default") not in ("default", "1"):
+        raise CommandError("--outlines needs a map of one scale: give --scales 1 (or leave "
+                           "--scales out)")
     return None if args.no_blur_prior is None else no_blur_prior(bank, args.no_blur_prior)
 
 
@@ -357,17 +362,22 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
     from .outlines import refine_outlines
     from .regularize import regularize
 
+    fitted = None
     if args.fitted_prior:
         raw = bmap.raw()
-        label_prior = fitted_label_prior(raw.posterior, bmap.bank, no_blur=args.no_blur_prior,
-                                         where=raw.estimated)
+        fitted = ("the blurs' shares fitted by EM" if raw.estimated.any()
+                  else "even: no estimated patch to fit the blurs' shares on")
+        if raw.estimated.any():
+            label_prior = fitted_label_prior(raw.posterior, bmap.bank,
+                                             no_blur=args.no_blur_prior, where=raw.estimated)
     if args.outlines:
         regularized = refine_outlines(bmap, image, smoothness=smoothness,
                                       label_prior=label_prior, cache=cache)
     else:
         regularized = regularize(bmap, smoothness=smoothness, image=image,
                                  label_prior=label_prior)
-    regularized.regularization["fitted_prior"] = bool(args.fitted_prior)
+    if fitted is not None:
+        regularized.regularization["label_prior_fit"] = fitted
     return regularized
 
 
@@ -399,7 +409,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
         mask = np.ones(grid.shape, dtype=bool)
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
-    scales = _scales(args.scales)
+    scales = 1 if args.outlines else _scales(args.scales)  # the outlines need one scale
     bmap = identify(stored, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=stored_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
@@ -503,10 +513,15 @@ def _cmd_regularize(args):
     image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
     label_prior = _label_prior(args, bmap.bank)
+    if args.outlines and (bmap.scale is not None
+                          or len((bmap.settings or {}).get("scales", [1])) > 1):
+        raise CommandError(f"the map in {str(args.dir)!r} was read at several scales: "
+                           "--outlines needs one (blurmap identify ... --scales 1)")
     if args.outlines and image is None:
         raise CommandError("--outlines rescores the image: give --image (and not "
                            "--no-contrast), or keep the image that summary.json names")
-    regularized = _regularized(bmap, image, args.smoothness, label_prior, args)
+    regularized = _regularized(bmap, image, args.smoothness, label_prior, args,
+                               cache=not args.no_cache)
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))

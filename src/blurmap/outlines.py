@@ -26,14 +26,22 @@ from .maps import BlurMap
 from .regularize import _MAX_UNARY, energy_problem
 
 DEFAULT_REACH = 2
-"""Grid steps on each side of an outline rescored in each round (``benchmarks/prior.py``
-(e): 1 to 3 give the same maps within 0.02 of IoU)."""
-DEFAULT_ROUNDS = 6
-"""The most rounds; the outlines usually stop moving after 3 to 5."""
+"""Grid steps on each side of an outline rescored in each round: half a 25 x 25 patch at
+step 5, about the band the regularised map gets wrong (``benchmarks/prior.py`` (e))."""
+DEFAULT_ROUNDS = 12
+"""The most rounds: on the scenes of ``benchmarks/prior.py`` (e) the rounds settle after 3
+to 12 (a few do not within 12; 6 gave the same IoUs within 0.06)."""
+GROWTH = 5
+"""How far, in bands, the outlines may move from the regularised map's: a region grows or
+shrinks by at most ``GROWTH * reach`` grid steps (the patches beyond are held to their
+labels). On ``benchmarks/prior.py`` (e) 3 lowered the upper object's IoUs by up to 0.05, no
+bound raised rocket's by 0.08 (scratch)."""
 BAND_NO_BLUR_PRIOR = 0.5
-"""The prior of no blur on a patch near an outline: the share of sharp patches at one or two
-grid steps from a moving region's outline, measured on scenes not used for the figures of
-``benchmarks/prior.py``, is 0.4 to 0.6."""
+"""The prior of no blur on a patch near an outline. The share of sharp patches around the
+moving regions of the regularised map, measured on other scenes (backgrounds from camera,
+astronaut, moon and coins; a scratch study of 2026-12-15), was 0.43 on the regions' outer
+ring, 0.6 and 0.7 one and two steps further out and 0.22 one step inside; a prior that
+followed it changed the IoUs of ``benchmarks/prior.py`` (e) by 0.02 at most."""
 
 
 def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFAULT_ROUNDS,
@@ -46,14 +54,16 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
         A map of one scale from :func:`blurmap.identify` (or a regularised one: its raw map
         is used), with a bank that holds a no-blur PSF (:meth:`PSFBank.no_blur`).
     image : array_like, 2-D
-        The image ``bmap`` was identified on (grey, as given to :func:`identify`).
+        The image ``bmap`` was identified on (grey, as given to :func:`identify`; the
+        luminance of a colour image).
     patch : int or (int, int), optional
         The smaller windows: default about half the map's patch, of the same parity (13 for
         25), so that their centres are those of the map's patches.
     reach : int, optional
         Grid steps on each side of an outline whose patches are rescored each round.
     rounds : int, optional
-        The most rounds of rescoring and regularising (at least 1).
+        The most rounds of rescoring and regularising (at least 1); the regions move by at
+        most :data:`GROWTH` times ``reach`` grid steps in all.
     cache : bool, path or DecompositionCache, optional
         As in :func:`identify`, for the smaller windows' decompositions (those under a
         spectrum measured on this image, ``scene_blur="sharpest"``, stay in memory).
@@ -66,17 +76,23 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     -------
     BlurMap
         As from :func:`blurmap.regularize`, with ``regularization["outlines"]``: ``patch``,
-        ``reach``, ``rounds`` (those run: 0 where the map has no outline; near an outline
-        the labels may swing between two states, so ``rounds`` may be the most),
-        ``changed`` (patches whose label differs from the regularised map's) and
-        ``rescored`` (patches rescored); ``timings["outlines_s"]``.
+        ``reach``, ``rounds`` (those run: 0 where the map has no outline), ``settled``
+        (``"converged"``: a round changed nothing; ``"cycle"``: the labels came back to
+        those of an earlier round, and one last round rescored the bands of the whole cycle
+        at once; ``"rounds"``: neither within ``rounds``; ``"no outline"``), ``changed``
+        (patches whose label differs from the regularised map's) and ``rescored`` (patches
+        rescored in any round); ``timings["outlines_s"]``, the seconds after the first
+        regularisation (``regularize_s`` counts the whole call). Where the last round
+        rescored a patch its ``posterior`` is that of the two labels of the band, elsewhere
+        that of the label prior; both given the neighbours' labels
+        (:func:`blurmap.regularize`'s ``conditional_posterior``), not TRW-S marginals.
 
     Raises
     ------
     ValueError
-        A bank without a no-blur PSF, a map of several scales, an image
-        of another shape, windows not smaller than the patch, a bad reach or count of rounds,
-        a bad option of :func:`blurmap.regularize`.
+        A bank without a no-blur PSF, a map of several scales, an image of another shape,
+        windows not smaller than the patch or under 2 pixels, a bad reach or count of
+        rounds, a bad option of :func:`blurmap.regularize`.
     TypeError
         A map that is not a BlurMap, or a bad option type.
 
@@ -85,12 +101,16 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     Outside the rescored band every patch keeps the unary of :func:`blurmap.regularize`.
     Inside it, a patch on the sharp side of an outline chooses between no blur and the label
     of the nearest blurred patch, one on the blurred side between its own label and no blur,
-    with the smaller windows' posterior restricted to those two labels and a prior of
-    :data:`BAND_NO_BLUR_PRIOR` for no blur; every other label is ruled out there. The
-    smaller windows are scored with :func:`identify`'s defaults and the map's scene prior
-    (``bmap.scene_blur``) and noise floor (``bmap.settings["dither"]``), on the patches the
-    map estimated; the band leaves out the others (textureless, or outside the mask), where
-    the label prior keeps deciding.
+    with the smaller windows' posterior restricted to those two labels (no blur summed over
+    the bank's no-blur PSFs, and the one of the blurred label's family chosen) and a prior
+    of :data:`BAND_NO_BLUR_PRIOR` for no blur; every other label is ruled out there. The
+    smaller windows are scored on the map's estimated patches by :func:`identify` with the
+    map's method, scene prior (``bmap.scene_blur``) and noise floor
+    (``bmap.settings["dither"]``), one scale, no profile scores and the default alpha
+    search. The band leaves out the patches whose window was not scored (textureless, or
+    outside the map's mask) and those the map found ambiguous (one orientation): there the
+    label prior keeps deciding. For a map of ``channels="joint"`` the smaller windows score
+    the grey image given.
 
     Examples
     --------
@@ -108,44 +128,61 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     started = time.perf_counter()
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
-    sharp = _sharp_label(bmap)
+    sharp = _sharp_labels(bmap)
     image = _checked_image(image, bmap)
     small = _small_patch(bmap.grid.patch, patch)
     reach = _positive_int(reach, "reach")
     rounds = _positive_int(rounds, "rounds")
     problem = energy_problem(bmap, image=image, **regularize_options)
+    raw = problem.bmap
     solution = problem.solve(problem.unary)
     first = solution.labels
-    sharp_side = _band_posterior(bmap.raw(), image, small, cache=cache)
-    # where a smaller window holds no evidence of its own (textureless, or one orientation:
-    # the aperture problem), the label prior keeps deciding
-    scored = np.isfinite(sharp_side).all(axis=0) & ~bmap.raw().ambiguous
+    outlines_started = time.perf_counter()
+    sharp_of = _sharp_of(raw.bank, sharp)
+    history, bands, settled = [first], [], "no outline"
+    sharp_side = movable = None
 
-    unary, run, rescored = problem.unary, 0, np.zeros(first.shape, dtype=bool)
-    while run < rounds:
+    def solve(band, other):
+        """The labels with ``band`` rescored, the rest held beyond the reach of growth."""
+        unary = _band_unary(problem.unary, band, other, sharp_of, sharp_side)
+        return problem.solve(_frozen(unary, ~movable, first)), unary
+
+    while len(bands) < rounds:
         band, other = _band(solution.labels, sharp, reach)
         if not band.any():
             break
-        run += 1
-        band &= scored
-        rescored |= band
-        unary = _band_unary(problem.unary, band, other, sharp, sharp_side)
-        previous = solution.labels
-        solution = problem.solve(unary)
-        if np.array_equal(solution.labels, previous):
+        if sharp_side is None:  # the smaller windows, once there is an outline to place
+            sharp_side = _band_posterior(raw, image, small, sharp, cache=cache)
+            movable = _band(first, sharp, GROWTH * reach)[0]
+        bands.append(band & movable & _rescorable(raw, sharp_side))
+        solution, unary = solve(bands[-1], other)
+        seen = next((i for i, labels in enumerate(history)
+                     if np.array_equal(labels, solution.labels)), None)
+        if seen is not None:
+            settled = "converged" if seen == len(history) - 1 else "cycle"
+            if settled == "cycle":  # settle it on all the cycle's bands at once
+                solution, unary = solve(np.logical_or.reduce(bands[seen:]),
+                                        _band(solution.labels, sharp, reach)[1])
             break
-    record = {"patch": small, "reach": reach, "rounds": run,
+        history.append(solution.labels)
+        settled = "rounds"
+    rescored = np.logical_or.reduce(bands) if bands else np.zeros(first.shape, dtype=bool)
+    record = {"patch": small, "reach": reach, "rounds": len(bands), "settled": settled,
               "changed": int(np.count_nonzero(solution.labels != first)),
               "rescored": int(np.count_nonzero(rescored))}
-    refined = problem.labelled_map(solution, unary=unary, started=started, outlines=record)
-    refined.timings["outlines_s"] = time.perf_counter() - started
+    if bands:  # each patch's posterior given its neighbours, without the holding
+        solution = solution._replace(marginals=None)
+    refined = problem.labelled_map(solution, unary=unary if bands else None, started=started,
+                                   outlines=record)
+    refined.timings["outlines_s"] = time.perf_counter() - outlines_started
     return refined
 
 
 def _band(labels, sharp, reach):
-    """The patches within ``reach`` steps of an outline between sharp and blurred ones, and
-    for each patch the blurred label across it (its own where blurred)."""
-    blurred = labels != sharp
+    """The patches within ``reach`` steps of an outline between sharp ones (a label of
+    ``sharp``) and blurred ones, and for each patch the blurred label across it (its own
+    where blurred)."""
+    blurred = ~np.isin(labels, sharp)
     if blurred.all() or not blurred.any():
         return np.zeros(labels.shape, dtype=bool), labels
     outside, (rows, cols) = ndimage.distance_transform_edt(~blurred, return_indices=True)
@@ -154,11 +191,13 @@ def _band(labels, sharp, reach):
     return band, np.where(blurred, labels, labels[rows, cols])
 
 
-def _band_unary(unary, band, other, sharp, sharp_side):
-    """``unary`` with the band's patches choosing between no blur and ``other``."""
+def _band_unary(unary, band, other, sharp_of, sharp_side):
+    """``unary`` with the band's patches choosing between no blur (``sharp_of[k]``: the
+    no-blur label for blurred label ``k``) and ``other``."""
     changed = unary.copy()
     rows, cols = np.nonzero(band)
     blurred = other[rows, cols]
+    sharp = sharp_of[blurred]
     p_sharp = sharp_side[blurred, rows, cols]
     changed[:, rows, cols] = _MAX_UNARY
     changed[sharp, rows, cols] = -np.log(p_sharp * BAND_NO_BLUR_PRIOR)
@@ -166,21 +205,46 @@ def _band_unary(unary, band, other, sharp, sharp_side):
     return changed
 
 
-def _band_posterior(raw, image, small, *, cache):
+def _frozen(unary, where, labels):
+    """``unary`` with the patches ``where`` held to ``labels`` (every other label ruled out)."""
+    held = unary.copy()
+    rows, cols = np.nonzero(where)
+    kept = held[labels[rows, cols], rows, cols]
+    held[:, rows, cols] = _MAX_UNARY
+    held[labels[rows, cols], rows, cols] = kept
+    return held
+
+
+def _sharp_of(bank, sharp):
+    """For each label, the no-blur label of its family (the first one where its family has
+    none): the label a blurred patch turns to, at no pairwise cost of a change of family
+    beyond the one it pays."""
+    family, _ = bank.family_ranks()
+    own = {family[k]: k for k in reversed(sharp)}
+    return np.array([own.get(f, sharp[0]) for f in family])
+
+
+def _band_posterior(raw, image, small, sharp, *, cache):
     """``P(no blur | no blur or k)`` (K, rows, cols) of the smaller windows at the patches'
-    centres; NaN where they were not scored."""
+    centres, no blur summed over the bank's no-blur PSFs; NaN where they were not scored."""
     grid = raw.grid
     crop = image[_window_crop(grid, small)]
     cache = resolve_cache(cache)
     if isinstance(raw.scene_blur, SceneSpectrum) and cache.disk:
         cache = DecompositionCache(disk=False)  # this image's own prior: as in identify
     windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
-                       scene_blur=raw.scene_blur, scales=1, aperture=False,
-                       dither=(raw.settings or {}).get("dither"), cache=cache)
-    sharp = _sharp_label(raw)
+                       method=raw.method, scene_blur=raw.scene_blur, scales=1,
+                       aperture=False, dither=(raw.settings or {}).get("dither"), cache=cache)
     posterior = windows.posterior
-    p_sharp = posterior[sharp] / (posterior[sharp] + posterior)  # NaN where not scored
+    p_sharp = posterior[list(sharp)].sum(axis=0)
+    p_sharp = p_sharp / (p_sharp + posterior)  # NaN where not scored
     return np.clip(p_sharp, 1e-12, 1 - 1e-12)
+
+
+def _rescorable(raw, sharp_side):
+    """The patches whose smaller window was scored and whose own patch is not ambiguous
+    (one orientation: its evidence is that of a profile, the same for both windows)."""
+    return np.isfinite(sharp_side).all(axis=0) & ~raw.ambiguous
 
 
 def _window_crop(grid, small):
@@ -191,14 +255,14 @@ def _window_crop(grid, small):
     return tuple(slice(o, o + e) for o, e in zip(offset, extent, strict=True))
 
 
-def _sharp_label(bmap):
+def _sharp_labels(bmap):
     sharp = bmap.bank.no_blur()
     if not sharp:
         raise ValueError("refine_outlines needs a bank with a no-blur PSF (a unit impulse): "
                          "the outlines it places are those of blurred regions over sharp ones")
     if len(sharp) == len(bmap.bank):
         raise ValueError("refine_outlines needs a bank with blurs besides no blur")
-    return sharp[0]
+    return sharp
 
 
 def _checked_image(image, bmap):
@@ -207,7 +271,8 @@ def _checked_image(image, bmap):
     image = np.asarray(image)
     if image.shape != tuple(bmap.image_shape):
         raise ValueError(f"image of shape {image.shape} for a map of an image of "
-                         f"{tuple(bmap.image_shape)}: give the grey image it was identified on")
+                         f"{tuple(bmap.image_shape)}: give the grey image it was identified "
+                         "on (the luminance of a colour one)")
     settings = bmap.settings or {}
     if len(settings.get("scales", [1])) > 1 or bmap.scale is not None:
         raise ValueError("refine_outlines needs a map of one scale (identify(..., scales=1))")
@@ -217,12 +282,17 @@ def _checked_image(image, bmap):
 def _small_patch(patch, small):
     if small is None:  # half the side, rounded to its parity
         small = tuple(1 if p == 1 else p // 2 + (p - p // 2) % 2 for p in patch)
+        if small[0] * small[1] < 2:
+            raise ValueError(f"the map's patch {patch} is too small to halve: give patch= "
+                             "for the smaller windows, or use a larger patch")
     small = as_pair(small, "patch")
     for p, s in zip(patch, small, strict=True):
         if not (s == p == 1 or 1 <= s < p and (p - s) % 2 == 0):
-            raise ValueError(f"patch {small} of the smaller windows for the map's {patch}: "
-                             "need each side smaller and of the same parity (a 1-px side "
-                             "stays 1)")
+            raise ValueError(f"smaller windows of {small} for the map's patch {patch}: need "
+                             "each side smaller and of the same parity (a 1-px side stays "
+                             "1)")
+    if small[0] * small[1] < 2:
+        raise ValueError(f"smaller windows of {small} are under 2 pixels")
     return tuple(small)
 
 

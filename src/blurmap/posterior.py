@@ -316,10 +316,12 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     where : ndarray of bool, optional
         The patches to fit on (``posterior.shape[1:]``), e.g. ``bmap.estimated``.
     pseudo_count : float, optional
-        Patches' worth of each blur's share added before normalising (times the count of
-        patches): no blur falls to zero, so a region the fit missed can still be labelled.
+        Added to each blur's count of patches, times the count of patches, before
+        normalising: the share of a blur the map does not show stays above zero, so that a
+        region the fit missed can still be labelled with it.
     tol, max_iter : float, int, optional
-        EM stops when no share moves by more than ``tol``, or after ``max_iter`` rounds.
+        EM stops when no share moves by more than ``tol`` (> 0), or after ``max_iter``
+        rounds (at least 1).
 
     Returns
     -------
@@ -329,10 +331,13 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     Raises
     ------
     ValueError
-        A bank without a no-blur PSF or of no-blur PSFs only, a posterior of another bank, a
-        ``no_blur`` outside (0, 1), a negative pseudo-count, no patch to fit on.
+        A bank without a no-blur PSF or of no-blur PSFs only, a posterior of another bank or
+        with values that are not probabilities, a ``where`` of another shape, a ``no_blur``
+        outside (0, 1), a negative pseudo-count, a bad ``tol`` or ``max_iter``, no patch to
+        fit on.
     TypeError
-        A ``no_blur`` or pseudo-count that is not a number.
+        A posterior that is not numbers, a ``no_blur``, pseudo-count, ``tol`` or
+        ``max_iter`` of the wrong type.
 
     Notes
     -----
@@ -340,7 +345,9 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     likelihood of a prior ``pi`` is ``sum_i log sum_k p_ik pi_k``; EM alternates the
     responsibilities ``r_ik ~ p_ik pi_k`` and the shares of the blurs
     ``pi_k = (1 - no_blur) (sum_i r_ik + c n) / sum_j (sum_i r_ij + c n)`` (``c`` the
-    pseudo-count, ``n`` the patches), each step raising the likelihood. A prior fitted
+    pseudo-count, ``n`` the patches), each step raising the likelihood plus the log of a
+    Dirichlet prior of the shares with exponents ``c n`` (the likelihood itself for
+    ``c = 0``). A prior fitted
     with the no-blur share free drives it to zero where static textures read as short
     motions, hence the fixed share.
 
@@ -355,19 +362,31 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     no_blur = check_probability(no_blur)
     prior = no_blur_prior(bank, no_blur)
     blurred = ~np.isin(np.arange(len(bank)), bank.no_blur())
-    posterior = np.asarray(posterior, dtype=np.float64)
+    try:
+        posterior = np.asarray(posterior, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError("posterior must be an array of probabilities, got "
+                        f"{type(posterior).__name__}") from None
     if posterior.ndim < 1 or posterior.shape[0] != len(bank):
         raise ValueError(f"posterior of shape {posterior.shape} for a bank of {len(bank)} "
                          "PSFs: need the PSFs first")
-    if isinstance(pseudo_count, (bool, np.bool_)) or not isinstance(pseudo_count, numbers.Real):
-        raise TypeError(f"pseudo_count must be a number, got {pseudo_count!r}")
-    if not 0 <= pseudo_count < np.inf:
-        raise ValueError(f"pseudo_count must be finite and >= 0, got {pseudo_count!r}")
+    _check_number(pseudo_count, "pseudo_count", low=0.0, closed=True)
+    _check_number(tol, "tol", low=0.0, closed=False)
+    if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral):
+        raise TypeError(f"max_iter must be an integer, got {max_iter!r}")
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be at least 1, got {max_iter}")
     patches = posterior.reshape(len(bank), -1)
     keep = ~np.isnan(patches).any(axis=0)
     if where is not None:
-        keep &= np.asarray(where, dtype=bool).ravel()
+        where = np.asarray(where, dtype=bool)
+        if where.shape != posterior.shape[1:]:
+            raise ValueError(f"where of shape {where.shape} for patches of "
+                             f"{posterior.shape[1:]}")
+        keep &= where.ravel()
     patches = patches[:, keep]
+    if np.any(~np.isfinite(patches)) or np.any(patches < 0):
+        raise ValueError("posterior must hold probabilities (finite, >= 0) or NaN")
     if patches.shape[1] == 0:
         raise ValueError("no patch with a posterior to fit the label prior on")
     for _ in range(max_iter):
@@ -381,6 +400,15 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
         if moved <= tol:
             break
     return prior
+
+
+def _check_number(value, name, *, low, closed):
+    """A finite real ``value`` above ``low`` (or equal where ``closed``), else an error."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    if not (value >= low if closed else value > low) or not np.isfinite(value):
+        raise ValueError(f"{name} must be finite and {'>=' if closed else '>'} {low}, "
+                         f"got {value!r}")
 
 
 def check_probability(probability, name="the no-blur prior"):

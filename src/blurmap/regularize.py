@@ -794,9 +794,26 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     return problem.labelled_map(solution, started=started)
 
 
+_RECORD_ORDER = ("smoothness", "pairwise", "solver", "energy", "contrast", "connectivity",
+                 "iterations", "label_prior")
+_REFINEMENT_TIMINGS = ("outlines_s",)  # of an earlier refinement, not of this map
+
+
 class EnergyProblem(NamedTuple):
     """The terms of a map's energy, as :func:`regularize` builds them, and how it solves
-    them: what a refinement of the labels (:mod:`blurmap.outlines`) builds on."""
+    them: what a refinement of the labels (:mod:`blurmap.outlines`) builds on.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> image = np.random.default_rng(0).random((12, 60))
+    >>> bmap = identify(image, PSFBank.motion([1, 2, 3]), patch=(1, 20), cache=False)
+    >>> problem = energy_problem(bmap)
+    >>> solution = problem.solve(problem.unary)
+    >>> smooth = problem.labelled_map(solution, started=0.0)
+    >>> bool(np.array_equal(smooth.label, regularize(bmap).label))
+    True
+    """
 
     bmap: object
     """The raw map (a BlurMap)."""
@@ -826,7 +843,11 @@ class EnergyProblem(NamedTuple):
                                               self.weights)
         record = {**self.record, "energy": solution.energy,
                   "iterations": solution.iterations, **record}
-        timings = {**self.bmap.timings, "regularize_s": time.perf_counter() - started}
+        record = {key: record[key] for key in (*_RECORD_ORDER, *record)
+                  if key in record}
+        timings = {key: value for key, value in self.bmap.timings.items()
+                   if key not in _REFINEMENT_TIMINGS}
+        timings["regularize_s"] = time.perf_counter() - started
         return dataclasses.replace(
             self.bmap, **_fields_of_labels(self.bmap, solution.labels, posterior),
             timings=timings, regularization=record)
@@ -835,6 +856,23 @@ class EnergyProblem(NamedTuple):
 def energy_problem(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto",
                    connectivity=None, iterations=None, label_prior=None):
     """The :class:`EnergyProblem` of :func:`regularize` (same options, same checks).
+
+    Parameters
+    ----------
+    bmap : BlurMap
+    smoothness, pairwise, image, solver, connectivity, iterations, label_prior
+        As in :func:`regularize`.
+
+    Returns
+    -------
+    EnergyProblem
+        Of ``bmap.raw()``: its ``unary`` (the label prior included), ``pairwise`` and
+        ``weights``, the solver's settings and the ``regularization`` record's.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`regularize`.
 
     Examples
     --------
