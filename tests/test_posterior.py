@@ -335,6 +335,14 @@ def test_fitted_label_prior_follows_the_blurs_the_map_shows():
     assert fitted_label_prior(post, MOTIONS, no_blur=0.5, pseudo_count=0.1)[1] > prior[1]
 
 
+def test_fitted_label_prior_scales_the_pseudo_count_with_the_patches():
+    post = random_posterior((4, 5), np.random.default_rng(5))
+    twice = np.concatenate([post, post], axis=1)  # the same map, twice the patches
+    for count in (0.0, 0.05):
+        assert fitted_label_prior(twice, MOTIONS, pseudo_count=count) == pytest.approx(
+            fitted_label_prior(post, MOTIONS, pseudo_count=count), abs=1e-7)
+
+
 def test_fitted_label_prior_leaves_out_unscored_and_unmasked_patches():
     rng = np.random.default_rng(1)
     post = random_posterior((5, 5), rng)
@@ -363,6 +371,13 @@ def test_fitted_label_prior_shares_no_blur_among_duplicates():
     ({"pseudo_count": True}, TypeError),
     ({"where": np.zeros((3, 3), bool)}, ValueError),
     ({"posterior": np.full((3, 3, 3), 1 / 3)}, ValueError),
+    ({"posterior": np.full((4, 3, 3), np.inf)}, ValueError),
+    ({"posterior": -np.full((4, 3, 3), 0.25)}, ValueError),
+    ({"posterior": "probabilities"}, TypeError),
+    ({"where": np.ones((2, 2), bool)}, ValueError),
+    ({"tol": 0.0}, ValueError),
+    ({"max_iter": 0}, ValueError),
+    ({"max_iter": 2.5}, TypeError),
 ])
 def test_fitted_label_prior_refuses_bad_input(kwargs, error):
     args = {"posterior": np.full((4, 3, 3), 0.25), "bank": MOTIONS, **kwargs}
