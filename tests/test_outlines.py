@@ -10,6 +10,7 @@ from blurmap.outlines import (
     _band,
     _band_posterior,
     _band_unary,
+    _repeated,
     _rescorable,
     _sharp_of,
     _small_patch,
@@ -78,6 +79,7 @@ def test_textureless_patches_near_an_outline_keep_the_label_prior():
     assert not bmap.estimated[:, -5:].any()
     refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
     assert np.mean(refined.label[:, -5:] != 0) < 0.1
+    assert refined.regularization["outlines"]["rescored"] <= bmap.estimated.sum()
 
 
 def test_the_band_lies_within_reach_of_the_outline_on_both_sides():
@@ -247,14 +249,33 @@ def test_the_rounds_settle_whatever_their_count(ellipse_scene):
     assert not np.array_equal(one.label, maps[0].label)  # the later rounds move it further
 
 
-def test_the_regions_move_at_most_growth_times_reach_from_the_first_map(ellipse_scene):
-    from blurmap import outlines
+def test_the_regions_move_at_most_growth_times_reach_from_the_first_map(ellipse_scene,
+                                                                      monkeypatch):
+    import sys
 
+    outlines = sys.modules["blurmap.outlines"]
     image, bmap, _ = ellipse_scene
     first = regularize(bmap, image=image, label_prior=0.5).label
-    refined = refine_outlines(bmap, image, label_prior=0.5, reach=1, cache=False).label
-    near = _band(first, (0,), outlines.GROWTH * 1)[0]
-    assert np.array_equal(refined[~near], first[~near])
+    free = refine_outlines(bmap, image, label_prior=0.5, reach=1, cache=False).label
+    monkeypatch.setattr(outlines, "GROWTH", 1)  # tighter than the regions want to move
+    near = _band(first, (0,), 1)[0]
+    assert not np.array_equal(free[~near], first[~near])
+    held = refine_outlines(bmap, image, label_prior=0.5, reach=1, cache=False).label
+    assert np.array_equal(held[~near], first[~near])
+
+
+def test_the_energy_recorded_is_regularize_s_and_the_band_s_apart(ellipse_scene):
+    from blurmap.regularize import energy
+
+    image, bmap, _ = ellipse_scene
+    problem = energy_problem(bmap, image=image, label_prior=0.5)
+    refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
+    record = refined.regularization
+    assert record["energy"] == pytest.approx(
+        energy(refined.label, problem.unary, problem.pairwise, problem.weights))
+    plain = regularize(bmap, image=image, label_prior=0.5).regularization["energy"]
+    assert record["energy"] >= plain - 1e-6  # regularize's labels minimise its own energy
+    assert record["outlines"]["band_energy"] != pytest.approx(record["energy"])
 
 
 def test_two_no_blur_psfs_are_one_sharp_side():
@@ -284,17 +305,21 @@ def test_the_smaller_windows_follow_the_map_s_settings():
     scene[:, 60:] = 0.5
     image, _ = simulate(scene, BANK, labels=np.zeros(scene.shape, int), noise=0.02, seed=0)
     stored = np.clip(np.round(image * 255), 0, 255).astype(np.uint8)
-    bmap = identify(stored, BANK, patch=15, step=3, scene_blur=0.4, dither=0.01, cache=False)
+    bmap = identify(stored, BANK, patch=15, step=3, scene_blur=0.4, dither=0.01,
+                    method="fourier", cache=False)
     posterior = _band_posterior(bmap.raw(), stored, (7, 7), (0,), cache=False)
     assert np.array_equal(np.isfinite(posterior).all(axis=0), bmap.estimated)
     crop = stored[_window_crop(bmap.grid, (7, 7))]
     same = identify(crop, BANK, patch=7, step=3, mask=bmap.estimated, scene_blur=0.4,
-                    dither=0.01, scales=1, aperture=False, cache=False).posterior
+                    dither=0.01, method="fourier", scales=1, aperture=False,
+                    cache=False).posterior
     expected = np.clip(same[0] / (same[0] + same), 1e-12, 1 - 1e-12)
     assert np.allclose(posterior, expected, equal_nan=True)
-    other = identify(crop, BANK, patch=7, step=3, mask=bmap.estimated, scales=1,
-                     aperture=False, cache=False).posterior  # no floor, the paper's prior
-    assert not np.allclose(same, other, equal_nan=True)
+    for changed in ({"scene_blur": 0.0}, {"dither": 0.0}, {"method": "exact"}):
+        options = {"scene_blur": 0.4, "dither": 0.01, "method": "fourier", **changed}
+        other = identify(crop, BANK, patch=7, step=3, mask=bmap.estimated, scales=1,
+                         aperture=False, cache=False, **options).posterior
+        assert not np.allclose(same, other, equal_nan=True), changed
 
 
 def test_ambiguous_patches_are_left_out_of_the_band():
@@ -308,8 +333,27 @@ def test_ambiguous_patches_are_left_out_of_the_band():
 
 
 def test_one_d_patches_are_refined_too(ellipse_scene):
-    image, _, moving = ellipse_scene
+    image, _, _ = ellipse_scene
     bmap = identify(image, BANK, patch=(1, 31), step=(1, 4), cache=False)
     refined = refine_outlines(bmap, image, label_prior=0.5, cache=False)
     assert refined.regularization["outlines"]["patch"] == (1, 15)
-    assert (refined.label >= 0).all()
+    assert refined.regularization["outlines"]["rounds"] > 0
+    rows, cols = (np.rint(c).astype(int) for c in bmap.grid.centres())
+    inside = ((rows[:, None] - 45) ** 2 / 30 ** 2 + (cols[None] - 60) ** 2 / 35 ** 2) <= 1
+    before = regularize(bmap, image=image, label_prior=0.5).label != 0
+    after = refined.label != 0
+    assert (after & inside).sum() > (before & inside).sum()
+    assert (after & inside).sum() / after.sum() > 0.8
+
+
+def test_a_cycle_is_settled_on_the_bands_of_all_its_states():
+    states = [np.full((2, 3), k) for k in range(3)]
+    bands = [np.zeros((2, 3), bool) for _ in range(3)]
+    for k, band in enumerate(bands):
+        band[k % 2, k] = True
+    assert _repeated(states, bands, np.full((2, 3), 7)) == (None, None)
+    assert _repeated(states, bands, states[2]) == ("converged", None)
+    settled, band = _repeated(states, bands, states[1])  # back to the state of round 1
+    assert settled == "cycle" and np.array_equal(band, bands[1] | bands[2])
+    settled, band = _repeated(states, bands, states[0])
+    assert np.array_equal(band, bands[0] | bands[1] | bands[2])

@@ -374,7 +374,7 @@ def test_fitted_label_prior_shares_no_blur_among_duplicates():
     ({"posterior": np.full((4, 3, 3), np.inf)}, ValueError),
     ({"posterior": -np.full((4, 3, 3), 0.25)}, ValueError),
     ({"posterior": "probabilities"}, TypeError),
-    ({"where": np.ones((2, 2), bool)}, ValueError),
+    ({"where": np.ones(9, bool)}, ValueError),
     ({"tol": 0.0}, ValueError),
     ({"max_iter": 0}, ValueError),
     ({"max_iter": 2.5}, TypeError),

@@ -135,7 +135,7 @@ def _refinement_options(p):
     p.add_argument("--outlines", action="store_true",
                    help="place the outlines of blurred regions over sharp ones with windows "
                         "half the patch's size (needs a no-blur PSF in the bank and the "
-                        "image)")
+                        "image; identify then reads one scale)")
 
 
 def _parser():

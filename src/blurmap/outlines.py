@@ -23,7 +23,7 @@ from .engine import SceneSpectrum
 from .grid import as_pair
 from .identify import identify
 from .maps import BlurMap
-from .regularize import _MAX_UNARY, energy_problem
+from .regularize import _MAX_UNARY, energy, energy_problem
 
 DEFAULT_REACH = 2
 """Grid steps on each side of an outline rescored in each round: half a 25 x 25 patch at
@@ -75,17 +75,21 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     Returns
     -------
     BlurMap
-        As from :func:`blurmap.regularize`, with ``regularization["outlines"]``: ``patch``,
-        ``reach``, ``rounds`` (those run: 0 where the map has no outline), ``settled``
-        (``"converged"``: a round changed nothing; ``"cycle"``: the labels came back to
-        those of an earlier round, and one last round rescored the bands of the whole cycle
-        at once; ``"rounds"``: neither within ``rounds``; ``"no outline"``), ``changed``
-        (patches whose label differs from the regularised map's) and ``rescored`` (patches
-        rescored in any round); ``timings["outlines_s"]``, the seconds after the first
-        regularisation (``regularize_s`` counts the whole call). Where the last round
-        rescored a patch its ``posterior`` is that of the two labels of the band, elsewhere
-        that of the label prior; both given the neighbours' labels
-        (:func:`blurmap.regularize`'s ``conditional_posterior``), not TRW-S marginals.
+        As from :func:`blurmap.regularize` (``regularization["energy"]`` is the energy of
+        the labels under its unary, so that the two maps compare), with
+        ``regularization["outlines"]``: ``patch``, ``reach``, ``rounds`` (those run: 0
+        where the map has no outline), ``settled`` (``"converged"``: a round changed
+        nothing; ``"cycle"``: the labels came back to those of an earlier round, and one
+        more solve, not counted in ``rounds``, rescored the bands of the whole cycle at
+        once; ``"rounds"``: neither within ``rounds``; ``"no outline"``: none to begin
+        with, or none left), ``changed`` (patches whose label differs from the regularised
+        map's), ``rescored`` (patches rescored in any round) and ``band_energy`` (the
+        energy the last solve minimised: the band rescored); ``timings["outlines_s"]``,
+        the seconds after the first regularisation (``regularize_s`` counts the whole
+        call). After a rescoring, each patch's ``posterior`` is that given its neighbours'
+        labels (:func:`blurmap.regularize`'s ``conditional_posterior``), from the two labels
+        of the band where the last solve rescored it and from :func:`blurmap.regularize`'s
+        unary elsewhere, not TRW-S marginals.
 
     Raises
     ------
@@ -98,12 +102,14 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
 
     Notes
     -----
-    Outside the rescored band every patch keeps the unary of :func:`blurmap.regularize`.
-    Inside it, a patch on the sharp side of an outline chooses between no blur and the label
-    of the nearest blurred patch, one on the blurred side between its own label and no blur,
-    with the smaller windows' posterior restricted to those two labels (no blur summed over
-    the bank's no-blur PSFs, and the one of the blurred label's family chosen) and a prior
-    of :data:`BAND_NO_BLUR_PRIOR` for no blur; every other label is ruled out there. The
+    Outside the rescored band every patch keeps the unary of :func:`blurmap.regularize`,
+    and those beyond :data:`GROWTH` times ``reach`` grid steps from the regularised map's
+    outlines keep its labels. Inside the band, a patch on the sharp side of an outline
+    chooses between no blur and the label of the nearest blurred patch, one on the blurred
+    side between its own label and no blur, with the smaller windows' posterior restricted
+    to those two labels (no blur summed over the bank's no-blur PSFs, and the one of the
+    blurred label's family chosen) and a prior of :data:`BAND_NO_BLUR_PRIOR` for no blur;
+    every other label is ruled out there. The
     smaller windows are scored on the map's estimated patches by :func:`identify` with the
     map's method, scene prior (``bmap.scene_blur``) and noise floor
     (``bmap.settings["dither"]``), one scale, no profile scores and the default alpha
@@ -150,32 +156,46 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     while len(bands) < rounds:
         band, other = _band(solution.labels, sharp, reach)
         if not band.any():
+            settled = "no outline"
             break
         if sharp_side is None:  # the smaller windows, once there is an outline to place
             sharp_side = _band_posterior(raw, image, small, sharp, cache=cache)
             movable = _band(first, sharp, GROWTH * reach)[0]
         bands.append(band & movable & _rescorable(raw, sharp_side))
         solution, unary = solve(bands[-1], other)
-        seen = next((i for i, labels in enumerate(history)
-                     if np.array_equal(labels, solution.labels)), None)
-        if seen is not None:
-            settled = "converged" if seen == len(history) - 1 else "cycle"
-            if settled == "cycle":  # settle it on all the cycle's bands at once
-                solution, unary = solve(np.logical_or.reduce(bands[seen:]),
-                                        _band(solution.labels, sharp, reach)[1])
+        repeated, cycle_band = _repeated(history, bands, solution.labels)
+        if repeated is not None:
+            settled = repeated
+            if cycle_band is not None:  # settle the cycle on all its bands at once
+                solution, unary = solve(cycle_band, _band(solution.labels, sharp, reach)[1])
             break
         history.append(solution.labels)
         settled = "rounds"
     rescored = np.logical_or.reduce(bands) if bands else np.zeros(first.shape, dtype=bool)
     record = {"patch": small, "reach": reach, "rounds": len(bands), "settled": settled,
               "changed": int(np.count_nonzero(solution.labels != first)),
-              "rescored": int(np.count_nonzero(rescored))}
+              "rescored": int(np.count_nonzero(rescored)),
+              "band_energy": solution.energy}
     if bands:  # each patch's posterior given its neighbours, without the holding
         solution = solution._replace(marginals=None)
+    # the energy of regularize, so that the two maps compare
+    plain = energy(solution.labels, problem.unary, problem.pairwise, problem.weights)
     refined = problem.labelled_map(solution, unary=unary if bands else None, started=started,
-                                   outlines=record)
+                                   energy=plain, outlines=record)
     refined.timings["outlines_s"] = time.perf_counter() - outlines_started
     return refined
+
+
+def _repeated(history, bands, labels):
+    """``("converged", None)`` where ``labels`` are the last of ``history`` (the labels
+    each of ``bands`` was drawn from), ``("cycle", band)`` where they are an earlier one's,
+    with the union of the bands of the states since; ``(None, None)`` where they are new."""
+    seen = next((i for i, old in enumerate(history) if np.array_equal(old, labels)), None)
+    if seen is None:
+        return None, None
+    if seen == len(history) - 1:
+        return "converged", None
+    return "cycle", np.logical_or.reduce(bands[seen:])
 
 
 def _band(labels, sharp, reach):
