@@ -29,7 +29,8 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     every seed, with and without the outlines refined by smaller windows
     (``refine_outlines``); besides the IoU, the share of each object's patches labelled
     with its direction (inside) and the share of the patches of its direction that lie in
-    it (precision). Also Fig. 1 regularised with and without the label priors (the paper's
+    it (precision); the same on four backgrounds the settings were not chosen on
+    (``HELD_OUT``). Also Fig. 1 regularised with and without the label priors (the paper's
     own bank has a no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
     backgrounds, the regularised maps of the fitted scene blur, of the spectrum with
     P(no blur) = 0.5 and of the recommended setting (fitted prior, outlines refined).
@@ -64,14 +65,18 @@ from fig23_coded import natural_strip
 from maps import object_iou
 
 BACKGROUNDS = ("gravel", "brick", "grass", "rocket", "coffee", "chelsea")
+HELD_OUT = ("camera", "astronaut", "moon", "coins")
+"""Backgrounds (e) was not tuned on: the fitted prior's share, the band, the windows and the
+rounds were chosen on ``BACKGROUNDS``."""
 PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
 NOISE = 0.01
-FULL = {"backgrounds": BACKGROUNDS, "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH,
-        "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5, "stripe": 63,
-        "height": 189, "step2": 7, "photos_every": 4, "downsample": 1, "per_patch_every": 1}
-QUICK = {"backgrounds": ("gravel",), "shape": (120, 112), "patch": (15, 15), "step": 5,
-         "seeds": 1, "fig1_scale": 0.25, "stripe": 30, "height": 63, "step2": 14,
-         "photos_every": 40, "downsample": 2, "per_patch_every": 4}
+FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT, "shape": fig4_objects.SHAPE,
+        "patch": fig4_objects.PATCH, "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5,
+        "stripe": 63, "height": 189, "step2": 7, "photos_every": 4, "downsample": 1,
+        "per_patch_every": 1}
+QUICK = {"backgrounds": ("gravel",), "held_out": ("camera",), "shape": (120, 112),
+         "patch": (15, 15), "step": 5, "seeds": 1, "fig1_scale": 0.25, "stripe": 30,
+         "height": 63, "step2": 14, "photos_every": 40, "downsample": 2, "per_patch_every": 4}
 
 
 # -- (a) moving objects over natural backgrounds --------------------------------------------
@@ -339,12 +344,14 @@ def run_spectrum(settings):
         rows += found
         if background in SHOWN_BACKGROUNDS or len(settings["backgrounds"]) == 1:
             shown[background] = maps
+    held_out = [row for background in settings["held_out"]
+                for row in spectrum_rows(background, settings, bank)[0]]
     header = ["background", "prior", "background 'no motion' raw", "regularised",
               *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
               *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
               "identify s", "outlines s"]
-    return (markdown_table(header, rows), fig1_regularised_rows(settings),
-            cover_rows(settings, bank), shown)
+    return (markdown_table(header, rows), markdown_table(header, held_out),
+            fig1_regularised_rows(settings), cover_rows(settings, bank), shown)
 
 
 def spectrum_figure(shown):
@@ -491,8 +498,8 @@ def main():
     print(figures, flush=True)
     limits = run_limits(settings)
     print(limits, flush=True)
-    spectrum, fig1_regularised, covers, spectrum_shown = run_spectrum(settings)
-    print(spectrum, fig1_regularised, covers, sep="\n\n", flush=True)
+    spectrum, held_out, fig1_regularised, covers, spectrum_shown = run_spectrum(settings)
+    print(spectrum, held_out, fig1_regularised, covers, sep="\n\n", flush=True)
     real = run_real(settings, args.data)
     text = "\n".join([
         "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
@@ -529,6 +536,9 @@ def main():
         "outline, in rounds); 'outlines s' is its time (the first regularisation "
         "included).", "",
         spectrum, "",
+        f"The same on backgrounds the settings above were not chosen on "
+        f"({', '.join(settings['held_out'])}):", "",
+        held_out, "",
         "Where the IoU is lost (gravel, seed 0): the share of patches labelled with the "
         "lower object's direction (count in brackets), by the share of their window that "
         "the object covers. A patch whose centre lies in the object has about half its "
