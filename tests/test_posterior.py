@@ -375,7 +375,7 @@ def test_fitted_label_prior_shares_no_blur_among_duplicates():
     ({"posterior": -np.full((4, 3, 3), 0.25)}, ValueError),
     ({"posterior": "probabilities"}, TypeError),
     ({"where": np.ones(9, bool)}, ValueError),
-    ({"tol": 0.0}, ValueError),
+    ({"tol": -1.0}, ValueError),
     ({"max_iter": 0}, ValueError),
     ({"max_iter": 2.5}, TypeError),
 ])

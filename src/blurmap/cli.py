@@ -365,9 +365,9 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
     fitted = None
     if args.fitted_prior:
         raw = bmap.raw()
-        fitted = ("the blurs' shares fitted by EM" if raw.estimated.any()
-                  else "even: no estimated patch to fit the blurs' shares on")
+        fitted = "even: no estimated patch to fit the blurs' shares on"
         if raw.estimated.any():
+            fitted = "the blurs' shares fitted by EM"
             label_prior = fitted_label_prior(raw.posterior, bmap.bank,
                                              no_blur=args.no_blur_prior, where=raw.estimated)
     if args.outlines:
@@ -513,10 +513,6 @@ def _cmd_regularize(args):
     image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
     label_prior = _label_prior(args, bmap.bank)
-    if args.outlines and (bmap.scale is not None
-                          or len((bmap.settings or {}).get("scales", [1])) > 1):
-        raise CommandError(f"the map in {str(args.dir)!r} was read at several scales: "
-                           "--outlines needs one (blurmap identify ... --scales 1)")
     if args.outlines and image is None:
         raise CommandError("--outlines rescores the image: give --image (and not "
                            "--no-contrast), or keep the image that summary.json names")

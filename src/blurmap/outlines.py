@@ -12,13 +12,13 @@ blurred region next to it. The regions then grow or shrink, round after round, u
 outlines stop moving.
 """
 
-import numbers
 import time
 
 import numpy as np
 from scipy import ndimage
 
 from .cache import DecompositionCache, resolve_cache
+from .checks import check_count
 from .engine import SceneSpectrum
 from .grid import as_pair
 from .identify import identify
@@ -137,8 +137,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     sharp = _sharp_labels(bmap)
     image = _checked_image(image, bmap)
     small = _small_patch(bmap.grid.patch, patch)
-    reach = _positive_int(reach, "reach")
-    rounds = _positive_int(rounds, "rounds")
+    reach = check_count(reach, "reach", minimum=1)
+    rounds = check_count(rounds, "rounds", minimum=1)
     problem = energy_problem(bmap, image=image, **regularize_options)
     raw = problem.bmap
     solution = problem.solve(problem.unary)
@@ -295,7 +295,8 @@ def _checked_image(image, bmap):
                          "on (the luminance of a colour one)")
     settings = bmap.settings or {}
     if len(settings.get("scales", [1])) > 1 or bmap.scale is not None:
-        raise ValueError("refine_outlines needs a map of one scale (identify(..., scales=1))")
+        raise ValueError("refine_outlines needs a map of one scale: identify it with "
+                         "scales=1 (on the command line, --scales 1)")
     return image
 
 
@@ -314,11 +315,3 @@ def _small_patch(patch, small):
     if small[0] * small[1] < 2:
         raise ValueError(f"smaller windows of {small} are under 2 pixels")
     return tuple(small)
-
-
-def _positive_int(value, name):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if value < 1:
-        raise ValueError(f"{name} must be at least 1, got {value}")
-    return int(value)

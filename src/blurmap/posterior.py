@@ -18,6 +18,7 @@ from collections import namedtuple
 import numpy as np
 
 from .bank import PSFBank
+from .checks import check_count, check_real
 from .grid import PatchGrid, as_pair
 
 # Fitted by ``python benchmarks/calibration.py --fit`` on its TRAIN scenes (camera, coffee,
@@ -320,7 +321,7 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
         normalising: the share of a blur the map does not show stays above zero, so that a
         region the fit missed can still be labelled with it.
     tol, max_iter : float, int, optional
-        EM stops when no share moves by more than ``tol`` (> 0), or after ``max_iter``
+        EM stops when no share moves by more than ``tol`` (>= 0), or after ``max_iter``
         rounds (at least 1).
 
     Returns
@@ -370,12 +371,9 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
     if posterior.ndim < 1 or posterior.shape[0] != len(bank):
         raise ValueError(f"posterior of shape {posterior.shape} for a bank of {len(bank)} "
                          "PSFs: need the PSFs first")
-    _check_number(pseudo_count, "pseudo_count", low=0.0, closed=True)
-    _check_number(tol, "tol", low=0.0, closed=False)
-    if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral):
-        raise TypeError(f"max_iter must be an integer, got {max_iter!r}")
-    if max_iter < 1:
-        raise ValueError(f"max_iter must be at least 1, got {max_iter}")
+    check_real(pseudo_count, "pseudo_count", low=0.0)
+    check_real(tol, "tol", low=0.0)
+    check_count(max_iter, "max_iter", minimum=1)
     patches = posterior.reshape(len(bank), -1)
     keep = ~np.isnan(patches).any(axis=0)
     if where is not None:
@@ -400,15 +398,6 @@ def fitted_label_prior(posterior, bank, *, no_blur=0.7, where=None, pseudo_count
         if moved <= tol:
             break
     return prior
-
-
-def _check_number(value, name, *, low, closed):
-    """A finite real ``value`` above ``low`` (or equal where ``closed``), else an error."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    if not (value >= low if closed else value > low) or not np.isfinite(value):
-        raise ValueError(f"{name} must be finite and {'>=' if closed else '>'} {low}, "
-                         f"got {value!r}")
 
 
 def check_probability(probability, name="the no-blur prior"):

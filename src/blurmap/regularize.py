@@ -794,8 +794,6 @@ def regularize(bmap, *, smoothness=None, pairwise=None, image=None, solver="auto
     return problem.labelled_map(solution, started=started)
 
 
-_RECORD_ORDER = ("smoothness", "pairwise", "solver", "energy", "contrast", "connectivity",
-                 "iterations", "label_prior")
 _REFINEMENT_TIMINGS = ("outlines_s",)  # of an earlier refinement, not of this map
 
 
@@ -826,7 +824,8 @@ class EnergyProblem(NamedTuple):
     solver: str
     iterations: int | None
     record: dict
-    """The settings for ``regularization``, all but ``energy`` and ``iterations``."""
+    """The settings for ``regularization``; ``energy`` and ``iterations`` are the solution's,
+    None until :meth:`labelled_map`."""
 
     def solve(self, unary):
         """The :class:`Solution` for ``unary`` (this problem's or a changed one)."""
@@ -843,8 +842,6 @@ class EnergyProblem(NamedTuple):
                                               self.weights)
         record = {**self.record, "energy": solution.energy,
                   "iterations": solution.iterations, **record}
-        record = {key: record[key] for key in (*_RECORD_ORDER, *record)
-                  if key in record}
         timings = {key: value for key, value in self.bmap.timings.items()
                    if key not in _REFINEMENT_TIMINGS}
         timings["regularize_s"] = time.perf_counter() - started
@@ -902,8 +899,8 @@ def energy_problem(bmap, *, smoothness=None, pairwise=None, image=None, solver="
     weights = smoothness * grid_weights(bmap.grid, image=image, connectivity=connectivity)
     record = {"smoothness": smoothness, "pairwise": pairwise_name,
               "solver": "expansion" if solver == "expansion" else "trws",
-              "contrast": image is not None, "connectivity": connectivity,
-              "label_prior": None if prior is None else (
+              "energy": None, "contrast": image is not None, "connectivity": connectivity,
+              "iterations": None, "label_prior": None if prior is None else (
                   prior.tolist() if prior.ndim == 1 else "per patch")}
     return EnergyProblem(bmap, unary, cost_matrix, weights, solver, iterations, record)
 
