@@ -27,13 +27,15 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     all the motions together) or a fitted one (``fitted_label_prior``: P(no blur) fixed,
     the motions' shares fitted by EM), against the fitted scene blur, on the scenes of (a),
     every seed, with and without the outlines refined by smaller windows
-    (``refine_outlines``); besides the IoU, the share of each object's patches labelled
+    (``refine_outlines``) and with the label prior weighed by each region's appearance
+    (``appearance_prior``); besides the IoU, the share of each object's patches labelled
     with its direction (inside) and the share of the patches of its direction that lie in
     it (precision); the same on four backgrounds the settings were not chosen on
     (``HELD_OUT``). Also Fig. 1 regularised with and without the label priors (the paper's
     own bank has a no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
     backgrounds, the regularised maps of the fitted scene blur, of the spectrum with
-    P(no blur) = 0.5 and of the recommended setting (fitted prior, outlines refined).
+    P(no blur) = 0.5, of the fitted prior with the outlines refined, and of the recommended
+    setting (fitted prior, appearance, outlines refined).
 
 Writes ``prior.md`` (and ``prior.png``: the Fig. 4 scene on one background, raw and
 regularised labels for both priors) to ``--out``. ``--quick``: small images, one background,
@@ -55,6 +57,7 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.grid import PatchGrid
+from blurmap.appearance import appearance_prior
 from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
@@ -213,6 +216,9 @@ SPECTRUM_SETTINGS = {
     "spectrum (sharpest) + P(no blur) = 0.5, outlines refined": ("sharpest", "outlines"),
     "spectrum (sharpest) + fitted prior": ("sharpest", "fitted"),
     "spectrum (sharpest) + fitted prior, outlines refined": ("sharpest", "fitted outlines"),
+    "spectrum (sharpest) + fitted prior, appearance": ("sharpest", "fitted appearance"),
+    "spectrum (sharpest) + fitted prior, appearance, outlines refined":
+        ("sharpest", "fitted appearance outlines"),
 }
 FITTED_NO_BLUR = 0.7
 """The no-blur share of the fitted label prior (``fitted_label_prior``): 0.6 and 0.8 trade
@@ -221,12 +227,15 @@ the upper object for coffee's and chelsea's backgrounds (scratch sweep, this sce
 
 def regularised(raw, image, label_prior):
     """The regularised map of one setting of ``SPECTRUM_SETTINGS``: a label prior (None, a
-    no-blur probability, or "fitted"), outlines refined where the setting says so."""
+    no-blur probability, or "fitted"), weighed by the regions' appearance and outlines
+    refined where the setting says so."""
     if isinstance(label_prior, str):
         prior = 0.5
         if label_prior.startswith("fitted"):
             prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                        where=raw.estimated)
+        if "appearance" in label_prior:
+            prior = appearance_prior(raw, image, label_prior=prior).prior
         if label_prior.endswith("outlines"):
             return refine_outlines(raw, image, label_prior=prior)
         return regularize(raw, image=image, label_prior=prior)
@@ -292,7 +301,9 @@ def fig1_regularised_rows(settings):
     rows = []
     for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5),
                               (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted"),
-                              ("fitted, outlines refined", "fitted outlines")):
+                              ("fitted, outlines refined", "fitted outlines"),
+                              ("fitted, appearance, outlines refined",
+                               "fitted appearance outlines")):
         smooth = regularised(bmap, image, label_prior)
         near = np.abs(smooth.label - true) <= 1
         rows.append([f"Fig. 1 regularised, label prior {name}",
@@ -323,7 +334,9 @@ def cover_rows(settings, bank, background="gravel"):
     maps = {"spectrum (sharpest), raw": raw,
             "+ P(no blur) = 0.5, regularised": regularize(raw, image=image, label_prior=0.5),
             "+ P(no blur) = 0.5, outlines refined": regularised(raw, image, "outlines"),
-            "+ fitted prior, outlines refined": regularised(raw, image, "fitted outlines")}
+            "+ fitted prior, outlines refined": regularised(raw, image, "fitted outlines"),
+            "+ fitted prior, appearance, outlines refined":
+                regularised(raw, image, "fitted appearance outlines")}
     rows = []
     for name, bmap in maps.items():
         found = (directions[np.maximum(bmap.label, 0)] == obj["direction"]) & (bmap.label >= 0)
@@ -361,9 +374,11 @@ def spectrum_figure(shown):
     names = {"scene blur (auto)": "scene blur (auto)",
              "spectrum (sharpest) + P(no blur) = 0.5": "spectrum + P(no blur) = 0.5",
              "spectrum (sharpest) + fitted prior, outlines refined":
-                 "spectrum + fitted prior,\noutlines refined"}
-    fig = Figure(figsize=(12, 3 * len(shown)), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(len(shown), 4))
+                 "spectrum + fitted prior,\noutlines refined",
+             "spectrum (sharpest) + fitted prior, appearance, outlines refined":
+                 "spectrum + fitted prior, appearance,\noutlines refined"}
+    fig = Figure(figsize=(15, 3 * len(shown)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(shown), 5))
     for row, (background, (image, maps)) in zip(axes, shown.items(), strict=True):
         row[0].imshow(image, cmap="gray")
         row[0].set_title(f"over {background}", fontsize=9)
@@ -534,7 +549,10 @@ def main():
         " (the patches within 2 grid steps of an outline rescored with 13 x 13 windows at "
         "the same centres, each choosing between no motion and the motion across the "
         "outline, in rounds); 'outlines s' is its time (the first regularisation "
-        "included).", "",
+        "included). 'Appearance': `blurmap.appearance.appearance_prior` weighs the label "
+        "prior of each patch by each label's Gaussian density at the patch's brightness, "
+        "contrast and gradient energy, fitted to the regularised map's regions, in rounds "
+        "until the labels settle.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

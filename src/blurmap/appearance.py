@@ -1,0 +1,202 @@
+"""A label prior that follows the image's look: the patches of one label look alike.
+
+Where the blur's evidence is weak (a smooth part of a moving object, or one striped along
+its motion), the regularised map follows the label prior there, and the object loses that
+part (``benchmarks/prior.py`` (e)). The parts of one object usually look alike, and unlike
+the background: brightness, contrast and gradient energy. Chakrabarti, Zickler and Freeman
+(CVPR 2010, "Analyzing spatially-varying blur") segment blur with local blur likelihoods
+and a colour model per region in one random field; :func:`appearance_prior` does so on the
+map's scores, as GrabCut does for colour: it regularises the map, fits a Gaussian to the
+features of each label's patches, and weighs the label prior of every patch by each
+label's density at its features, round after round until the labels stop changing.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .checks import check_count, check_real
+from .regularize import _check_image, _check_label_prior, regularize
+
+FEATURES = ("mean", "log contrast", "log gradient energy")
+"""The features of a patch, over its window: the mean brightness, the log of the standard
+deviation and the log of the mean square gradient."""
+DEFAULT_WEIGHT = 0.5
+"""The power of the appearance densities in the prior. On ``benchmarks/prior.py`` (e) 0.7
+to 1.5 lost one seed's lower object where it has the background's texture (grass over
+grass), 0.5 kept it (scratch, 2026-12-15)."""
+DEFAULT_ROUNDS = 10
+"""The most rounds of regularising and fitting: on the 24 scenes of ``benchmarks/prior.py``
+(e) the labels settled after 3 to 8 rounds on all but one (scratch, 2026-12-15)."""
+SHRINKAGE = 10.0
+"""Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
+that a label of a few patches gets a model close to the whole image's."""
+_FLOOR = 1e-6  # under the log of the features: a flat patch has no contrast
+_RIDGE = 1e-6  # relative to the covariance's trace: a flat image has singular features
+
+
+class AppearancePrior(NamedTuple):
+    """What :func:`appearance_prior` found."""
+
+    prior: np.ndarray
+    """(K, rows, cols): the label prior of every patch, summing to 1 over the labels."""
+    labels: np.ndarray
+    """(rows, cols): the regularised labels of the last round, whose models gave ``prior``."""
+    rounds: int
+    """Rounds run."""
+    settled: bool
+    """Whether the labels stopped changing within ``rounds``."""
+
+
+def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUNDS,
+                     label_prior=None, **regularize_options):
+    """A label prior per patch from the look of each label's regions.
+
+    Each round regularises ``bmap`` under the current prior (at first ``label_prior``),
+    fits a Gaussian to the :data:`FEATURES` of the patches of each label (its covariance
+    shrunk toward the pooled one by :data:`SHRINKAGE` patches; a label without patches
+    gets the pooled model), and sets ``prior_p(k) ∝ label_prior(k) N(f_p; mu_k, C_k) **
+    weight``. It stops when the labels repeat the previous round's.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A map from :func:`blurmap.identify` (or a regularised one: its raw map is used).
+    image : array_like, 2-D
+        The image ``bmap`` was identified on (``bmap.image_shape``; the luminance of a
+        colour one), whose patches give the features.
+    weight : float, optional
+        The power of the densities, at least 0 (0 gives ``label_prior`` back).
+    rounds : int, optional
+        The most rounds (at least 1).
+    label_prior : float or array_like, optional
+        As in :func:`blurmap.regularize`: the prior the densities weigh (default uniform),
+        e.g. from :func:`blurmap.posterior.fitted_label_prior`.
+    **regularize_options
+        Passed to :func:`blurmap.regularize` every round (``smoothness``, ``pairwise``,
+        ``solver``, ``connectivity``, ``iterations``); ``image`` is this function's.
+
+    Returns
+    -------
+    AppearancePrior
+        ``prior`` to pass as ``label_prior`` to :func:`blurmap.regularize` or
+        :func:`blurmap.outlines.refine_outlines` with the same options, and how it settled.
+
+    Raises
+    ------
+    ValueError, TypeError
+        On an image of another shape or with NaN, a bad weight, count of rounds, label
+        prior or option.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify, regularize
+    >>> image = np.random.default_rng(0).random((40, 40))
+    >>> bmap = identify(image, PSFBank.motion([1, 3]), patch=9, step=4, cache=False)
+    >>> found = appearance_prior(bmap, image, label_prior=0.7)
+    >>> found.prior.shape
+    (2, 8, 8)
+    >>> smooth = regularize(bmap, image=image, label_prior=found.prior)
+    """
+    if "image" in regularize_options:
+        raise TypeError("appearance_prior takes the image as its second argument, not as "
+                        "image=")
+    image = _check_image(image, bmap.grid)
+    weight = check_real(weight, "weight", low=0.0)
+    rounds = check_count(rounds, "rounds", minimum=1)
+    base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
+    if base is None:
+        base = np.full(len(bmap.bank), 1.0 / len(bmap.bank))
+    log_base = np.log(base if base.ndim == 3 else base[:, None, None])
+    features = patch_features(image, bmap.grid)
+
+    prior, labels = base, None
+    for done in range(1, rounds + 1):
+        found = regularize(bmap, image=image, label_prior=prior, **regularize_options).label
+        if labels is not None and np.array_equal(found, labels):
+            return AppearancePrior(_broadcast(prior, bmap), labels, done, True)
+        labels = found
+        prior = _normalised(log_base + weight * label_log_densities(features, labels,
+                                                                    len(bmap.bank)))
+    return AppearancePrior(prior, labels, rounds, False)
+
+
+def patch_features(image, grid):
+    """The :data:`FEATURES` of every patch of ``grid`` on ``image``: (rows, cols, 3).
+
+    Examples
+    --------
+    >>> from blurmap.grid import PatchGrid
+    >>> image = np.random.default_rng(0).random((20, 20))
+    >>> patch_features(image, PatchGrid.for_image(image.shape, 10, step=5)).shape
+    (3, 3, 3)
+    """
+    windows = grid.windows(image)
+    rows, cols = np.gradient(image)
+    gradient = grid.windows(rows ** 2 + cols ** 2).mean(axis=(2, 3))
+    return np.stack([windows.mean(axis=(2, 3)), np.log(windows.std(axis=(2, 3)) + _FLOOR),
+                     np.log(gradient + _FLOOR)], axis=-1)
+
+
+def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
+    """The log density of every patch's features under each label's Gaussian.
+
+    Parameters
+    ----------
+    features : ndarray (rows, cols, F)
+    labels : ndarray (rows, cols) of int
+        Labels ``0 <= k < n_labels``; the Gaussian of label ``k`` is fitted to its patches.
+    n_labels : int
+    shrinkage : float, optional
+        Pseudo-count of patches that pulls a label's covariance toward the pooled one.
+
+    Returns
+    -------
+    ndarray (n_labels, rows, cols)
+
+    Examples
+    --------
+    >>> features = np.random.default_rng(0).normal(size=(4, 5, 3))
+    >>> labels = np.zeros((4, 5), int)
+    >>> label_log_densities(features, labels, 2).shape
+    (2, 4, 5)
+    """
+    points = features.reshape(-1, features.shape[-1])
+    flat = labels.ravel()
+    pooled_mean, pooled_cov = _gaussian(points)
+    out = np.empty((n_labels, len(points)))
+    for k in range(n_labels):
+        mine = points[flat == k]
+        if len(mine) == 0:
+            out[k] = _log_gaussian(points, pooled_mean, pooled_cov)
+            continue
+        mean, cov = _gaussian(mine)
+        share = len(mine) / (len(mine) + shrinkage)
+        out[k] = _log_gaussian(points, mean, share * cov + (1 - share) * pooled_cov)
+    return out.reshape(n_labels, *labels.shape)
+
+
+def _gaussian(points):
+    mean = points.mean(axis=0)
+    centred = points - mean
+    cov = centred.T @ centred / len(points)
+    return mean, cov + _RIDGE * (np.trace(cov) / len(cov) + 1.0) * np.eye(len(cov))
+
+
+def _log_gaussian(points, mean, cov):
+    centred = points - mean
+    _, logdet = np.linalg.slogdet(2 * np.pi * cov)
+    return -0.5 * np.einsum("ij,ij->i", centred @ np.linalg.inv(cov), centred) - 0.5 * logdet
+
+
+def _normalised(log_prior):
+    prior = np.exp(log_prior - log_prior.max(axis=0))
+    prior /= prior.sum(axis=0)
+    prior = np.maximum(prior, 1e-12)  # regularize takes positive weights only
+    return prior / prior.sum(axis=0)
+
+
+def _broadcast(prior, bmap):
+    if prior.ndim == 3:
+        return prior
+    return np.broadcast_to(prior[:, None, None], (len(prior), *bmap.grid.shape)).copy()
