@@ -16,7 +16,8 @@ over the estimated patches and after ``regularize`` (default smoothness, contras
 over every patch, with ``identify(aperture=False)`` (before) and the default (after); and
 regularised with the scene's spectrum measured on its sharp patches and a label prior
 (``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``), and with a fitted label
-prior and the outlines refined (``fitted_label_prior``, ``refine_outlines``): the options for
+prior and the outlines refined (``fitted_label_prior``, ``refine_outlines``), the fitted
+prior weighed by each region's appearance too (``appearance_prior``): the options for
 moving objects over a static scene, see ``prior.py`` (e).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
@@ -33,6 +34,7 @@ from matplotlib.figure import Figure
 from skimage.transform import downscale_local_mean
 
 from blurmap import PSFBank, identify, regularize, simulate
+from blurmap.appearance import appearance_prior
 from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
@@ -167,6 +169,9 @@ def run_scene(textures, bank, settings):
                                 where=sharpest.estimated)
     maps["fitted regularised"] = regularize(sharpest, image=blurred, label_prior=fitted)
     maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
+    looks = appearance_prior(sharpest, blurred, label_prior=fitted).prior
+    maps["appearance outlines regularised"] = refine_outlines(sharpest, blurred,
+                                                              label_prior=looks)
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -189,9 +194,11 @@ def report(rows, settings):
     header = ["scene (background / lower / upper)", "region", "ambiguous",
               "raw before", "raw after", "regularised before", "regularised after",
               "regularised, sharpest + P(no blur) = 0.5", "sharpest + fitted prior",
-              "sharpest + fitted prior, outlines refined"]
+              "sharpest + fitted prior, outlines refined",
+              "sharpest + fitted prior, appearance, outlines refined"]
     columns = ("before", "after", "before regularised", "after regularised",
-               "sharpest regularised", "fitted regularised", "fitted outlines regularised")
+               "sharpest regularised", "fitted regularised", "fitted outlines regularised",
+               "appearance outlines regularised")
     lines, totals = [], {}
     for scene, row in rows.items():
         for region in ("background", "objects"):
@@ -218,8 +225,9 @@ def report(rows, settings):
         "the estimated patches of the region scored on their profile. Last columns: "
         "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5, with a "
         f"fitted label prior (fitted_label_prior, P(no blur) = {FITTED_NO_BLUR}), and with "
-        "it and the outlines refined (refine_outlines): the options for moving objects over "
-        "a static scene, prior.md (e).", "",
+        "it and the outlines refined (refine_outlines), and with the fitted prior weighed by "
+        "each region's appearance too (appearance_prior): the options for moving objects "
+        "over a static scene, prior.md (e).", "",
         markdown_table(header, lines), "",
         f"identify takes {ratio:.2f} times as long with the profile scores (mean over the "
         "scenes; the decompositions of the projected PSFs are cached).", "",

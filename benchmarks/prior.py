@@ -56,8 +56,8 @@ import fig1_motion
 import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
-from blurmap.grid import PatchGrid
 from blurmap.appearance import appearance_prior
+from blurmap.grid import PatchGrid
 from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior

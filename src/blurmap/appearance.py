@@ -98,9 +98,6 @@ def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUND
     (2, 8, 8)
     >>> smooth = regularize(bmap, image=image, label_prior=found.prior)
     """
-    if "image" in regularize_options:
-        raise TypeError("appearance_prior takes the image as its second argument, not as "
-                        "image=")
     image = _check_image(image, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
     rounds = check_count(rounds, "rounds", minimum=1)

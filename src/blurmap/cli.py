@@ -136,6 +136,10 @@ def _refinement_options(p):
                    help="place the outlines of blurred regions over sharp ones with windows "
                         "half the patch's size (needs a no-blur PSF in the bank and the "
                         "image; identify then reads one scale)")
+    p.add_argument("--appearance", action="store_true",
+                   help="weigh the label prior of each patch by how much it looks like "
+                        "each label's regions (brightness, contrast, gradient energy; "
+                        "needs the image)")
 
 
 def _parser():
@@ -315,10 +319,11 @@ def _scene_blur_record(scene_blur):
 
 def _checked_prior_options(args, bank):
     """The label prior of ``--no-blur-prior``, and the needs of ``--scene-blur sharpest``,
-    ``--fitted-prior`` and ``--outlines``, checked before any work (once for a whole
-    batch)."""
+    ``--fitted-prior``, ``--outlines`` and ``--appearance``, checked before any work (once
+    for a whole batch)."""
     for option, given in (("--no-blur-prior", args.no_blur_prior is not None),
-                          ("--fitted-prior", args.fitted_prior), ("--outlines", args.outlines)):
+                          ("--fitted-prior", args.fitted_prior), ("--outlines", args.outlines),
+                          ("--appearance", args.appearance)):
         if given and args.regularize is None:
             raise CommandError(f"{option} is an option of the regularised map: give "
                                "--regularize too")
@@ -358,7 +363,9 @@ def _scales(text):
 
 def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
     """The regularised map of the options: ``label_prior`` (or the one fitted to the map
-    with ``--fitted-prior``), outlines refined with ``--outlines``."""
+    with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance``,
+    outlines refined with ``--outlines``."""
+    from .appearance import DEFAULT_WEIGHT, appearance_prior
     from .outlines import refine_outlines
     from .regularize import regularize
 
@@ -370,6 +377,10 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
             fitted = "the blurs' shares fitted by EM"
             label_prior = fitted_label_prior(raw.posterior, bmap.bank,
                                              no_blur=args.no_blur_prior, where=raw.estimated)
+    looks = None
+    if args.appearance:
+        looks = appearance_prior(bmap, image, label_prior=label_prior, smoothness=smoothness)
+        label_prior = looks.prior
     if args.outlines:
         regularized = refine_outlines(bmap, image, smoothness=smoothness,
                                       label_prior=label_prior, cache=cache)
@@ -378,6 +389,9 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
                                  label_prior=label_prior)
     if fitted is not None:
         regularized.regularization["label_prior_fit"] = fitted
+    if looks is not None:
+        regularized.regularization["appearance"] = {
+            "weight": DEFAULT_WEIGHT, "rounds": looks.rounds, "settled": looks.settled}
     return regularized
 
 
@@ -513,9 +527,11 @@ def _cmd_regularize(args):
     image = None if args.no_contrast else _result_image(args.image, summary, bmap,
                                                         required=False)
     label_prior = _label_prior(args, bmap.bank)
-    if args.outlines and image is None:
-        raise CommandError("--outlines rescores the image: give --image (and not "
-                           "--no-contrast), or keep the image that summary.json names")
+    for option, given in (("--outlines rescores", args.outlines),
+                          ("--appearance reads", args.appearance)):
+        if given and image is None:
+            raise CommandError(f"{option} the image: give --image (and not "
+                               "--no-contrast), or keep the image that summary.json names")
     regularized = _regularized(bmap, image, args.smoothness, label_prior, args,
                                cache=not args.no_cache)
     summary = {**summary, "counts": dict(summary.get("counts", {}))}

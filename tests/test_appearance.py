@@ -1,0 +1,201 @@
+"""appearance_prior: the gain on an object whose blur is weakly seen, its Gaussian models
+against scipy's, its features against a direct computation, its rounds, its refusals."""
+
+import numpy as np
+import pytest
+from scipy import ndimage, stats
+
+from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
+from blurmap.appearance import (
+    AppearancePrior,
+    appearance_prior,
+    label_log_densities,
+    patch_features,
+)
+from blurmap.outlines import refine_outlines
+from blurmap.simulation import patch_truth
+
+BANK = PSFBank.motion([1, 3, 6])
+
+
+@pytest.fixture(scope="module")
+def faint_object():
+    """An ellipse of faint texture moving 6 px over a brighter, contrasted static texture:
+    its blur is seen on a third of its patches, its look tells it apart everywhere."""
+    texture = ndimage.gaussian_filter(np.random.default_rng(3).random((90, 120)), 0.7)
+    texture = (texture - texture.mean()) / texture.std()
+    rows, cols = np.mgrid[:90, :120]
+    inside = (rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 40 ** 2 <= 1
+    scene = np.where(inside, 0.25 + 0.03 * texture, 0.5 + 0.15 * texture)
+    image, truth = simulate(scene, BANK, labels=np.where(inside, 2, 0), noise=0.01, seed=0)
+    bmap = identify(image, BANK, patch=15, step=3, cache=False)
+    return image, bmap, patch_truth(truth, bmap.grid) != 0
+
+
+def shares(labels, moving):
+    """The object's patches found moving, and the moving patches in the object."""
+    found = labels != 0
+    return (found & moving).sum() / moving.sum(), (found & moving).sum() / found.sum()
+
+
+def test_the_appearance_fills_an_object_whose_blur_is_weakly_seen(faint_object):
+    image, bmap, moving = faint_object
+    before_inside, before_precision = shares(regularize(bmap, image=image,
+                                                        label_prior=0.7).label, moving)
+    found = appearance_prior(bmap, image, label_prior=0.7)
+    inside, precision = shares(regularize(bmap, image=image, label_prior=found.prior).label,
+                               moving)
+    assert before_inside < 0.45 and before_precision > 0.95
+    assert inside > before_inside + 0.15 and precision > 0.95
+    assert found.settled and 2 <= found.rounds <= 10
+    assert found.prior.shape == (len(BANK), *bmap.grid.shape)
+    assert np.all(found.prior > 0) and np.allclose(found.prior.sum(axis=0), 1)
+
+
+def test_settled_labels_are_those_of_the_prior_returned(faint_object):
+    image, bmap, _ = faint_object
+    found = appearance_prior(bmap, image, label_prior=0.7)
+    again = regularize(bmap, image=image, label_prior=found.prior).label
+    assert found.settled and np.array_equal(again, found.labels)
+
+
+def test_the_prior_feeds_refine_outlines(faint_object):
+    image, bmap, moving = faint_object
+    found = appearance_prior(bmap, image, label_prior=0.7)
+    refined = refine_outlines(bmap, image, label_prior=found.prior, cache=False)
+    assert refined.regularization["label_prior"] == "per patch"
+    assert shares(refined.label, moving)[0] >= shares(found.labels, moving)[0] - 0.02
+
+
+def test_no_weight_gives_the_label_prior_back(faint_object):
+    image, bmap, _ = faint_object
+    found = appearance_prior(bmap, image, label_prior=0.7, weight=0)
+    assert found.settled and found.rounds == 2
+    assert np.allclose(found.prior, np.array([0.7, 0.15, 0.15])[:, None, None])
+    assert np.array_equal(found.labels, regularize(bmap, image=image, label_prior=0.7).label)
+
+
+def test_one_round_is_not_said_to_settle(faint_object):
+    image, bmap, _ = faint_object
+    found = appearance_prior(bmap, image, rounds=1)
+    assert isinstance(found, AppearancePrior) and found.rounds == 1 and not found.settled
+    uniform = regularize(bmap, image=image).label
+    assert np.array_equal(found.labels, uniform)
+
+
+def test_regularize_options_reach_every_round(faint_object):
+    image, bmap, _ = faint_object
+    free = appearance_prior(bmap, image, label_prior=0.7, smoothness=0.0)
+    raw_under_prior = np.argmax(np.log(bmap.posterior) + np.log(free.prior), axis=0)
+    assert np.array_equal(free.labels[bmap.estimated], raw_under_prior[bmap.estimated])
+
+
+def test_label_densities_are_the_gaussians_of_the_labels():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(6, 7, 3))
+    features[:3] += 4.0
+    labels = np.zeros((6, 7), int)
+    labels[3:] = 2
+    densities = label_log_densities(features, labels, 3, shrinkage=0.0)
+    points = features.reshape(-1, 3)
+    for k in (0, 2):
+        mine = features[labels == k]
+        exact = stats.multivariate_normal(mine.mean(axis=0), np.cov(mine.T, bias=True))
+        assert np.allclose(densities[k].ravel(), exact.logpdf(points), atol=1e-4)
+    pooled = stats.multivariate_normal(points.mean(axis=0), np.cov(points.T, bias=True))
+    assert np.allclose(densities[1].ravel(), pooled.logpdf(points), atol=1e-4)
+    assert np.all(densities[0][:3] > densities[2][:3])  # each label's patches prefer it
+
+
+def test_shrinkage_pulls_a_small_label_toward_the_pooled_model():
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(10, 10, 2))
+    labels = np.zeros((10, 10), int)
+    labels[0, :3] = 1
+    loose = label_log_densities(features, labels, 2, shrinkage=0.0)[1]
+    pulled = label_log_densities(features, labels, 2, shrinkage=100.0)[1]
+    pooled = label_log_densities(features, np.zeros_like(labels), 2)[1]
+    assert np.abs(pulled - pooled).mean() < np.abs(loose - pooled).mean()
+
+
+def test_patch_features_are_the_windows_brightness_contrast_and_gradient():
+    image = np.random.default_rng(2).random((21, 30))
+    grid = PatchGrid.for_image(image.shape, (7, 9), step=(7, 3))
+    features = patch_features(image, grid)
+    assert features.shape == (*grid.shape, 3)
+    rows, cols = np.gradient(image)
+    r, c = grid.rows[2], grid.cols[4]
+    window = np.s_[r:r + 7, c:c + 9]
+    expected = [image[window].mean(), np.log(image[window].std() + 1e-6),
+                np.log((rows[window] ** 2 + cols[window] ** 2).mean() + 1e-6)]
+    assert np.allclose(features[2, 4], expected)
+
+
+def test_a_flat_image_gives_finite_priors():
+    image = np.full((30, 30), 0.5)
+    image[:, 15:] = 0.7
+    bmap = identify(np.random.default_rng(0).random((30, 30)), BANK, patch=9, step=3,
+                    cache=False)
+    found = appearance_prior(bmap, image, label_prior=0.7)
+    assert np.all(np.isfinite(found.prior)) and np.allclose(found.prior.sum(axis=0), 1)
+
+
+@pytest.mark.parametrize(("options", "error", "match"), [
+    ({"weight": -1.0}, ValueError, "weight"),
+    ({"weight": "high"}, TypeError, "weight"),
+    ({"rounds": 0}, ValueError, "rounds"),
+    ({"rounds": 2.5}, TypeError, "rounds"),
+    ({"label_prior": 1.5}, ValueError, "between|probability|prior"),
+    ({"image": np.zeros((30, 30))}, TypeError, "image"),
+    ({"smoothness": -1.0}, ValueError, "smoothness"),
+])
+def test_bad_options_are_refused(options, error, match):
+    image = np.random.default_rng(0).random((30, 30))
+    bmap = identify(image, BANK, patch=9, step=3, cache=False)
+    with pytest.raises(error, match=match):
+        appearance_prior(bmap, image, **options)
+
+
+@pytest.mark.parametrize(("image", "error", "match"), [
+    (np.zeros((30, 31)), ValueError, "shape"),
+    (np.full((30, 30), np.nan), ValueError, "NaN"),
+    ("photo.png", TypeError, "array"),
+])
+def test_bad_images_are_refused(image, error, match):
+    bmap = identify(np.random.default_rng(0).random((30, 30)), BANK, patch=9, step=3,
+                    cache=False)
+    with pytest.raises(error, match=match):
+        appearance_prior(bmap, image)
+
+
+def test_cli_appearance(tmp_path, faint_object):
+    import json
+
+    from blurmap.cli import main
+
+    image, _, _ = faint_object
+    np.save(tmp_path / "scene.npy", image)
+    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,6", "--patch", "15",
+              "--step", "3", "--no-cache", "--quiet"]
+    out = tmp_path / "out"
+    assert main([*common, "--regularize", "--no-blur-prior", "0.7", "--appearance",
+                 "--out", str(out)]) == 0
+    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert record["appearance"]["weight"] == 0.5 and record["appearance"]["settled"]
+    assert record["label_prior"] == "per patch"
+    plain = tmp_path / "plain"
+    assert main([*common, "--regularize", "--no-blur-prior", "0.7", "--out", str(plain)]) == 0
+    from blurmap import BlurMap
+
+    found = [(BlurMap.load(tmp_path / d / "blurmap.npz").label != 0).sum()
+             for d in ("out", "plain")]
+    assert found[0] > found[1]  # the faint object is found on more patches
+    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-cache", "--out",
+                 str(tmp_path / "again")]) == 0
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    assert "appearance" in again and "outlines" in again
+    bad = tmp_path / "bad"
+    assert main([*common, "--appearance", "--out", str(bad)]) == 2
+    assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",
+                 str(bad)]) == 2
+    assert not bad.exists()
