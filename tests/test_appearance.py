@@ -32,6 +32,25 @@ def faint_object():
     return image, bmap, patch_truth(truth, bmap.grid) != 0
 
 
+@pytest.fixture(scope="module")
+def tinted_object():
+    """The faint object of ``faint_object`` over the same faint texture: red inside, cyan
+    outside, of one luminance. Grey, only the blur changes its look; in colour, its hue."""
+    texture = ndimage.gaussian_filter(np.random.default_rng(3).random((90, 120)), 0.7)
+    texture = (texture - texture.mean()) / texture.std()
+    rows, cols = np.mgrid[:90, :120]
+    inside = (rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 40 ** 2 <= 1
+    luminance = np.array([0.2125, 0.7154, 0.0721])
+    tint = np.where(inside[..., None], [0.2, -0.1, -0.1], [-0.2, 0.1, 0.1])
+    scene = 0.5 + 0.02 * texture[..., None] + tint - (tint @ luminance)[..., None]
+    labels = np.where(inside, 2, 0)
+    channels = [simulate(scene[..., c], BANK, labels=labels, noise=0.01, seed=c)
+                for c in range(3)]
+    rgb = np.stack([image for image, _ in channels], axis=-1)
+    bmap = identify(rgb, BANK, patch=15, step=3, channel_axis=-1, cache=False)
+    return rgb, rgb @ luminance, bmap, patch_truth(channels[0][1], bmap.grid) != 0
+
+
 def shares(labels, moving):
     """The object's patches found moving, and the moving patches in the object."""
     found = labels != 0
@@ -88,6 +107,26 @@ def test_regularize_options_reach_every_round(faint_object):
     free = appearance_prior(bmap, image, label_prior=0.7, smoothness=0.0)
     raw_under_prior = np.argmax(np.log(bmap.posterior) + np.log(free.prior), axis=0)
     assert np.array_equal(free.labels[bmap.estimated], raw_under_prior[bmap.estimated])
+
+
+def test_colour_finds_more_of_an_object_of_another_hue(tinted_object):
+    rgb, grey, bmap, moving = tinted_object
+    found = {}
+    for name, image, axis in (("grey", grey, None), ("colour", rgb, -1)):
+        prior = appearance_prior(bmap, image, channel_axis=axis, label_prior=0.7).prior
+        found[name] = shares(regularize(bmap, image=grey, label_prior=prior).label, moving)
+    assert found["colour"][0] > found["grey"][0] + 0.03
+    assert found["colour"][1] > 0.95
+
+
+def test_colour_features_are_each_channel_s_mean():
+    rgb = np.random.default_rng(4).random((20, 24, 3))
+    grid = PatchGrid.for_image((20, 24), 8, step=4)
+    grey = rgb.mean(axis=-1)
+    features = patch_features(grey, grid, means=[rgb[..., c] for c in range(3)])
+    assert features.shape == (*grid.shape, 5)
+    assert np.isclose(features[1, 2, 0], rgb[4:12, 8:16, 0].mean())
+    assert np.allclose(features[..., 3:], patch_features(grey, grid)[..., 1:])
 
 
 def test_label_densities_are_the_gaussians_of_the_labels():
@@ -156,6 +195,15 @@ def test_bad_options_are_refused(options, error, match):
         appearance_prior(bmap, image, **options)
 
 
+def test_a_colour_image_needs_its_channel_axis():
+    image = np.random.default_rng(0).random((30, 30))
+    bmap = identify(image, BANK, patch=9, step=3, cache=False)
+    with pytest.raises(ValueError, match="shape"):
+        appearance_prior(bmap, np.stack([image] * 3, axis=-1))
+    with pytest.raises(ValueError, match="channel_axis"):
+        appearance_prior(bmap, image, channel_axis=-1)
+
+
 @pytest.mark.parametrize(("image", "error", "match"), [
     (np.zeros((30, 31)), ValueError, "shape"),
     (np.full((30, 30), np.nan), ValueError, "NaN"),
@@ -182,6 +230,7 @@ def test_cli_appearance(tmp_path, faint_object):
                  "--out", str(out)]) == 0
     record = json.loads((out / "summary.json").read_text())["regularization"]
     assert record["appearance"]["weight"] == 0.5 and record["appearance"]["settled"]
+    assert record["appearance"]["colour"] is False
     assert record["label_prior"] == "per patch"
     plain = tmp_path / "plain"
     assert main([*common, "--regularize", "--no-blur-prior", "0.7", "--out", str(plain)]) == 0
@@ -199,3 +248,21 @@ def test_cli_appearance(tmp_path, faint_object):
     assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",
                  str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_cli_appearance_in_colour(tmp_path, tinted_object):
+    import json
+
+    from blurmap.cli import main
+
+    rgb, _, _, _ = tinted_object
+    np.save(tmp_path / "tinted.npy", rgb)
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "tinted.npy"), "--bank", "box:1,3,6", "--patch",
+                 "15", "--step", "3", "--no-cache", "--quiet", "--regularize",
+                 "--no-blur-prior", "0.7", "--appearance", "--out", str(out)]) == 0
+    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert record["appearance"]["colour"] is True
+    assert main(["regularize", str(out), "--appearance", "--out", str(tmp_path / "again")]) == 0
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    assert again["appearance"]["colour"] is True

@@ -15,12 +15,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .checks import check_count, check_real
+from .checks import as_float_channels, as_float_image, check_count, check_real
 from .regularize import _check_image, _check_label_prior, regularize
 
 FEATURES = ("mean", "log contrast", "log gradient energy")
-"""The features of a patch, over its window: the mean brightness, the log of the standard
-deviation and the log of the mean square gradient."""
+"""The features of a patch, over its window: the mean brightness (of each channel, for a
+colour image), the log of the standard deviation and the log of the mean square gradient
+(of the luminance)."""
 DEFAULT_WEIGHT = 0.5
 """The power of the appearance densities in the prior. On ``benchmarks/prior.py`` (e) 0.7
 to 1.5 lost one seed's lower object where it has the background's texture (grass over
@@ -48,8 +49,8 @@ class AppearancePrior(NamedTuple):
     """Whether the labels stopped changing within ``rounds``."""
 
 
-def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUNDS,
-                     label_prior=None, **regularize_options):
+def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
+                     rounds=DEFAULT_ROUNDS, label_prior=None, **regularize_options):
     """A label prior per patch from the look of each label's regions.
 
     Each round regularises ``bmap`` under the current prior (at first ``label_prior``),
@@ -62,9 +63,13 @@ def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUND
     ----------
     bmap : BlurMap
         A map from :func:`blurmap.identify` (or a regularised one: its raw map is used).
-    image : array_like, 2-D
-        The image ``bmap`` was identified on (``bmap.image_shape``; the luminance of a
-        colour one), whose patches give the features.
+    image : array_like
+        The image ``bmap`` was identified on (``bmap.image_shape``), grey or colour, whose
+        patches give the features; its luminance gives the contrast weights of
+        :func:`blurmap.regularize`.
+    channel_axis : int, optional
+        The axis of the colour channels: each channel's mean is a feature (the colour
+        model of GrabCut). Default: a grey image.
     weight : float, optional
         The power of the densities, at least 0 (0 gives ``label_prior`` back).
     rounds : int, optional
@@ -98,18 +103,18 @@ def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUND
     (2, 8, 8)
     >>> smooth = regularize(bmap, image=image, label_prior=found.prior)
     """
-    image = _check_image(image, bmap.grid)
+    grey, means = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
     rounds = check_count(rounds, "rounds", minimum=1)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     if base is None:
         base = np.full(len(bmap.bank), 1.0 / len(bmap.bank))
     log_base = np.log(base if base.ndim == 3 else base[:, None, None])
-    features = patch_features(image, bmap.grid)
+    features = patch_features(grey, bmap.grid, means=means)
 
     prior, labels = base, None
     for done in range(1, rounds + 1):
-        found = regularize(bmap, image=image, label_prior=prior, **regularize_options).label
+        found = regularize(bmap, image=grey, label_prior=prior, **regularize_options).label
         if labels is not None and np.array_equal(found, labels):
             return AppearancePrior(_broadcast(prior, bmap), labels, done, True)
         labels = found
@@ -118,8 +123,10 @@ def appearance_prior(bmap, image, *, weight=DEFAULT_WEIGHT, rounds=DEFAULT_ROUND
     return AppearancePrior(prior, labels, rounds, False)
 
 
-def patch_features(image, grid):
-    """The :data:`FEATURES` of every patch of ``grid`` on ``image``: (rows, cols, 3).
+def patch_features(image, grid, *, means=None):
+    """The :data:`FEATURES` of every patch of ``grid`` on the grey ``image``:
+    (rows, cols, F), F = 3, or 2 + C with ``means``, C 2-D images (the colour channels)
+    whose patch means replace the grey image's.
 
     Examples
     --------
@@ -131,7 +138,8 @@ def patch_features(image, grid):
     windows = grid.windows(image)
     rows, cols = np.gradient(image)
     gradient = grid.windows(rows ** 2 + cols ** 2).mean(axis=(2, 3))
-    return np.stack([windows.mean(axis=(2, 3)), np.log(windows.std(axis=(2, 3)) + _FLOOR),
+    brightness = [grid.windows(m).mean(axis=(2, 3)) for m in (means or [image])]
+    return np.stack([*brightness, np.log(windows.std(axis=(2, 3)) + _FLOOR),
                      np.log(gradient + _FLOOR)], axis=-1)
 
 
@@ -171,6 +179,15 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
         share = len(mine) / (len(mine) + shrinkage)
         out[k] = _log_gaussian(points, mean, share * cov + (1 - share) * pooled_cov)
     return out.reshape(n_labels, *labels.shape)
+
+
+def _checked_images(image, channel_axis, grid):
+    """The grey image, and the colour channels (None for a grey image), checked."""
+    if channel_axis is None:
+        return _check_image(image, grid), None
+    grey = _check_image(as_float_image(image, channel_axis=channel_axis), grid)
+    return grey, [np.asarray(c, dtype=np.float64)
+                  for c in as_float_channels(image, channel_axis=channel_axis)]
 
 
 def _gaussian(points):

@@ -138,8 +138,8 @@ def _refinement_options(p):
                         "image; identify then reads one scale)")
     p.add_argument("--appearance", action="store_true",
                    help="weigh the label prior of each patch by how much it looks like "
-                        "each label's regions (brightness, contrast, gradient energy; "
-                        "needs the image)")
+                        "each label's regions (brightness of each colour channel, "
+                        "contrast, gradient energy; needs the image)")
 
 
 def _parser():
@@ -361,10 +361,11 @@ def _scales(text):
             from None
 
 
-def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
+def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stored=None):
     """The regularised map of the options: ``label_prior`` (or the one fitted to the map
-    with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance``,
-    outlines refined with ``--outlines``."""
+    with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance`` (in
+    colour where ``stored``, the image as read and its channel axis, is), outlines refined
+    with ``--outlines``."""
     from .appearance import DEFAULT_WEIGHT, appearance_prior
     from .outlines import refine_outlines
     from .regularize import regularize
@@ -379,7 +380,10 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
                                              no_blur=args.no_blur_prior, where=raw.estimated)
     looks = None
     if args.appearance:
-        looks = appearance_prior(bmap, image, label_prior=label_prior, smoothness=smoothness)
+        colour = stored is not None and stored[1] is not None
+        looks = appearance_prior(bmap, stored[0] if colour else image,
+                                 channel_axis=stored[1] if colour else None,
+                                 label_prior=label_prior, smoothness=smoothness)
         label_prior = looks.prior
     if args.outlines:
         regularized = refine_outlines(bmap, image, smoothness=smoothness,
@@ -391,7 +395,8 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True):
         regularized.regularization["label_prior_fit"] = fitted
     if looks is not None:
         regularized.regularization["appearance"] = {
-            "weight": DEFAULT_WEIGHT, "rounds": looks.rounds, "settled": looks.settled}
+            "weight": DEFAULT_WEIGHT, "colour": colour, "rounds": looks.rounds,
+            "settled": looks.settled}
     return regularized
 
 
@@ -443,7 +448,8 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                               else default_min_edges(bmap.patch))}
     summary = _summary(settings, image_path, bmap, time.perf_counter() - started)
     if args.regularize is not None:
-        bmap = _regularized(bmap, image, smoothness, label_prior, args, cache=cache)
+        bmap = _regularized(bmap, image, smoothness, label_prior, args, cache=cache,
+                            stored=(stored, stored_axis))
         summary = _with_regularization(summary, bmap)
     restored = None
     if args.deblur is not None:
@@ -507,25 +513,27 @@ def _result(directory):
     return bmap, summary if isinstance(summary, dict) else {}
 
 
-def _result_image(given, summary, bmap, *, required):
+def _result_image(given, summary, bmap, *, required, stored=False):
     """The image of a result: ``given``, else the file its summary names (when it is
-    there), else None (an error when ``required``)."""
+    there), else None (an error when ``required``); grey, or with ``stored`` also the
+    image as stored and its channel axis."""
     path = given or summary.get("image")
     if path is None or (given is None and not Path(str(path)).is_file()):
         if required:
             raise CommandError("the image is not known: pass it with --image")
-        return None
-    image = _load_grey(str(path))
+        return (None, None) if stored else None
+    as_stored = _load_image(str(path))
+    image = as_float_image(as_stored[0], channel_axis=as_stored[1])
     if image.shape != bmap.image_shape:
         raise CommandError(f"image {str(path)!r} of shape {image.shape} is not the map's "
                            f"{bmap.image_shape}")
-    return image
+    return (image, as_stored) if stored else image
 
 
 def _cmd_regularize(args):
     bmap, summary = _result(args.dir)
-    image = None if args.no_contrast else _result_image(args.image, summary, bmap,
-                                                        required=False)
+    image, stored = (None, None) if args.no_contrast else _result_image(
+        args.image, summary, bmap, required=False, stored=True)
     label_prior = _label_prior(args, bmap.bank)
     for option, given in (("--outlines rescores", args.outlines),
                           ("--appearance reads", args.appearance)):
@@ -533,7 +541,7 @@ def _cmd_regularize(args):
             raise CommandError(f"{option} the image: give --image (and not "
                                "--no-contrast), or keep the image that summary.json names")
     regularized = _regularized(bmap, image, args.smoothness, label_prior, args,
-                               cache=not args.no_cache)
+                               cache=not args.no_cache, stored=stored)
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))
