@@ -234,11 +234,15 @@ def regularised(raw, image, label_prior):
         if label_prior.startswith("fitted"):
             prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                        where=raw.estimated)
+        looks_s = np.nan
         if "appearance" in label_prior:
+            started = time.perf_counter()
             prior = appearance_prior(raw, image, label_prior=prior).prior
-        if label_prior.endswith("outlines"):
-            return refine_outlines(raw, image, label_prior=prior)
-        return regularize(raw, image=image, label_prior=prior)
+            looks_s = time.perf_counter() - started
+        smooth = (refine_outlines(raw, image, label_prior=prior)
+                  if label_prior.endswith("outlines")
+                  else regularize(raw, image=image, label_prior=prior))
+        return dataclasses.replace(smooth, timings={**smooth.timings, "appearance_s": looks_s})
     return regularize(raw, image=image, label_prior=label_prior)
 
 
@@ -278,6 +282,7 @@ def spectrum_rows(background, settings, bank):
                                 *(iou[o["name"]] for o in fig4_objects.OBJECTS),
                                 *(v for o in fig4_objects.OBJECTS for v in shares[o["name"]]),
                                 raw.timings["total_s"],
+                                smooth.timings.get("appearance_s", np.nan),
                                 smooth.timings.get("outlines_s", np.nan)])
             if seed == 0:
                 shown[name] = smooth
@@ -288,7 +293,8 @@ def spectrum_rows(background, settings, bank):
                      *(f"{v:.2f}" for v in mean[2:4]),
                      *(f"{100 * v:.0f} / {100 * w:.0f} %" for v, w in zip(
                          mean[4:8:2], mean[5:8:2], strict=True)),
-                     f"{mean[8]:.1f}", "" if np.isnan(mean[9]) else f"{mean[9]:.2f}"])
+                     f"{mean[8]:.1f}",
+                     *("" if np.isnan(v) else f"{v:.2f}" for v in mean[9:11])])
     return rows, (image, shown)
 
 
@@ -362,7 +368,7 @@ def run_spectrum(settings):
     header = ["background", "prior", "background 'no motion' raw", "regularised",
               *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
               *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
-              "identify s", "outlines s"]
+              "identify s", "appearance s", "outlines s"]
     return (markdown_table(header, rows), markdown_table(header, held_out),
             fig1_regularised_rows(settings), cover_rows(settings, bank), shown)
 
@@ -552,7 +558,8 @@ def main():
         "included). 'Appearance': `blurmap.appearance.appearance_prior` weighs the label "
         "prior of each patch by each label's Gaussian density at the patch's brightness, "
         "contrast and gradient energy, fitted to the regularised map's regions, in rounds "
-        "until the labels settle.", "",
+        "until the labels settle; 'appearance s' is its time (its regularisations "
+        "included).", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

@@ -170,6 +170,24 @@ def test_patch_features_are_the_windows_brightness_contrast_and_gradient():
     assert np.allclose(features[2, 4], expected)
 
 
+def test_one_row_of_pixels():
+    row = np.random.default_rng(5).random((1, 120))
+    bmap = identify(row, BANK, patch=(1, 20), step=(1, 5), cache=False)
+    features = patch_features(row, bmap.grid)
+    slope = np.gradient(row[0]) ** 2
+    assert np.isclose(features[0, 3, 2], np.log(slope[15:35].mean() + 1e-6))
+    found = appearance_prior(bmap, row, label_prior=0.7)
+    assert found.prior.shape == (len(BANK), 1, bmap.grid.shape[1])
+
+
+def test_label_densities_refuse_labels_out_of_range_and_other_shapes():
+    features = np.zeros((3, 4, 3))
+    with pytest.raises(ValueError, match="0..1"):
+        label_log_densities(features, np.full((3, 4), 2), 2)
+    with pytest.raises(ValueError, match="shape"):
+        label_log_densities(features, np.zeros((4, 3), int), 2)
+
+
 def test_a_flat_image_gives_finite_priors():
     image = np.full((30, 30), 0.5)
     image[:, 15:] = 0.7
@@ -205,7 +223,7 @@ def test_a_colour_image_needs_its_channel_axis():
 
 
 @pytest.mark.parametrize(("image", "error", "match"), [
-    (np.zeros((30, 31)), ValueError, "shape"),
+    (np.random.default_rng(1).random((30, 31)), ValueError, "shape"),
     (np.full((30, 30), np.nan), ValueError, "NaN"),
     ("photo.png", TypeError, "array"),
 ])
@@ -216,6 +234,7 @@ def test_bad_images_are_refused(image, error, match):
         appearance_prior(bmap, image)
 
 
+@pytest.mark.slow
 def test_cli_appearance(tmp_path, faint_object):
     import json
 
@@ -250,12 +269,14 @@ def test_cli_appearance(tmp_path, faint_object):
     assert not bad.exists()
 
 
+@pytest.mark.slow
 def test_cli_appearance_in_colour(tmp_path, tinted_object):
     import json
 
+    from blurmap import BlurMap
     from blurmap.cli import main
 
-    rgb, _, _, _ = tinted_object
+    rgb, grey, bmap, _ = tinted_object
     np.save(tmp_path / "tinted.npy", rgb)
     out = tmp_path / "out"
     assert main(["identify", str(tmp_path / "tinted.npy"), "--bank", "box:1,3,6", "--patch",
@@ -263,6 +284,12 @@ def test_cli_appearance_in_colour(tmp_path, tinted_object):
                  "--no-blur-prior", "0.7", "--appearance", "--out", str(out)]) == 0
     record = json.loads((out / "summary.json").read_text())["regularization"]
     assert record["appearance"]["colour"] is True
+    labels = BlurMap.load(out / "blurmap.npz").label
+    expected = {name: regularize(bmap, image=grey, label_prior=appearance_prior(
+        bmap, image, channel_axis=axis, label_prior=0.7).prior).label
+        for name, image, axis in (("colour", rgb, -1), ("grey", grey, None))}
+    assert np.array_equal(labels, expected["colour"])
+    assert not np.array_equal(labels, expected["grey"])
     assert main(["regularize", str(out), "--appearance", "--out", str(tmp_path / "again")]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
     assert again["appearance"]["colour"] is True

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .checks import as_float_channels, as_float_image, check_count, check_real
-from .regularize import _check_image, _check_label_prior, regularize
+from .regularize import _check_image, _check_label_prior, _softmax_of_negative, regularize
 
 FEATURES = ("mean", "log contrast", "log gradient energy")
 """The features of a patch, over its window: the mean brightness (of each channel, for a
@@ -33,7 +33,7 @@ SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""
 _FLOOR = 1e-6  # under the log of the features: a flat patch has no contrast
-_RIDGE = 1e-6  # relative to the covariance's trace: a flat image has singular features
+_RIDGE = 1e-6  # times (mean variance + 1): a flat image has singular features
 
 
 class AppearancePrior(NamedTuple):
@@ -54,10 +54,9 @@ def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
     """A label prior per patch from the look of each label's regions.
 
     Each round regularises ``bmap`` under the current prior (at first ``label_prior``),
-    fits a Gaussian to the :data:`FEATURES` of the patches of each label (its covariance
-    shrunk toward the pooled one by :data:`SHRINKAGE` patches; a label without patches
-    gets the pooled model), and sets ``prior_p(k) ∝ label_prior(k) N(f_p; mu_k, C_k) **
-    weight``. It stops when the labels repeat the previous round's.
+    fits a Gaussian to the :data:`FEATURES` of each label's patches, and weighs
+    ``label_prior`` on every patch by each label's density at its features. It stops
+    when the labels repeat the previous round's.
 
     Parameters
     ----------
@@ -93,6 +92,25 @@ def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
         On an image of another shape or with NaN, a bad weight, count of rounds, label
         prior or option.
 
+    Notes
+    -----
+    With ``f_p`` the features of patch ``p`` and ``mu_k, C_k`` the mean and covariance of
+    those of the patches labelled ``k``::
+
+        prior_p(k) ∝ label_prior_p(k) * N(f_p; mu_k, C_k) ** weight
+
+    ``C_k`` is shrunk toward the pooled covariance by :data:`SHRINKAGE` patches; a label
+    without patches gets the pooled Gaussian. Textureless patches are part of the fit:
+    fitting on the estimated patches only lowered the upper object's IoU on rocket and
+    moon in ``benchmarks/prior.py`` (e) by 0.08 and 0.11 (scratch, 2026-12-15).
+
+    References
+    ----------
+    .. [1] C. Rother, V. Kolmogorov and A. Blake, "GrabCut: interactive foreground
+       extraction using iterated graph cuts", ACM SIGGRAPH 2004.
+    .. [2] A. Chakrabarti, T. Zickler and W. T. Freeman, "Analyzing spatially-varying
+       blur", IEEE CVPR 2010.
+
     Examples
     --------
     >>> from blurmap import PSFBank, identify, regularize
@@ -109,24 +127,37 @@ def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     if base is None:
         base = np.full(len(bmap.bank), 1.0 / len(bmap.bank))
-    log_base = np.log(base if base.ndim == 3 else base[:, None, None])
+    cost_of_base = -np.log(base if base.ndim == 3 else base[:, None, None])
     features = patch_features(grey, bmap.grid, means=means)
 
     prior, labels = base, None
     for done in range(1, rounds + 1):
         found = regularize(bmap, image=grey, label_prior=prior, **regularize_options).label
         if labels is not None and np.array_equal(found, labels):
-            return AppearancePrior(_broadcast(prior, bmap), labels, done, True)
+            return AppearancePrior(prior, labels, done, True)
         labels = found
-        prior = _normalised(log_base + weight * label_log_densities(features, labels,
-                                                                    len(bmap.bank)))
+        densities = label_log_densities(features, labels, len(bmap.bank))
+        prior = _positive(_softmax_of_negative(cost_of_base - weight * densities))
     return AppearancePrior(prior, labels, rounds, False)
 
 
 def patch_features(image, grid, *, means=None):
-    """The :data:`FEATURES` of every patch of ``grid`` on the grey ``image``:
-    (rows, cols, F), F = 3, or 2 + C with ``means``, C 2-D images (the colour channels)
-    whose patch means replace the grey image's.
+    """The :data:`FEATURES` of every patch of a grid.
+
+    Parameters
+    ----------
+    image : ndarray, 2-D
+        The grey image (``grid.image_shape``): its contrast and gradient energy.
+    grid : PatchGrid
+    means : list of ndarray, 2-D, optional
+        Images whose patch means replace the grey image's (the colour channels).
+
+    Returns
+    -------
+    ndarray (rows, cols, F)
+        F = 3, or 2 + ``len(means)``: the patch means, the log of the standard deviation
+        and the log of the mean square gradient (along the image's axes of more than one
+        pixel), over each patch's window.
 
     Examples
     --------
@@ -136,8 +167,11 @@ def patch_features(image, grid, *, means=None):
     (3, 3, 3)
     """
     windows = grid.windows(image)
-    rows, cols = np.gradient(image)
-    gradient = grid.windows(rows ** 2 + cols ** 2).mean(axis=(2, 3))
+    energy = np.zeros_like(image)
+    for axis in (0, 1):
+        if image.shape[axis] > 1:
+            energy += np.gradient(image, axis=axis) ** 2
+    gradient = grid.windows(energy).mean(axis=(2, 3))
     brightness = [grid.windows(m).mean(axis=(2, 3)) for m in (means or [image])]
     return np.stack([*brightness, np.log(windows.std(axis=(2, 3)) + _FLOOR),
                      np.log(gradient + _FLOOR)], axis=-1)
@@ -158,6 +192,12 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
     Returns
     -------
     ndarray (n_labels, rows, cols)
+        A label with no patch gets the pooled Gaussian.
+
+    Raises
+    ------
+    ValueError
+        On labels out of range or shapes that do not agree.
 
     Examples
     --------
@@ -166,6 +206,12 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
     >>> label_log_densities(features, labels, 2).shape
     (2, 4, 5)
     """
+    labels = np.asarray(labels)
+    if features.shape[:2] != labels.shape or labels.size == 0:
+        raise ValueError(f"features {features.shape} and labels {labels.shape} must share "
+                         "the grid's shape")
+    if labels.min() < 0 or labels.max() >= n_labels:
+        raise ValueError(f"labels must lie in 0..{n_labels - 1}")
     points = features.reshape(-1, features.shape[-1])
     flat = labels.ravel()
     pooled_mean, pooled_cov = _gaussian(points)
@@ -184,7 +230,7 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
 def _checked_images(image, channel_axis, grid):
     """The grey image, and the colour channels (None for a grey image), checked."""
     if channel_axis is None:
-        return _check_image(image, grid), None
+        return _check_image(as_float_image(image), grid), None
     grey = _check_image(as_float_image(image, channel_axis=channel_axis), grid)
     return grey, [np.asarray(c, dtype=np.float64)
                   for c in as_float_channels(image, channel_axis=channel_axis)]
@@ -203,14 +249,8 @@ def _log_gaussian(points, mean, cov):
     return -0.5 * np.einsum("ij,ij->i", centred @ np.linalg.inv(cov), centred) - 0.5 * logdet
 
 
-def _normalised(log_prior):
-    prior = np.exp(log_prior - log_prior.max(axis=0))
-    prior /= prior.sum(axis=0)
-    prior = np.maximum(prior, 1e-12)  # regularize takes positive weights only
+def _positive(prior):
+    """The prior with a floor of 1e-12 (``regularize`` takes positive weights only): no
+    appearance moves a label by more than about 27.6 nats."""
+    prior = np.maximum(prior, 1e-12)
     return prior / prior.sum(axis=0)
-
-
-def _broadcast(prior, bmap):
-    if prior.ndim == 3:
-        return prior
-    return np.broadcast_to(prior[:, None, None], (len(prior), *bmap.grid.shape)).copy()
