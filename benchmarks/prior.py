@@ -58,7 +58,7 @@ import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.appearance import appearance_prior
 from blurmap.grid import PatchGrid
-from blurmap.outlines import refine_outlines
+from blurmap.outlines import DEFAULT_REACH, refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
 from blurmap.prior import fit_scene_blur, measured_spectrum
@@ -552,9 +552,9 @@ def main():
         "of its direction that lie in it. 'Fitted prior': `blurmap.posterior."
         f"fitted_label_prior`, P(no blur) = {FITTED_NO_BLUR} and the motions' shares fitted "
         "by EM on the raw posterior. 'Outlines refined': `blurmap.outlines.refine_outlines`"
-        " (the patches within 2 grid steps of an outline rescored with 13 x 13 windows at "
-        "the same centres, each choosing between no motion and the motion across the "
-        "outline, in rounds); 'outlines s' is its time (the first regularisation "
+        f" (the patches within {DEFAULT_REACH} grid steps of an outline rescored with 13 x 13 "
+        "windows at the same centres, each choosing between no motion and the motion across "
+        "the outline, in rounds); 'outlines s' is its time (the first regularisation "
         "included). 'Appearance': `blurmap.appearance.appearance_prior` weighs the label "
         "prior of each patch by each label's Gaussian density at the patch's brightness, "
         "contrast and gradient energy, fitted to the regularised map's regions, in rounds "

@@ -25,17 +25,22 @@ from .identify import identify
 from .maps import BlurMap
 from .regularize import _MAX_UNARY, energy, energy_problem
 
-DEFAULT_REACH = 2
-"""Grid steps on each side of an outline rescored in each round: half a 25 x 25 patch at
-step 5, about the band the regularised map gets wrong (``benchmarks/prior.py`` (e))."""
+DEFAULT_REACH = 4
+"""Grid steps on each side of an outline rescored in each round. Half a 25 x 25 patch at
+step 5 (2) is about the band the regularised map gets wrong; 4 also reaches the parts of
+an object whose evidence is weak at the full patch: on ``benchmarks/prior.py`` (e) it
+raised the upper object's IoU from 0.64 to 0.81 on brick, from 0.37 to 0.51 on astronaut,
+and lowered chelsea's background from 41 to 32 % (on the oriented textures of
+``aperture.py`` the backgrounds from 75.1 to 72.0 %, the objects unchanged; scratch,
+2026-12-15)."""
 DEFAULT_ROUNDS = 12
 """The most rounds: on the scenes of ``benchmarks/prior.py`` (e) the rounds settle after 3
 to 12 (a few do not within 12; 6 gave the same IoUs within 0.06)."""
 GROWTH = 5
 """How far, in bands, the outlines may move from the regularised map's: a region grows or
 shrinks by at most ``GROWTH * reach`` grid steps (the patches beyond are held to their
-labels). On ``benchmarks/prior.py`` (e) 3 lowered the upper object's IoUs by up to 0.05, no
-bound raised rocket's by 0.08 (scratch)."""
+labels). On ``benchmarks/prior.py`` (e), with a reach of 2, 3 lowered the upper object's
+IoUs by up to 0.05, no bound raised rocket's by 0.08 (scratch)."""
 BAND_NO_BLUR_PRIOR = 0.5
 """The prior of no blur on a patch near an outline. The share of sharp patches around the
 moving regions of the regularised map, measured on other scenes (backgrounds from camera,
