@@ -18,14 +18,19 @@ from blurmap.simulation import patch_truth
 BANK = PSFBank.motion([1, 3, 6])
 
 
+def texture_and_ellipse():
+    """A texture of unit variance (90 x 120) and an ellipse in its middle."""
+    texture = ndimage.gaussian_filter(np.random.default_rng(3).random((90, 120)), 0.7)
+    rows, cols = np.mgrid[:90, :120]
+    inside = (rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 40 ** 2 <= 1
+    return (texture - texture.mean()) / texture.std(), inside
+
+
 @pytest.fixture(scope="module")
 def faint_object():
     """An ellipse of faint texture moving 6 px over a brighter, contrasted static texture:
     its blur is seen on a third of its patches, its look tells it apart everywhere."""
-    texture = ndimage.gaussian_filter(np.random.default_rng(3).random((90, 120)), 0.7)
-    texture = (texture - texture.mean()) / texture.std()
-    rows, cols = np.mgrid[:90, :120]
-    inside = (rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 40 ** 2 <= 1
+    texture, inside = texture_and_ellipse()
     scene = np.where(inside, 0.25 + 0.03 * texture, 0.5 + 0.15 * texture)
     image, truth = simulate(scene, BANK, labels=np.where(inside, 2, 0), noise=0.01, seed=0)
     bmap = identify(image, BANK, patch=15, step=3, cache=False)
@@ -36,10 +41,7 @@ def faint_object():
 def tinted_object():
     """The faint object of ``faint_object`` over the same faint texture: red inside, cyan
     outside, of one luminance. Grey, only the blur changes its look; in colour, its hue."""
-    texture = ndimage.gaussian_filter(np.random.default_rng(3).random((90, 120)), 0.7)
-    texture = (texture - texture.mean()) / texture.std()
-    rows, cols = np.mgrid[:90, :120]
-    inside = (rows - 45) ** 2 / 30 ** 2 + (cols - 60) ** 2 / 40 ** 2 <= 1
+    texture, inside = texture_and_ellipse()
     luminance = np.array([0.2125, 0.7154, 0.0721])
     tint = np.where(inside[..., None], [0.2, -0.1, -0.1], [-0.2, 0.1, 0.1])
     scene = 0.5 + 0.02 * texture[..., None] + tint - (tint @ luminance)[..., None]
