@@ -169,7 +169,8 @@ def run_scene(textures, bank, settings):
                                 where=sharpest.estimated)
     maps["fitted regularised"] = regularize(sharpest, image=blurred, label_prior=fitted)
     maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
-    looks = appearance_prior(sharpest, blurred, label_prior=fitted).prior
+    looks = appearance_prior(sharpest, blurred, label_prior=fitted, rounds=1,
+                             labels=maps["fitted outlines regularised"].label).prior
     maps["appearance outlines regularised"] = refine_outlines(sharpest, blurred,
                                                               label_prior=looks)
     grid_truth = patch_truth(truth, maps["before"].grid)

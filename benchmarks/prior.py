@@ -237,13 +237,22 @@ def regularised(raw, image, label_prior):
         looks_s = np.nan
         if "appearance" in label_prior:
             started = time.perf_counter()
-            prior = appearance_prior(raw, image, label_prior=prior).prior
+            prior = looks_like(raw, image, prior, outlines=label_prior.endswith("outlines"))
             looks_s = time.perf_counter() - started
         smooth = (refine_outlines(raw, image, label_prior=prior)
                   if label_prior.endswith("outlines")
                   else regularize(raw, image=image, label_prior=prior))
         return dataclasses.replace(smooth, timings={**smooth.timings, "appearance_s": looks_s})
     return regularize(raw, image=image, label_prior=label_prior)
+
+
+def looks_like(raw, image, prior, *, outlines):
+    """The appearance prior: fitted, with the outlines, once to the refined map's regions
+    (then refined again); without, in rounds of ``regularize``."""
+    if not outlines:
+        return appearance_prior(raw, image, label_prior=prior).prior
+    first = refine_outlines(raw, image, label_prior=prior)
+    return appearance_prior(raw, image, label_prior=prior, labels=first.label, rounds=1).prior
 
 
 SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
@@ -558,8 +567,9 @@ def main():
         "included). 'Appearance': `blurmap.appearance.appearance_prior` weighs the label "
         "prior of each patch by each label's Gaussian density at the patch's brightness, "
         "contrast and gradient energy, fitted to the regularised map's regions, in rounds "
-        "until the labels settle; 'appearance s' is its time (its regularisations "
-        "included).", "",
+        "until the labels settle; with the outlines, once to the regions of the refined "
+        "map, which is then refined again under it. 'appearance s' is its time (its "
+        "regularisations, and the first refinement, included).", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

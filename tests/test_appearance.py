@@ -88,6 +88,38 @@ def test_the_prior_feeds_refine_outlines(faint_object):
     assert shares(refined.label, moving)[0] >= shares(found.labels, moving)[0] - 0.02
 
 
+def test_given_labels_are_fitted_first(faint_object):
+    image, bmap, moving = faint_object
+    refined = refine_outlines(bmap, image, label_prior=0.7, cache=False)
+    found = appearance_prior(bmap, image, label_prior=0.7, labels=refined.label, rounds=1)
+    assert found.rounds == 1 and not found.settled
+    assert np.array_equal(found.labels, refined.label)
+    densities = label_log_densities(patch_features(image, bmap.grid), refined.label, 3)
+    expected = np.log([0.7, 0.15, 0.15])[:, None, None] + 0.5 * densities
+    expected = np.exp(expected - expected.max(axis=0))
+    assert np.allclose(found.prior, expected / expected.sum(axis=0), atol=1e-9)
+    again = shares(refine_outlines(bmap, image, label_prior=found.prior, cache=False).label,
+                   moving)
+    before = shares(refined.label, moving)  # 0.66 of the object at a precision of 0.88
+    assert again[0] > before[0] + 0.05 and again[1] > before[1] - 0.02
+
+
+@pytest.mark.parametrize(("labels", "error", "match"), [
+    (np.zeros((3, 3), int), ValueError, "shape"),
+    ("labels", TypeError, "ints"),
+    (None, TypeError, "ints"),  # replaced below by a float array of the grid's shape
+    (-1, ValueError, "every patch"),
+])
+def test_bad_labels_are_refused(faint_object, labels, error, match):
+    image, bmap, _ = faint_object
+    if labels is None:
+        labels = np.zeros(bmap.grid.shape)
+    elif isinstance(labels, int):
+        labels = np.full(bmap.grid.shape, labels)
+    with pytest.raises(error, match=match):
+        appearance_prior(bmap, image, labels=labels)
+
+
 def test_no_weight_gives_the_label_prior_back(faint_object):
     image, bmap, _ = faint_object
     found = appearance_prior(bmap, image, label_prior=0.7, weight=0)
@@ -260,10 +292,12 @@ def test_cli_appearance(tmp_path, faint_object):
     found = [(BlurMap.load(tmp_path / d / "blurmap.npz").label != 0).sum()
              for d in ("out", "plain")]
     assert found[0] > found[1]  # the faint object is found on more patches
+    assert record["appearance"]["fitted to"] == "rounds of regularize"
     assert main(["regularize", str(out), "--appearance", "--outlines", "--no-cache", "--out",
                  str(tmp_path / "again")]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
-    assert "appearance" in again and "outlines" in again
+    assert again["appearance"]["fitted to"] == "the refined map" and "outlines" in again
+    assert again["appearance"]["rounds"] == 1
     bad = tmp_path / "bad"
     assert main([*common, "--appearance", "--out", str(bad)]) == 2
     assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",

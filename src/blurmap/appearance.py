@@ -8,7 +8,9 @@ the background: brightness, contrast and gradient energy. Chakrabarti, Zickler a
 and a colour model per region in one random field; :func:`appearance_prior` does so on the
 map's scores, as GrabCut does for colour: it regularises the map, fits a Gaussian to the
 features of each label's patches, and weighs the label prior of every patch by each
-label's density at its features, round after round until the labels stop changing.
+label's density at its features, round after round until the labels stop changing. Fitted
+once to the regions of :func:`blurmap.outlines.refine_outlines` (``labels=``), whose
+outlines are closer, the prior lets a second refinement fill more of the objects.
 """
 
 from typing import NamedTuple
@@ -49,14 +51,15 @@ class AppearancePrior(NamedTuple):
     """Whether the labels stopped changing within ``rounds``."""
 
 
-def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
+def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFAULT_WEIGHT,
                      rounds=DEFAULT_ROUNDS, label_prior=None, **regularize_options):
     """A label prior per patch from the look of each label's regions.
 
-    Each round regularises ``bmap`` under the current prior (at first ``label_prior``),
-    fits a Gaussian to the :data:`FEATURES` of each label's patches, and weighs
-    ``label_prior`` on every patch by each label's density at its features. It stops
-    when the labels repeat the previous round's.
+    Each round labels the map (the first: ``labels``, or ``bmap`` regularised under
+    ``label_prior``; the next: regularised under the current prior), fits a Gaussian to
+    the :data:`FEATURES` of each label's patches, and weighs ``label_prior`` on every
+    patch by each label's density at its features. It stops when the labels repeat the
+    previous round's.
 
     Parameters
     ----------
@@ -69,6 +72,11 @@ def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
     channel_axis : int, optional
         The axis of the colour channels: each channel's mean is a feature (the colour
         model of GrabCut). Default: a grey image.
+    labels : array_like (rows, cols) of int, optional
+        The labels of the first round, e.g. those of
+        :func:`blurmap.outlines.refine_outlines`, whose regions are closer to the
+        objects' than ``regularize``'s: with ``rounds=1`` the prior is fitted to them alone
+        (the recipe of ``benchmarks/prior.py`` (e)).
     weight : float, optional
         The power of the densities, at least 0 (0 gives ``label_prior`` back).
     rounds : int, optional
@@ -130,15 +138,19 @@ def appearance_prior(bmap, image, *, channel_axis=None, weight=DEFAULT_WEIGHT,
     cost_of_base = -np.log(base if base.ndim == 3 else base[:, None, None])
     features = patch_features(grey, bmap.grid, means=means)
 
-    prior, labels = base, None
+    def relabelled(prior):
+        return regularize(bmap, image=grey, label_prior=prior, **regularize_options).label
+
+    current = relabelled(base) if labels is None else _checked_labels(labels, bmap)
     for done in range(1, rounds + 1):
-        found = regularize(bmap, image=grey, label_prior=prior, **regularize_options).label
-        if labels is not None and np.array_equal(found, labels):
-            return AppearancePrior(prior, labels, done, True)
-        labels = found
-        densities = label_log_densities(features, labels, len(bmap.bank))
+        densities = label_log_densities(features, current, len(bmap.bank))
         prior = _positive(_softmax_of_negative(cost_of_base - weight * densities))
-    return AppearancePrior(prior, labels, rounds, False)
+        if done == rounds:
+            return AppearancePrior(prior, current, rounds, False)
+        found = relabelled(prior)
+        if np.array_equal(found, current):
+            return AppearancePrior(prior, current, done + 1, True)
+        current = found
 
 
 def patch_features(image, grid, *, means=None):
@@ -225,6 +237,19 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
         share = len(mine) / (len(mine) + shrinkage)
         out[k] = _log_gaussian(points, mean, share * cov + (1 - share) * pooled_cov)
     return out.reshape(n_labels, *labels.shape)
+
+
+def _checked_labels(labels, bmap):
+    if isinstance(labels, (str, bytes)):
+        raise TypeError(f"labels must be an array of ints, got {type(labels).__name__}")
+    labels = np.asarray(labels)
+    if labels.dtype.kind not in "iu":
+        raise TypeError(f"labels must be an array of ints, got dtype {labels.dtype}")
+    if labels.shape != bmap.grid.shape:
+        raise ValueError(f"labels of shape {labels.shape} for a grid of {bmap.grid.shape}")
+    if labels.min() < 0 or labels.max() >= len(bmap.bank):
+        raise ValueError(f"labels must lie in 0..{len(bmap.bank) - 1} (every patch labelled)")
+    return labels
 
 
 def _checked_images(image, channel_axis, grid):

@@ -139,7 +139,8 @@ def _refinement_options(p):
     p.add_argument("--appearance", action="store_true",
                    help="weigh the label prior of each patch by how much it looks like "
                         "each label's regions (brightness of each colour channel, "
-                        "contrast, gradient energy; needs the image)")
+                        "contrast, gradient energy; needs the image; with --outlines, "
+                        "the regions of the refined map, refined again)")
 
 
 def _parser():
@@ -366,7 +367,7 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
     with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance`` (in
     colour where ``stored``, the image as read and its channel axis, is), outlines refined
     with ``--outlines``."""
-    from .appearance import DEFAULT_WEIGHT, appearance_prior
+    from .appearance import DEFAULT_ROUNDS, DEFAULT_WEIGHT, appearance_prior
     from .outlines import refine_outlines
     from .regularize import regularize
 
@@ -379,10 +380,13 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
             label_prior = fitted_label_prior(raw.posterior, bmap.bank,
                                              no_blur=args.no_blur_prior, where=raw.estimated)
     looks = None
-    if args.appearance:
+    if args.appearance:  # with --outlines: fitted once to the refined map's regions
         colour = stored is not None and stored[1] is not None
+        first = None if not args.outlines else refine_outlines(
+            bmap, image, smoothness=smoothness, label_prior=label_prior, cache=cache).label
         looks = appearance_prior(bmap, stored[0] if colour else image,
                                  channel_axis=stored[1] if colour else None,
+                                 labels=first, rounds=1 if args.outlines else DEFAULT_ROUNDS,
                                  label_prior=label_prior, smoothness=smoothness)
         label_prior = looks.prior
     if args.outlines:
@@ -395,8 +399,9 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
         regularized.regularization["label_prior_fit"] = fitted
     if looks is not None:
         regularized.regularization["appearance"] = {
-            "weight": DEFAULT_WEIGHT, "colour": colour, "rounds": looks.rounds,
-            "settled": looks.settled}
+            "weight": DEFAULT_WEIGHT, "colour": colour,
+            "fitted to": "the refined map" if args.outlines else "rounds of regularize",
+            "rounds": looks.rounds, "settled": looks.settled}
     return regularized
 
 
