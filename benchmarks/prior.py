@@ -225,10 +225,11 @@ FITTED_NO_BLUR = 0.7
 the upper object for coffee's and chelsea's backgrounds (scratch sweep, this scene)."""
 
 
-def regularised(raw, image, label_prior):
+def regularised(raw, image, label_prior, *, refined=None):
     """The regularised map of one setting of ``SPECTRUM_SETTINGS``: a label prior (None, a
     no-blur probability, or "fitted"), weighed by the regions' appearance and outlines
-    refined where the setting says so."""
+    refined where the setting says so. ``refined``: the map of "fitted outlines" for
+    ``raw`` where already made, the first refinement of "fitted appearance outlines"."""
     if isinstance(label_prior, str):
         prior = 0.5
         if label_prior.startswith("fitted"):
@@ -237,8 +238,10 @@ def regularised(raw, image, label_prior):
         looks_s = np.nan
         if "appearance" in label_prior:
             started = time.perf_counter()
-            prior = looks_like(raw, image, prior, outlines=label_prior.endswith("outlines"))
-            looks_s = time.perf_counter() - started
+            prior, first_s = looks_like(raw, image, prior,
+                                        outlines=label_prior.endswith("outlines"),
+                                        refined=refined)
+            looks_s = time.perf_counter() - started + first_s
         smooth = (refine_outlines(raw, image, label_prior=prior)
                   if label_prior.endswith("outlines")
                   else regularize(raw, image=image, label_prior=prior))
@@ -246,13 +249,16 @@ def regularised(raw, image, label_prior):
     return regularize(raw, image=image, label_prior=label_prior)
 
 
-def looks_like(raw, image, prior, *, outlines):
+def looks_like(raw, image, prior, *, outlines, refined=None):
     """The appearance prior: fitted, with the outlines, once to the refined map's regions
-    (then refined again); without, in rounds of ``regularize``."""
+    (``refined``, else refined here; then refined again); without, in rounds of
+    ``regularize``. Also the seconds of an earlier refinement it reused (else 0)."""
     if not outlines:
-        return appearance_prior(raw, image, label_prior=prior).prior
-    first = refine_outlines(raw, image, label_prior=prior)
-    return appearance_prior(raw, image, label_prior=prior, labels=first.label, rounds=1).prior
+        return appearance_prior(raw, image, label_prior=prior).prior, 0.0
+    reused = refined is not None
+    first = refined if reused else refine_outlines(raw, image, label_prior=prior)
+    looks = appearance_prior(raw, image, label_prior=prior, labels=first.label, rounds=1)
+    return looks.prior, first.timings["outlines_s"] if reused else 0.0
 
 
 SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
@@ -281,9 +287,12 @@ def spectrum_rows(background, settings, bank):
         maps = {prior: identify(image, bank, scene_blur=prior, **grid)
                 for prior in {p for p, _ in SPECTRUM_SETTINGS.values()}}
         static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
+        made = {}
         for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
             raw = maps[prior]
-            smooth = regularised(raw, image, label_prior)
+            smooth = regularised(raw, image, label_prior,
+                                 refined=made.get((prior, "fitted outlines")))
+            made[prior, label_prior] = smooth
             iou = object_iou(smooth, masks, bank, every=True)
             shares = object_shares(smooth, masks, bank)
             found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
@@ -313,13 +322,14 @@ def fig1_regularised_rows(settings):
     image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
     bmap = identify(image, bank, patch=(1, 45), step=(1, 45))
     true = patch_truth(truth, bmap.grid)
-    rows = []
+    rows, made = [], {}
     for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5),
                               (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted"),
                               ("fitted, outlines refined", "fitted outlines"),
                               ("fitted, appearance, outlines refined",
                                "fitted appearance outlines")):
-        smooth = regularised(bmap, image, label_prior)
+        smooth = made[label_prior] = regularised(bmap, image, label_prior,
+                                                 refined=made.get("fitted outlines"))
         near = np.abs(smooth.label - true) <= 1
         rows.append([f"Fig. 1 regularised, label prior {name}",
                      f"{100 * np.mean(smooth.label == true):.1f} %",
@@ -346,12 +356,13 @@ def cover_rows(settings, bank, background="gravel"):
     label = fig4_objects.label_of(bank, obj["direction"], obj["length"])
     cover = (raw.grid.windows(labels) == label).mean(axis=(2, 3))
     directions = fig4_objects.direction_of(bank)
+    refined = regularised(raw, image, "fitted outlines")
     maps = {"spectrum (sharpest), raw": raw,
             "+ P(no blur) = 0.5, regularised": regularize(raw, image=image, label_prior=0.5),
             "+ P(no blur) = 0.5, outlines refined": regularised(raw, image, "outlines"),
-            "+ fitted prior, outlines refined": regularised(raw, image, "fitted outlines"),
+            "+ fitted prior, outlines refined": refined,
             "+ fitted prior, appearance, outlines refined":
-                regularised(raw, image, "fitted appearance outlines")}
+                regularised(raw, image, "fitted appearance outlines", refined=refined)}
     rows = []
     for name, bmap in maps.items():
         found = (directions[np.maximum(bmap.label, 0)] == obj["direction"]) & (bmap.label >= 0)
