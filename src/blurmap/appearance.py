@@ -8,16 +8,20 @@ the background: brightness, contrast and gradient energy. Chakrabarti, Zickler a
 and a colour model per region in one random field; :func:`appearance_prior` does so on the
 map's scores, as GrabCut does for colour: it regularises the map, fits a Gaussian to the
 features of each label's patches, and weighs the label prior of every patch by each
-label's density at its features, round after round until the labels stop changing. Fitted
-once to the regions of :func:`blurmap.outlines.refine_outlines` (``labels=``), whose
-outlines are closer, the prior lets a second refinement fill more of the objects.
+label's density at its features, round after round until the labels stop changing.
+:func:`refine_with_appearance` fits it to the regions of
+:func:`blurmap.outlines.refine_outlines` instead, whose outlines are closer, and refines
+them again under it, the outlines' patches included.
 """
 
+import time
 from typing import NamedTuple
 
 import numpy as np
 
 from .checks import as_float_channels, as_float_image, check_count, check_real
+from .maps import BlurMap
+from .outlines import refine_outlines
 from .regularize import _check_image, _check_label_prior, _softmax_of_negative, regularize
 
 FEATURES = ("mean", "log contrast", "log gradient energy")
@@ -31,6 +35,11 @@ grass), 0.5 kept it (scratch, 2026-12-15)."""
 DEFAULT_ROUNDS = 10
 """The most rounds of regularising and fitting: on the 24 scenes of ``benchmarks/prior.py``
 (e) the labels settled after 3 to 8 rounds on all but one (scratch, 2026-12-15)."""
+DEFAULT_REFINEMENTS = 2
+"""Rounds of fitting and refining in :func:`refine_with_appearance`. On
+``benchmarks/prior.py`` (e) a second raised chelsea's background from 63 to 65 % and
+gravel's upper object from 0.80 to 0.85; a third changed the IoUs by 0.02 at most
+(scratch, 2026-12-16)."""
 SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""
@@ -151,6 +160,105 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
         if np.array_equal(found, current):
             return AppearancePrior(prior, current, done + 1, True)
         current = found
+
+
+def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
+                           weight=DEFAULT_WEIGHT, refinements=DEFAULT_REFINEMENTS,
+                           **outline_options):
+    """A regularised map with its outlines refined, then refined again under the look of
+    the regions found.
+
+    :func:`blurmap.outlines.refine_outlines` under ``label_prior`` gives the first
+    regions; each refinement fits :func:`appearance_prior` to the last map's regions
+    (``labels=``, one round) and refines the outlines again under it, with the patches
+    near the outlines under it too (``band_no_blur=None``). It stops after
+    ``refinements`` or when the labels repeat.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A map of one scale from :func:`blurmap.identify`, with a bank that holds a no-blur
+        PSF (as :func:`blurmap.outlines.refine_outlines` needs).
+    image : array_like
+        The image ``bmap`` was identified on, grey or colour (``channel_axis``): its
+        luminance places the outlines and weighs the smoothness, its channels give the
+        features.
+    channel_axis : int, optional
+        The axis of the colour channels; default a grey image.
+    label_prior : float or array_like, optional
+        As in :func:`blurmap.regularize`, e.g. :func:`blurmap.posterior.fitted_label_prior`:
+        the prior of the first regions, which the look then weighs.
+    weight : float, optional
+        The power of the appearance densities (:func:`appearance_prior`).
+    refinements : int, optional
+        The most rounds of fitting and refining (at least 1).
+    **outline_options
+        Passed to every :func:`blurmap.outlines.refine_outlines` (``patch``, ``reach``,
+        ``rounds``, ``cache``, and :func:`blurmap.regularize`'s ``smoothness``,
+        ``pairwise``, ``solver``, ``connectivity``, ``iterations``).
+
+    Returns
+    -------
+    BlurMap
+        The last refinement's map, with ``regularization["appearance"]``: ``weight``,
+        ``colour``, ``refinements`` (those run) and ``settled`` (whether the last one gave
+        the labels back); ``timings["appearance_s"]``: the seconds after the first
+        refinement.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`appearance_prior` and :func:`blurmap.outlines.refine_outlines` do, and on
+        ``band_no_blur`` among the options (this function sets it).
+
+    Notes
+    -----
+    The first refinement places the outlines with the prior :data:`blurmap.outlines.
+    BAND_NO_BLUR_PRIOR` near them, as a patch there is sharp less often than the image
+    is; once the look of each side is in the prior, the prior decides there too. On
+    ``benchmarks/prior.py`` (e) that raised chelsea's background from 30 to 65 % and
+    coins' from 67 to 81 % against the band prior of 0.5 in every refinement (scratch,
+    2026-12-16).
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify, simulate
+    >>> rng = np.random.default_rng(0)
+    >>> bank = PSFBank.motion([1, 4])
+    >>> labels = np.zeros((60, 60), int)
+    >>> labels[:, 30:] = 1
+    >>> image, _ = simulate(rng.random((60, 60)), bank, labels=labels, noise=0.01, seed=0)
+    >>> bmap = identify(image, bank, patch=15, step=3, cache=False)
+    >>> complete = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
+    >>> complete.regularization["outlines"]["band_no_blur"]
+    'label prior'
+    """
+    if not isinstance(bmap, BlurMap):
+        raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
+    if "band_no_blur" in outline_options:
+        raise TypeError("refine_with_appearance sets band_no_blur itself: the first "
+                        "refinement's is refine_outlines' default, the next ones' the prior")
+    grey, _ = _checked_images(image, channel_axis, bmap.grid)
+    weight = check_real(weight, "weight", low=0.0)
+    refinements = check_count(refinements, "refinements", minimum=1)
+    current = refine_outlines(bmap, grey, label_prior=label_prior, **outline_options)
+    started = time.perf_counter()
+    regularize_options = {k: v for k, v in outline_options.items()
+                          if k not in ("patch", "reach", "rounds", "cache")}
+    settled, done = False, 0
+    while done < refinements and not settled:
+        looks = appearance_prior(bmap, image, channel_axis=channel_axis, labels=current.label,
+                                 weight=weight, rounds=1, label_prior=label_prior,
+                                 **regularize_options)
+        found = refine_outlines(bmap, grey, label_prior=looks.prior, band_no_blur=None,
+                                **outline_options)
+        settled = bool(np.array_equal(found.label, current.label))
+        current, done = found, done + 1
+    current.regularization["appearance"] = {"weight": weight,
+                                            "colour": channel_axis is not None,
+                                            "refinements": done, "settled": settled}
+    current.timings["appearance_s"] = time.perf_counter() - started
+    return current
 
 
 def patch_features(image, grid, *, means=None):

@@ -23,7 +23,8 @@ from .engine import SceneSpectrum
 from .grid import as_pair
 from .identify import identify
 from .maps import BlurMap
-from .regularize import _MAX_UNARY, energy, energy_problem
+from .posterior import check_probability
+from .regularize import _MAX_UNARY, _check_label_prior, energy, energy_problem
 
 DEFAULT_REACH = 4
 """Grid steps on each side of an outline rescored in each round. Half a 25 x 25 patch at
@@ -46,11 +47,15 @@ BAND_NO_BLUR_PRIOR = 0.5
 moving regions of the regularised map, measured on other scenes (backgrounds from camera,
 astronaut, moon and coins; a scratch study of 2026-12-15), was 0.43 on the regions' outer
 ring, 0.6 and 0.7 one and two steps further out and 0.22 one step inside; a prior that
-followed it changed the IoUs of ``benchmarks/prior.py`` (e) by 0.02 at most."""
+followed it changed the IoUs of ``benchmarks/prior.py`` (e) by 0.02 at most. A prior of
+the image's shares instead (0.7 for no blur) shrank the upper object there from an IoU of
+0.83 to 0.54 on gravel, 0.37 on brick (scratch, 2026-12-16): a patch near an outline is
+sharp less often than the image is. ``band_no_blur=None`` uses the label prior given,
+for a prior per patch that tells the two sides apart (:mod:`blurmap.appearance`)."""
 
 
 def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFAULT_ROUNDS,
-                    cache=True, **regularize_options):
+                    band_no_blur=BAND_NO_BLUR_PRIOR, cache=True, **regularize_options):
     """A regularised map whose blurred regions' outlines are placed by smaller windows.
 
     Parameters
@@ -69,6 +74,12 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     rounds : int, optional
         The most rounds of rescoring and regularising (at least 1); the regions move by at
         most :data:`GROWTH` times ``reach`` grid steps in all.
+    band_no_blur : float or None, optional
+        The prior of no blur, against the blurred label across the outline, on the patches
+        rescored (in (0, 1); default :data:`BAND_NO_BLUR_PRIOR`). None: the label prior
+        (``label_prior``) of those two labels on each patch, no blur summed over the bank's
+        no-blur PSFs, for a prior per patch such as
+        :func:`blurmap.appearance.appearance_prior`'s (with none: even).
     cache : bool, path or DecompositionCache, optional
         As in :func:`identify`, for the smaller windows' decompositions (those under a
         spectrum measured on this image, ``scene_blur="sharpest"``, stay in memory).
@@ -82,7 +93,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     BlurMap
         As from :func:`blurmap.regularize` (``regularization["energy"]`` is the energy of
         the labels under its unary, so that the two maps compare), with
-        ``regularization["outlines"]``: ``patch``, ``reach``, ``rounds`` (those run: 0
+        ``regularization["outlines"]``: ``patch``, ``reach``, ``band_no_blur`` (the
+        number, or "label prior"), ``rounds`` (those run: 0
         where the map has no outline), ``settled`` (``"converged"``: a round changed
         nothing; ``"cycle"``: the labels came back to those of an earlier round, and one
         more solve, not counted in ``rounds``, rescored the bands of the whole cycle at
@@ -113,8 +125,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     chooses between no blur and the label of the nearest blurred patch, one on the blurred
     side between its own label and no blur, with the smaller windows' posterior restricted
     to those two labels (no blur summed over the bank's no-blur PSFs, and the one of the
-    blurred label's family chosen) and a prior of :data:`BAND_NO_BLUR_PRIOR` for no blur;
-    every other label is ruled out there. The
+    blurred label's family chosen) and a prior of ``band_no_blur`` for no blur (or the
+    label prior's of the two); every other label is ruled out there. The
     smaller windows are scored on the map's estimated patches by :func:`identify` with the
     map's method, scene prior (``bmap.scene_blur``) and noise floor
     (``bmap.settings["dither"]``), one scale, no profile scores and the default alpha
@@ -145,6 +157,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     reach = check_count(reach, "reach", minimum=1)
     rounds = check_count(rounds, "rounds", minimum=1)
     problem = energy_problem(bmap, image=image, **regularize_options)
+    band_prior = _band_prior(band_no_blur, regularize_options.get("label_prior"), bmap, sharp)
     raw = problem.bmap
     solution = problem.solve(problem.unary)
     first = solution.labels
@@ -155,7 +168,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
 
     def solve(band, other):
         """The labels with ``band`` rescored, the rest held beyond the reach of growth."""
-        unary = _band_unary(problem.unary, band, other, sharp_of, sharp_side)
+        unary = _band_unary(problem.unary, band, other, sharp_of, sharp_side, band_prior)
         return problem.solve(_frozen(unary, ~movable, first)), unary
 
     while len(bands) < rounds:
@@ -178,6 +191,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
         settled = "rounds"
     rescored = np.logical_or.reduce(bands) if bands else np.zeros(first.shape, dtype=bool)
     record = {"patch": small, "reach": reach, "rounds": len(bands), "settled": settled,
+              "band_no_blur": "label prior" if band_no_blur is None else float(band_no_blur),
               "changed": int(np.count_nonzero(solution.labels != first)),
               "rescored": int(np.count_nonzero(rescored)),
               "band_energy": solution.energy}
@@ -216,17 +230,34 @@ def _band(labels, sharp, reach):
     return band, np.where(blurred, labels, labels[rows, cols])
 
 
-def _band_unary(unary, band, other, sharp_of, sharp_side):
+def _band_prior(band_no_blur, label_prior, bmap, sharp):
+    """The prior of no blur in the band: a number, or (K, rows, cols) where it is the label
+    prior's (that of no blur against each label on each patch)."""
+    if band_no_blur is not None:
+        return check_probability(band_no_blur, "band_no_blur")
+    prior = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
+    if prior is None:
+        return BAND_NO_BLUR_PRIOR
+    prior = np.broadcast_to(prior if prior.ndim == 3 else prior[:, None, None],
+                            (len(bmap.bank), *bmap.grid.shape))
+    no_blur = prior[list(sharp)].sum(axis=0)
+    return no_blur / (no_blur + prior)
+
+
+def _band_unary(unary, band, other, sharp_of, sharp_side, band_prior=BAND_NO_BLUR_PRIOR):
     """``unary`` with the band's patches choosing between no blur (``sharp_of[k]``: the
-    no-blur label for blurred label ``k``) and ``other``."""
+    no-blur label for blurred label ``k``) and ``other``, under ``band_prior`` (the prior
+    of no blur: a number, or (K, rows, cols) against each label)."""
     changed = unary.copy()
     rows, cols = np.nonzero(band)
     blurred = other[rows, cols]
     sharp = sharp_of[blurred]
     p_sharp = sharp_side[blurred, rows, cols]
+    prior = (band_prior if np.ndim(band_prior) == 0
+             else np.clip(band_prior[blurred, rows, cols], 1e-12, 1 - 1e-12))
     changed[:, rows, cols] = _MAX_UNARY
-    changed[sharp, rows, cols] = -np.log(p_sharp * BAND_NO_BLUR_PRIOR)
-    changed[blurred, rows, cols] = -np.log((1.0 - p_sharp) * (1.0 - BAND_NO_BLUR_PRIOR))
+    changed[sharp, rows, cols] = -np.log(p_sharp * prior)
+    changed[blurred, rows, cols] = -np.log((1.0 - p_sharp) * (1.0 - prior))
     return changed
 
 
