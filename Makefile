@@ -26,7 +26,7 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks
-	$(PY) -m pytest src tests
+	$(PY) -m pytest -n auto --dist worksteal src tests
 
 # Every table and figure of benchmarks/results, from scratch: an empty decomposition cache,
 # so that every timing and the total (under 30 min on 2 cores) are those of a fresh clone.
