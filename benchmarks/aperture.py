@@ -17,8 +17,8 @@ over every patch, with ``identify(aperture=False)`` (before) and the default (af
 regularised with the scene's spectrum measured on its sharp patches and a label prior
 (``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``), and with a fitted label
 prior and the outlines refined (``fitted_label_prior``, ``refine_outlines``), the fitted
-prior weighed by each region's appearance too (``appearance_prior``): the options for
-moving objects over a static scene, see ``prior.py`` (e).
+prior weighed by each region's appearance too (``refine_with_appearance``): the options
+for moving objects over a static scene, see ``prior.py`` (e).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
 regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: three
@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from skimage.transform import downscale_local_mean
 
 from blurmap import PSFBank, identify, regularize, simulate
-from blurmap.appearance import appearance_prior
+from blurmap.appearance import refine_with_appearance
 from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
@@ -169,10 +169,8 @@ def run_scene(textures, bank, settings):
                                 where=sharpest.estimated)
     maps["fitted regularised"] = regularize(sharpest, image=blurred, label_prior=fitted)
     maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
-    looks = appearance_prior(sharpest, blurred, label_prior=fitted, rounds=1,
-                             labels=maps["fitted outlines regularised"].label).prior
-    maps["appearance outlines regularised"] = refine_outlines(sharpest, blurred,
-                                                              label_prior=looks)
+    maps["appearance outlines regularised"] = refine_with_appearance(sharpest, blurred,
+                                                                     label_prior=fitted)
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -227,7 +225,7 @@ def report(rows, settings):
         "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5, with a "
         f"fitted label prior (fitted_label_prior, P(no blur) = {FITTED_NO_BLUR}), and with "
         "it and the outlines refined (refine_outlines), and with the fitted prior weighed by "
-        "each region's appearance too (appearance_prior): the options for moving objects "
+        "each region's appearance too (refine_with_appearance): the options for moving objects "
         "over a static scene, prior.md (e).", "",
         markdown_table(header, lines), "",
         f"identify takes {ratio:.2f} times as long with the profile scores (mean over the "

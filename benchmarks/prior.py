@@ -56,7 +56,7 @@ import fig1_motion
 import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
-from blurmap.appearance import appearance_prior
+from blurmap.appearance import DEFAULT_REFINEMENTS, appearance_prior, refine_with_appearance
 from blurmap.grid import PatchGrid
 from blurmap.outlines import DEFAULT_REACH, refine_outlines
 from blurmap.plot import save_figure
@@ -225,40 +225,27 @@ FITTED_NO_BLUR = 0.7
 the upper object for coffee's and chelsea's backgrounds (scratch sweep, this scene)."""
 
 
-def regularised(raw, image, label_prior, *, refined=None):
+def regularised(raw, image, label_prior):
     """The regularised map of one setting of ``SPECTRUM_SETTINGS``: a label prior (None, a
     no-blur probability, or "fitted"), weighed by the regions' appearance and outlines
-    refined where the setting says so. ``refined``: the map of "fitted outlines" for
-    ``raw`` where already made, the first refinement of "fitted appearance outlines"."""
+    refined where the setting says so."""
     if isinstance(label_prior, str):
         prior = 0.5
         if label_prior.startswith("fitted"):
             prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                        where=raw.estimated)
+        if label_prior == "fitted appearance outlines":
+            return refine_with_appearance(raw, image, label_prior=prior)
         looks_s = np.nan
-        if "appearance" in label_prior:
+        if "appearance" in label_prior:  # fitted in rounds of regularize
             started = time.perf_counter()
-            prior, first_s = looks_like(raw, image, prior,
-                                        outlines=label_prior.endswith("outlines"),
-                                        refined=refined)
-            looks_s = time.perf_counter() - started + first_s
+            prior = appearance_prior(raw, image, label_prior=prior).prior
+            looks_s = time.perf_counter() - started
         smooth = (refine_outlines(raw, image, label_prior=prior)
                   if label_prior.endswith("outlines")
                   else regularize(raw, image=image, label_prior=prior))
         return dataclasses.replace(smooth, timings={**smooth.timings, "appearance_s": looks_s})
     return regularize(raw, image=image, label_prior=label_prior)
-
-
-def looks_like(raw, image, prior, *, outlines, refined=None):
-    """The appearance prior: fitted, with the outlines, once to the refined map's regions
-    (``refined``, else refined here; then refined again); without, in rounds of
-    ``regularize``. Also the seconds of an earlier refinement it reused (else 0)."""
-    if not outlines:
-        return appearance_prior(raw, image, label_prior=prior).prior, 0.0
-    reused = refined is not None
-    first = refined if reused else refine_outlines(raw, image, label_prior=prior)
-    looks = appearance_prior(raw, image, label_prior=prior, labels=first.label, rounds=1)
-    return looks.prior, first.timings["outlines_s"] if reused else 0.0
 
 
 SHOWN_BACKGROUNDS = ("brick", "rocket", "chelsea")
@@ -287,12 +274,9 @@ def spectrum_rows(background, settings, bank):
         maps = {prior: identify(image, bank, scene_blur=prior, **grid)
                 for prior in {p for p, _ in SPECTRUM_SETTINGS.values()}}
         static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
-        made = {}
         for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
             raw = maps[prior]
-            smooth = regularised(raw, image, label_prior,
-                                 refined=made.get((prior, "fitted outlines")))
-            made[prior, label_prior] = smooth
+            smooth = regularised(raw, image, label_prior)
             iou = object_iou(smooth, masks, bank, every=True)
             shares = object_shares(smooth, masks, bank)
             found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
@@ -322,14 +306,13 @@ def fig1_regularised_rows(settings):
     image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
     bmap = identify(image, bank, patch=(1, 45), step=(1, 45))
     true = patch_truth(truth, bmap.grid)
-    rows, made = [], {}
+    rows = []
     for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5),
                               (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted"),
                               ("fitted, outlines refined", "fitted outlines"),
                               ("fitted, appearance, outlines refined",
                                "fitted appearance outlines")):
-        smooth = made[label_prior] = regularised(bmap, image, label_prior,
-                                                 refined=made.get("fitted outlines"))
+        smooth = regularised(bmap, image, label_prior)
         near = np.abs(smooth.label - true) <= 1
         rows.append([f"Fig. 1 regularised, label prior {name}",
                      f"{100 * np.mean(smooth.label == true):.1f} %",
@@ -356,13 +339,12 @@ def cover_rows(settings, bank, background="gravel"):
     label = fig4_objects.label_of(bank, obj["direction"], obj["length"])
     cover = (raw.grid.windows(labels) == label).mean(axis=(2, 3))
     directions = fig4_objects.direction_of(bank)
-    refined = regularised(raw, image, "fitted outlines")
     maps = {"spectrum (sharpest), raw": raw,
             "+ P(no blur) = 0.5, regularised": regularize(raw, image=image, label_prior=0.5),
             "+ P(no blur) = 0.5, outlines refined": regularised(raw, image, "outlines"),
-            "+ fitted prior, outlines refined": refined,
+            "+ fitted prior, outlines refined": regularised(raw, image, "fitted outlines"),
             "+ fitted prior, appearance, outlines refined":
-                regularised(raw, image, "fitted appearance outlines", refined=refined)}
+                regularised(raw, image, "fitted appearance outlines")}
     rows = []
     for name, bmap in maps.items():
         found = (directions[np.maximum(bmap.label, 0)] == obj["direction"]) & (bmap.label >= 0)
@@ -578,9 +560,11 @@ def main():
         "included). 'Appearance': `blurmap.appearance.appearance_prior` weighs the label "
         "prior of each patch by each label's Gaussian density at the patch's brightness, "
         "contrast and gradient energy, fitted to the regularised map's regions, in rounds "
-        "until the labels settle; with the outlines, once to the regions of the refined "
-        "map, which is then refined again under it. 'appearance s' is its time (its "
-        "regularisations, and the first refinement, included).", "",
+        "until the labels settle; with the outlines (`blurmap.appearance."
+        "refine_with_appearance`), to the regions of the refined map, which is then refined "
+        "again under it, the patches near the outlines included (`band_no_blur=None`), "
+        f"{DEFAULT_REFINEMENTS} times. 'appearance s' is its time (its regularisations "
+        "included; with the outlines, what follows the first refinement).", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

@@ -11,6 +11,7 @@ from blurmap.appearance import (
     appearance_prior,
     label_log_densities,
     patch_features,
+    refine_with_appearance,
 )
 from blurmap.outlines import refine_outlines
 from blurmap.simulation import patch_truth
@@ -102,6 +103,66 @@ def test_given_labels_are_fitted_first(faint_object):
                    moving)
     before = shares(refined.label, moving)  # 0.66 of the object at a precision of 0.88
     assert again[0] > before[0] + 0.05 and again[1] > before[1] - 0.02
+
+
+def test_refine_with_appearance_is_its_recipe(faint_object):
+    image, bmap, _ = faint_object
+    first = refine_outlines(bmap, image, label_prior=0.7, smoothness=1.5, cache=False)
+    looks = appearance_prior(bmap, image, label_prior=0.7, labels=first.label, rounds=1)
+    expected = refine_outlines(bmap, image, label_prior=looks.prior, band_no_blur=None,
+                               smoothness=1.5, cache=False)
+    found = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
+                                   smoothness=1.5, cache=False)
+    assert np.array_equal(found.label, expected.label)
+    assert found.regularization["appearance"] == {
+        "weight": 0.5, "colour": False, "refinements": 1,
+        "settled": bool(np.array_equal(expected.label, first.label))}
+    assert found.regularization["outlines"]["band_no_blur"] == "label prior"
+    assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
+
+
+def test_refine_with_appearance_keeps_the_faint_object_and_drops_the_background(
+        faint_object):
+    image, bmap, moving = faint_object
+    outlines = shares(refine_outlines(bmap, image, label_prior=0.7, cache=False).label,
+                      moving)  # 0.66 of the object, at a precision of 0.88
+    found = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
+    inside, precision = shares(found.label, moving)  # 0.66, 1.0
+    assert inside > outlines[0] - 0.03 and precision > outlines[1] + 0.08
+    assert found.regularization["appearance"]["refinements"] == 2
+
+
+def test_refine_with_appearance_stops_once_the_labels_repeat(faint_object):
+    image, bmap, _ = faint_object
+    frozen = refine_with_appearance(bmap, image, label_prior=0.7, weight=0, rounds=1,
+                                    refinements=4, cache=False)
+    record = frozen.regularization["appearance"]
+    assert record["settled"] and record["refinements"] < 4
+
+
+def test_refine_with_appearance_reads_colour(tinted_object):
+    rgb, grey, bmap, moving = tinted_object
+    colour = shares(refine_with_appearance(bmap, rgb, channel_axis=-1, label_prior=0.7,
+                                           cache=False).label, moving)
+    plain = shares(refine_with_appearance(bmap, grey, label_prior=0.7, cache=False).label,
+                   moving)
+    assert colour[0] > plain[0] + 0.04 and colour[1] > 0.95  # 0.65 against 0.59
+
+
+@pytest.mark.parametrize(("change", "error", "match"), [
+    ({"band_no_blur": 0.5}, TypeError, "band_no_blur"),
+    ({"refinements": 0}, ValueError, "refinements"),
+    ({"refinements": 1.5}, TypeError, "refinements"),
+    ({"weight": -1.0}, ValueError, "weight"),
+    ({"channel_axis": -1}, ValueError, "channel_axis"),
+    ({"reach": 0}, ValueError, "reach"),
+])
+def test_refine_with_appearance_refuses_bad_input(faint_object, change, error, match):
+    image, bmap, _ = faint_object
+    with pytest.raises(error, match=match):
+        refine_with_appearance(bmap, image, cache=False, **change)
+    with pytest.raises(TypeError, match="BlurMap"):
+        refine_with_appearance("map", image)
 
 
 @pytest.mark.parametrize(("labels", "error", "match"), [
@@ -293,11 +354,16 @@ def test_cli_appearance(tmp_path, faint_object):
              for d in ("out", "plain")]
     assert found[0] > found[1]  # the faint object is found on more patches
     assert record["appearance"]["fitted to"] == "rounds of regularize"
-    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-cache", "--out",
-                 str(tmp_path / "again")]) == 0
+    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
+                 "0.7", "--no-cache", "--out", str(tmp_path / "again")]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
     assert again["appearance"]["fitted to"] == "the refined map" and "outlines" in again
-    assert again["appearance"]["rounds"] == 1
+    assert 1 <= again["appearance"]["refinements"] <= 2
+    assert again["outlines"]["band_no_blur"] == "label prior"
+    expected = refine_with_appearance(BlurMap.load(out / "blurmap.npz"), image,
+                                      label_prior=0.7, cache=False)
+    assert np.array_equal(BlurMap.load(tmp_path / "again" / "blurmap.npz").label,
+                          expected.label)
     bad = tmp_path / "bad"
     assert main([*common, "--appearance", "--out", str(bad)]) == 2
     assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",

@@ -137,6 +137,56 @@ def test_energy_problem_solves_to_regularize_s_map(ellipse_scene):
                                                       label_prior=0.5).label)
 
 
+def test_the_band_unary_takes_a_prior_per_patch_and_label():
+    unary = np.random.default_rng(0).random((3, 4, 5))
+    band = np.zeros((4, 5), dtype=bool)
+    band[1, 2] = band[3, 0] = True
+    other = np.full((4, 5), 2)
+    prior = np.full((3, 4, 5), 0.5)
+    prior[2, 1, 2], prior[2, 3, 0] = 0.9, 0.2
+    changed = _band_unary(unary, band, other, np.zeros(3, dtype=int),
+                          np.full((3, 4, 5), 0.8), prior)
+    assert changed[0, 1, 2] == pytest.approx(-np.log(0.8 * 0.9))
+    assert changed[2, 1, 2] == pytest.approx(-np.log(0.2 * 0.1))
+    assert changed[0, 3, 0] == pytest.approx(-np.log(0.8 * 0.2))
+    assert changed[2, 3, 0] == pytest.approx(-np.log(0.2 * 0.8))
+
+
+def test_the_band_under_the_label_prior_is_its_share_of_the_two_labels(ellipse_scene):
+    image, bmap, _ = ellipse_scene
+    shared = [0.6, 0.2, 0.2]  # no blur against either motion: 0.6 / 0.8
+    under_prior = refine_outlines(bmap, image, label_prior=shared, band_no_blur=None,
+                                  cache=False)
+    as_number = refine_outlines(bmap, image, label_prior=shared, band_no_blur=0.75,
+                                cache=False)
+    assert np.array_equal(under_prior.label, as_number.label)
+    assert under_prior.regularization["outlines"]["band_no_blur"] == "label prior"
+    assert as_number.regularization["outlines"]["band_no_blur"] == 0.75
+    assert not np.array_equal(as_number.label,
+                              refine_outlines(bmap, image, label_prior=shared,
+                                              cache=False).label)
+    per_patch = np.broadcast_to(np.array(shared)[:, None, None], (3, *bmap.grid.shape))
+    again = refine_outlines(bmap, image, label_prior=per_patch, band_no_blur=None,
+                            cache=False)
+    assert np.array_equal(again.label, under_prior.label)
+    even = refine_outlines(bmap, image, band_no_blur=None, cache=False)
+    assert np.array_equal(even.label, refine_outlines(bmap, image, cache=False).label)
+
+
+def test_a_prior_per_patch_moves_the_outline_where_it_says(ellipse_scene):
+    image, bmap, moving = ellipse_scene
+    left = np.arange(bmap.grid.shape[1]) < bmap.grid.shape[1] // 2
+    prior = np.empty((3, *bmap.grid.shape))
+    prior[0] = np.where(left, 0.9, 0.1)  # sharp on the left, the motion's on the right
+    prior[1] = 0.01
+    prior[2] = 1 - prior[0] - prior[1]
+    plain = refine_outlines(bmap, image, label_prior=prior, cache=False).label != 0
+    under = refine_outlines(bmap, image, label_prior=prior, band_no_blur=None,
+                            cache=False).label != 0
+    assert under[:, left].sum() < plain[:, left].sum()
+    assert under[:, ~left].sum() > plain[:, ~left].sum()
+
+
 @pytest.mark.parametrize("change, error", [
     ({"bank": PSFBank.gaussian([1.0, 2.0])}, ValueError),
     ({"image": np.zeros((10, 10))}, ValueError),
@@ -146,6 +196,10 @@ def test_energy_problem_solves_to_regularize_s_map(ellipse_scene):
     ({"reach": 0}, ValueError),
     ({"reach": 1.5}, TypeError),
     ({"rounds": 0}, ValueError),
+    ({"band_no_blur": 0.0}, ValueError),
+    ({"band_no_blur": 1.5}, ValueError),
+    ({"band_no_blur": "prior"}, TypeError),
+    ({"band_no_blur": True}, TypeError),
     ({"smoothness": -1.0}, ValueError),
     ({"bmap": "map"}, TypeError),
 ])

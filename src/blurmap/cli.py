@@ -140,7 +140,8 @@ def _refinement_options(p):
                    help="weigh the label prior of each patch by how much it looks like "
                         "each label's regions (brightness of each colour channel, "
                         "contrast, gradient energy; needs the image; with --outlines, "
-                        "the regions of the refined map, refined again)")
+                        "fitted to the refined map's regions, which are refined again "
+                        "under it: blurmap.appearance.refine_with_appearance)")
 
 
 def _parser():
@@ -367,7 +368,7 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
     with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance`` (in
     colour where ``stored``, the image as read and its channel axis, is), outlines refined
     with ``--outlines``."""
-    from .appearance import DEFAULT_ROUNDS, DEFAULT_WEIGHT, appearance_prior
+    from .appearance import DEFAULT_WEIGHT, appearance_prior, refine_with_appearance
     from .outlines import refine_outlines
     from .regularize import regularize
 
@@ -379,17 +380,24 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
             fitted = "the blurs' shares fitted by EM"
             label_prior = fitted_label_prior(raw.posterior, bmap.bank,
                                              no_blur=args.no_blur_prior, where=raw.estimated)
-    looks = None
-    if args.appearance:  # with --outlines: fitted once to the refined map's regions
-        colour = stored is not None and stored[1] is not None
-        first = None if not args.outlines else refine_outlines(
-            bmap, image, smoothness=smoothness, label_prior=label_prior, cache=cache).label
-        looks = appearance_prior(bmap, stored[0] if colour else image,
-                                 channel_axis=stored[1] if colour else None,
-                                 labels=first, rounds=1 if args.outlines else DEFAULT_ROUNDS,
+    colour = stored is not None and stored[1] is not None
+    looked = {"image": stored[0] if colour else image,
+              "channel_axis": stored[1] if colour else None}
+    if args.appearance and args.outlines:
+        regularized = refine_with_appearance(bmap, looked["image"],
+                                             channel_axis=looked["channel_axis"],
+                                             label_prior=label_prior, smoothness=smoothness,
+                                             cache=cache)
+        regularized.regularization["appearance"]["fitted to"] = "the refined map"
+    elif args.appearance:
+        looks = appearance_prior(bmap, looked["image"], channel_axis=looked["channel_axis"],
                                  label_prior=label_prior, smoothness=smoothness)
-        label_prior = looks.prior
-    if args.outlines:
+        regularized = regularize(bmap, smoothness=smoothness, image=image,
+                                 label_prior=looks.prior)
+        regularized.regularization["appearance"] = {
+            "weight": DEFAULT_WEIGHT, "colour": colour, "fitted to": "rounds of regularize",
+            "rounds": looks.rounds, "settled": looks.settled}
+    elif args.outlines:
         regularized = refine_outlines(bmap, image, smoothness=smoothness,
                                       label_prior=label_prior, cache=cache)
     else:
@@ -397,11 +405,6 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
                                  label_prior=label_prior)
     if fitted is not None:
         regularized.regularization["label_prior_fit"] = fitted
-    if looks is not None:
-        regularized.regularization["appearance"] = {
-            "weight": DEFAULT_WEIGHT, "colour": colour,
-            "fitted to": "the refined map" if args.outlines else "rounds of regularize",
-            "rounds": looks.rounds, "settled": looks.settled}
     return regularized
 
 
