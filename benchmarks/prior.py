@@ -28,11 +28,12 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     the motions' shares fitted by EM), against the fitted scene blur, on the scenes of (a),
     every seed, with and without the outlines refined by smaller windows
     (``refine_outlines``) and with the label prior weighed by each region's appearance
-    (``appearance_prior``); besides the IoU, the share of each object's patches labelled
-    with its direction (inside) and the share of the patches of its direction that lie in
-    it (precision); the same on four backgrounds the settings were not chosen on
-    (``HELD_OUT``). Also Fig. 1 regularised with and without the label priors (the paper's
-    own bank has a no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
+    (``appearance_prior``; with the outlines, ``refine_with_appearance``); besides the
+    IoU, the share of each object's patches labelled with its direction (inside) and the
+    share of the patches of its direction that lie in it (precision); the same on four
+    backgrounds the settings were not chosen on (``HELD_OUT``). Also Fig. 1 regularised
+    with and without the label priors (the paper's own bank has a no-blur PSF, motion
+    1 px). Writes ``prior_spectrum.png``: three
     backgrounds, the regularised maps of the fitted scene blur, of the spectrum with
     P(no blur) = 0.5, of the fitted prior with the outlines refined, and of the recommended
     setting (fitted prior, appearance, outlines refined).
