@@ -119,6 +119,10 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
         "settled": bool(np.array_equal(expected.label, first.label))}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
+    even = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
+                                  band_no_blur=0.5, smoothness=1.5, cache=False)
+    assert np.array_equal(even.label, refine_outlines(
+        bmap, image, label_prior=looks.prior, smoothness=1.5, cache=False).label)
 
 
 def test_refine_with_appearance_keeps_the_faint_object_and_drops_the_background(
@@ -150,7 +154,8 @@ def test_refine_with_appearance_reads_colour(tinted_object):
 
 
 @pytest.mark.parametrize(("change", "error", "match"), [
-    ({"band_no_blur": 0.5}, TypeError, "band_no_blur"),
+    ({"band_no_blur": 1.0}, ValueError, "band_no_blur"),
+    ({"band_no_blur": "prior"}, TypeError, "band_no_blur"),
     ({"refinements": 0}, ValueError, "refinements"),
     ({"refinements": 1.5}, TypeError, "refinements"),
     ({"weight": -1.0}, ValueError, "weight"),

@@ -22,6 +22,7 @@ import numpy as np
 from .checks import as_float_channels, as_float_image, check_count, check_real
 from .maps import BlurMap
 from .outlines import refine_outlines
+from .posterior import check_probability
 from .regularize import _check_image, _check_label_prior, _softmax_of_negative, regularize
 
 FEATURES = ("mean", "log contrast", "log gradient energy")
@@ -164,15 +165,15 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
 def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
                            weight=DEFAULT_WEIGHT, refinements=DEFAULT_REFINEMENTS,
-                           **outline_options):
+                           band_no_blur=None, **outline_options):
     """A regularised map with its outlines refined, then refined again under the look of
     the regions found.
 
     :func:`blurmap.outlines.refine_outlines` under ``label_prior`` gives the first
     regions; each refinement fits :func:`appearance_prior` to the last map's regions
-    (``labels=``, one round) and refines the outlines again under it, with the patches
-    near the outlines under it too (``band_no_blur=None``). It stops after
-    ``refinements`` or when the labels repeat.
+    (``labels=``, one round) and refines the outlines again under it, by default with the
+    patches near the outlines under it too. It stops after ``refinements`` or when the
+    labels repeat.
 
     Parameters
     ----------
@@ -192,6 +193,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         The power of the appearance densities (:func:`appearance_prior`).
     refinements : int, optional
         The most rounds of fitting and refining (at least 1).
+    band_no_blur : float, optional
+        The refinements' prior of no blur near the outlines (see
+        :func:`blurmap.outlines.refine_outlines`); default None: the appearance prior's.
+        The first refinement keeps ``refine_outlines``' default.
     **outline_options
         Passed to every :func:`blurmap.outlines.refine_outlines` (``patch``, ``reach``,
         ``rounds``, ``cache``, and :func:`blurmap.regularize`'s ``smoothness``,
@@ -208,8 +213,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     Raises
     ------
     ValueError, TypeError
-        As :func:`appearance_prior` and :func:`blurmap.outlines.refine_outlines` do, and on
-        ``band_no_blur`` among the options (this function sets it).
+        As :func:`appearance_prior` and :func:`blurmap.outlines.refine_outlines` do.
 
     Notes
     -----
@@ -217,8 +221,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     BAND_NO_BLUR_PRIOR` near them, as a patch there is sharp less often than the image
     is; once the look of each side is in the prior, the prior decides there too. On
     ``benchmarks/prior.py`` (e) that raised chelsea's background from 30 to 65 % and
-    coins' from 67 to 81 % against the band prior of 0.5 in every refinement (scratch,
-    2026-12-16).
+    coins' from 67 to 81 % against ``band_no_blur=0.5, refinements=1`` (scratch,
+    2026-12-15), and lowered astronaut's upper object from 0.51 to 0.39; on the oriented
+    textures of ``benchmarks/aperture.py`` it moved the backgrounds from 71.2 to 77.5 %
+    and the objects from 81.2 to 75.9 %.
 
     Examples
     --------
@@ -235,9 +241,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     """
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
-    if "band_no_blur" in outline_options:
-        raise TypeError("refine_with_appearance sets band_no_blur itself: the first "
-                        "refinement's is refine_outlines' default, the next ones' the prior")
+    if band_no_blur is not None:
+        check_probability(band_no_blur, "band_no_blur")
     grey, _ = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
     refinements = check_count(refinements, "refinements", minimum=1)
@@ -250,8 +255,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         looks = appearance_prior(bmap, image, channel_axis=channel_axis, labels=current.label,
                                  weight=weight, rounds=1, label_prior=label_prior,
                                  **regularize_options)
-        found = refine_outlines(bmap, grey, label_prior=looks.prior, band_no_blur=None,
-                                **outline_options)
+        found = refine_outlines(bmap, grey, label_prior=looks.prior,
+                                band_no_blur=band_no_blur, **outline_options)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
     current.regularization["appearance"] = {"weight": weight,
