@@ -40,7 +40,7 @@ DEFAULT_REFINEMENTS = 2
 """Rounds of fitting and refining in :func:`refine_with_appearance`. On
 ``benchmarks/prior.py`` (e) a second raised chelsea's background from 63 to 65 % and
 gravel's upper object from 0.80 to 0.85; a third changed the IoUs by 0.02 at most
-(scratch, 2026-12-16)."""
+(scratch, 2026-12-15)."""
 SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""

@@ -47,11 +47,13 @@ BAND_NO_BLUR_PRIOR = 0.5
 moving regions of the regularised map, measured on other scenes (backgrounds from camera,
 astronaut, moon and coins; a scratch study of 2026-12-15), was 0.43 on the regions' outer
 ring, 0.6 and 0.7 one and two steps further out and 0.22 one step inside; a prior that
-followed it changed the IoUs of ``benchmarks/prior.py`` (e) by 0.02 at most. A prior of
-the image's shares instead (0.7 for no blur) shrank the upper object there from an IoU of
-0.83 to 0.54 on gravel, 0.37 on brick (scratch, 2026-12-16): a patch near an outline is
-sharp less often than the image is. ``band_no_blur=None`` uses the label prior given,
-for a prior per patch that tells the two sides apart (:mod:`blurmap.appearance`)."""
+followed it changed the IoUs of ``benchmarks/prior.py`` (e) by 0.02 at most. The image's
+fitted prior instead (0.7 for no blur), in the refinement that
+:func:`blurmap.appearance.refine_with_appearance` starts from, left its upper object at
+an IoU of 0.54 on gravel and 0.37 on brick, against 0.80 and 0.82 (scratch, 2026-12-15):
+a patch near an outline is sharp less often than the image is. ``band_no_blur=None`` uses
+the label prior given, for a prior per patch that tells the two sides apart
+(:mod:`blurmap.appearance`)."""
 
 
 def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFAULT_ROUNDS,
