@@ -248,13 +248,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     refinements = check_count(refinements, "refinements", minimum=1)
     current = refine_outlines(bmap, grey, label_prior=label_prior, **outline_options)
     started = time.perf_counter()
-    regularize_options = {k: v for k, v in outline_options.items()
-                          if k not in ("patch", "reach", "rounds", "cache")}
     settled, done = False, 0
-    while done < refinements and not settled:
+    while done < refinements and not settled:  # given labels, one round: no regularize
         looks = appearance_prior(bmap, image, channel_axis=channel_axis, labels=current.label,
-                                 weight=weight, rounds=1, label_prior=label_prior,
-                                 **regularize_options)
+                                 weight=weight, rounds=1, label_prior=label_prior)
         found = refine_outlines(bmap, grey, label_prior=looks.prior,
                                 band_no_blur=band_no_blur, **outline_options)
         settled = bool(np.array_equal(found.label, current.label))
