@@ -228,16 +228,22 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
 
     Examples
     --------
+    A dim texture moving 4 px on the right of a bright static one:
+
     >>> from blurmap import PSFBank, identify, simulate
-    >>> rng = np.random.default_rng(0)
+    >>> texture = np.random.default_rng(1).random((48, 72))
+    >>> moving = np.arange(72) >= 36
+    >>> scene = np.where(moving, 0.2 + 0.3 * texture, 0.5 + 0.5 * texture)
     >>> bank = PSFBank.motion([1, 4])
-    >>> labels = np.zeros((60, 60), int)
-    >>> labels[:, 30:] = 1
-    >>> image, _ = simulate(rng.random((60, 60)), bank, labels=labels, noise=0.01, seed=0)
-    >>> bmap = identify(image, bank, patch=15, step=3, cache=False)
+    >>> image, _ = simulate(scene, bank, labels=np.broadcast_to(moving, (48, 72)).astype(int),
+    ...                     noise=0.01, seed=0)
+    >>> bmap = identify(image, bank, patch=13, step=4, cache=False)
     >>> complete = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
     >>> complete.regularization["outlines"]["band_no_blur"]
     'label prior'
+    >>> right = bmap.grid.centres()[1] > 36
+    >>> bool((complete.label[:, right] == 1).mean() > 0.9)
+    True
     """
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
