@@ -564,8 +564,9 @@ def main():
         "until the labels settle; with the outlines (`blurmap.appearance."
         "refine_with_appearance`), to the regions of the refined map, which is then refined "
         "again under it, the patches near the outlines included (`band_no_blur=None`), "
-        f"{DEFAULT_REFINEMENTS} times. 'appearance s' is its time (its regularisations "
-        "included; with the outlines, what follows the first refinement).", "",
+        f"up to {DEFAULT_REFINEMENTS} times. 'appearance s' is its time (its "
+        "regularisations included; with the outlines, what follows the first refinement), "
+        "and 'outlines s' that of its last refinement.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

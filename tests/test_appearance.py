@@ -115,8 +115,8 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
                                    smoothness=1.5, cache=False)
     assert np.array_equal(found.label, expected.label)
     assert found.regularization["appearance"] == {
-        "weight": 0.5, "colour": False, "refinements": 1,
-        "settled": bool(np.array_equal(expected.label, first.label))}
+        "weight": 0.5, "colour": False, "label_prior": pytest.approx([0.7, 0.15, 0.15]),
+        "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label))}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
     even = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
@@ -138,6 +138,8 @@ def test_refine_with_appearance_keeps_the_faint_object_and_drops_the_background(
 
 def test_refine_with_appearance_stops_once_the_labels_repeat(faint_object):
     image, bmap, _ = faint_object
+    # weight 0: the look adds nothing, so the second refinement repeats the first's
+    # labels (rounds=1: refine_outlines' rescoring rounds within each refinement)
     frozen = refine_with_appearance(bmap, image, label_prior=0.7, weight=0, rounds=1,
                                     refinements=4, cache=False)
     record = frozen.regularization["appearance"]
@@ -166,8 +168,11 @@ def test_refine_with_appearance_refuses_bad_input(faint_object, change, error, m
     image, bmap, _ = faint_object
     with pytest.raises(error, match=match):
         refine_with_appearance(bmap, image, cache=False, **change)
+
+
+def test_refine_with_appearance_refuses_what_is_not_a_map(faint_object):
     with pytest.raises(TypeError, match="BlurMap"):
-        refine_with_appearance("map", image)
+        refine_with_appearance("map", faint_object[0])
 
 
 @pytest.mark.parametrize(("labels", "error", "match"), [
@@ -400,3 +405,10 @@ def test_cli_appearance_in_colour(tmp_path, tinted_object):
     assert main(["regularize", str(out), "--appearance", "--out", str(tmp_path / "again")]) == 0
     again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
     assert again["appearance"]["colour"] is True
+    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
+                 "0.7", "--no-cache", "--out", str(tmp_path / "refined")]) == 0
+    refined = json.loads((tmp_path / "refined" / "summary.json").read_text())
+    assert refined["regularization"]["appearance"]["colour"] is True
+    expected = refine_with_appearance(bmap, rgb, channel_axis=-1, label_prior=0.7,
+                                      cache=False).label
+    assert np.array_equal(BlurMap.load(tmp_path / "refined" / "blurmap.npz").label, expected)

@@ -19,9 +19,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import outlines
 from .checks import as_float_channels, as_float_image, check_count, check_real
 from .maps import BlurMap
-from .outlines import refine_outlines
 from .posterior import check_probability
 from .regularize import _check_image, _check_label_prior, _softmax_of_negative, regularize
 
@@ -165,7 +165,9 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
 def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
                            weight=DEFAULT_WEIGHT, refinements=DEFAULT_REFINEMENTS,
-                           band_no_blur=None, **outline_options):
+                           band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
+                           rounds=outlines.DEFAULT_ROUNDS, cache=True,
+                           **regularize_options):
     """A regularised map with its outlines refined, then refined again under the look of
     the regions found.
 
@@ -193,21 +195,24 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         The power of the appearance densities (:func:`appearance_prior`).
     refinements : int, optional
         The most rounds of fitting and refining (at least 1).
-    band_no_blur : float, optional
+    band_no_blur : float or None, optional
         The refinements' prior of no blur near the outlines (see
         :func:`blurmap.outlines.refine_outlines`); default None: the appearance prior's.
         The first refinement keeps ``refine_outlines``' default.
-    **outline_options
-        Passed to every :func:`blurmap.outlines.refine_outlines` (``patch``, ``reach``,
-        ``rounds``, ``cache``, and :func:`blurmap.regularize`'s ``smoothness``,
-        ``pairwise``, ``solver``, ``connectivity``, ``iterations``).
+    patch, reach, rounds, cache : optional
+        Those of every :func:`blurmap.outlines.refine_outlines` (``rounds``: its rounds of
+        rescoring, within each refinement); the smaller windows are scored once.
+    **regularize_options
+        Passed to every refinement: :func:`blurmap.regularize`'s ``smoothness``,
+        ``pairwise``, ``solver``, ``connectivity``, ``iterations``.
 
     Returns
     -------
     BlurMap
         The last refinement's map, with ``regularization["appearance"]``: ``weight``,
-        ``colour``, ``refinements`` (those run) and ``settled`` (whether the last one gave
-        the labels back); ``timings["appearance_s"]``: the seconds after the first
+        ``colour``, ``label_prior`` (the one the look weighs, as ``regularize`` records
+        it), ``refinements`` (those run) and ``settled`` (whether the last one gave the
+        labels back); ``timings["appearance_s"]``: the seconds after the first
         refinement.
 
     Raises
@@ -217,11 +222,11 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
 
     Notes
     -----
-    The first refinement places the outlines with the prior :data:`blurmap.outlines.
-    BAND_NO_BLUR_PRIOR` near them, as a patch there is sharp less often than the image
-    is; once the look of each side is in the prior, the prior decides there too. On
-    ``benchmarks/prior.py`` (e) that raised chelsea's background from 30 to 65 % and
-    coins' from 67 to 81 % against ``band_no_blur=0.5, refinements=1`` (scratch,
+    The first refinement places the outlines with the prior
+    :data:`blurmap.outlines.BAND_NO_BLUR_PRIOR` near them, as a patch there is sharp less
+    often than the image is; once the look of each side is in the prior, the prior decides
+    there too. On ``benchmarks/prior.py`` (e) that raised chelsea's background from 30 to
+    65 % and coins' from 67 to 81 % against ``band_no_blur=0.5, refinements=1`` (scratch,
     2026-12-15), and lowered astronaut's upper object from 0.51 to 0.39; on the oriented
     textures of ``benchmarks/aperture.py`` it moved the backgrounds from 71.2 to 77.5 %
     and the objects from 81.2 to 75.9 %.
@@ -252,19 +257,28 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     grey, _ = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
     refinements = check_count(refinements, "refinements", minimum=1)
-    current = refine_outlines(bmap, grey, label_prior=label_prior, **outline_options)
+    base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
+    windows = {}  # the smaller windows' posterior: scored once, for every refinement
+
+    def refined(prior, band):
+        return outlines._refine_outlines(bmap, grey, patch=patch, reach=reach, rounds=rounds,
+                                band_no_blur=band, cache=cache, windows=windows,
+                                label_prior=prior, **regularize_options)
+
+    current = refined(label_prior, outlines.BAND_NO_BLUR_PRIOR)
     started = time.perf_counter()
     settled, done = False, 0
     while done < refinements and not settled:  # given labels, one round: no regularize
         looks = appearance_prior(bmap, image, channel_axis=channel_axis, labels=current.label,
                                  weight=weight, rounds=1, label_prior=label_prior)
-        found = refine_outlines(bmap, grey, label_prior=looks.prior,
-                                band_no_blur=band_no_blur, **outline_options)
+        found = refined(looks.prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
-    current.regularization["appearance"] = {"weight": weight,
-                                            "colour": channel_axis is not None,
-                                            "refinements": done, "settled": settled}
+    current.regularization["appearance"] = {
+        "weight": weight, "colour": channel_axis is not None,
+        "label_prior": None if base is None else (
+            base.tolist() if base.ndim == 1 else "per patch"),
+        "refinements": done, "settled": settled}
     current.timings["appearance_s"] = time.perf_counter() - started
     return current
 

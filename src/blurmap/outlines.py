@@ -79,9 +79,11 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     band_no_blur : float or None, optional
         The prior of no blur, against the blurred label across the outline, on the patches
         rescored (in (0, 1); default :data:`BAND_NO_BLUR_PRIOR`). None: the label prior
-        (``label_prior``) of those two labels on each patch, no blur summed over the bank's
-        no-blur PSFs, for a prior per patch such as
-        :func:`blurmap.appearance.appearance_prior`'s (with none: even).
+        (``label_prior``) restricted to those two labels on each patch, ``P(no blur) /
+        (P(no blur) + P(k))`` with no blur summed over the bank's no-blur PSFs, for a prior
+        per patch such as :func:`blurmap.appearance.appearance_prior`'s; without a label
+        prior, :data:`BAND_NO_BLUR_PRIOR`. A prior shared by the bank's blurs weighs no
+        blur more the more PSFs share it (``label_prior=0.5`` over 18 motions: 0.947).
     cache : bool, path or DecompositionCache, optional
         As in :func:`identify`, for the smaller windows' decompositions (those under a
         spectrum measured on this image, ``scene_blur="sharpest"``, stay in memory).
@@ -96,7 +98,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
         As from :func:`blurmap.regularize` (``regularization["energy"]`` is the energy of
         the labels under its unary, so that the two maps compare), with
         ``regularization["outlines"]``: ``patch``, ``reach``, ``band_no_blur`` (the
-        number, or "label prior"), ``rounds`` (those run: 0
+        number used, or "label prior"), ``rounds`` (those run: 0
         where the map has no outline), ``settled`` (``"converged"``: a round changed
         nothing; ``"cycle"``: the labels came back to those of an earlier round, and one
         more solve, not counted in ``rounds``, rescored the bands of the whole cycle at
@@ -150,6 +152,15 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     >>> refined.regularization["outlines"]["patch"]
     (7, 7)
     """
+    return _refine_outlines(bmap, image, patch=patch, reach=reach, rounds=rounds,
+                            band_no_blur=band_no_blur, cache=cache, windows={},
+                            **regularize_options)
+
+
+def _refine_outlines(bmap, image, *, patch, reach, rounds, band_no_blur, cache, windows,
+                     **regularize_options):
+    """:func:`refine_outlines`, the smaller windows' posterior kept in ``windows`` (a dict,
+    by window shape) for the next call on the same map and image."""
     started = time.perf_counter()
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
@@ -158,6 +169,8 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
     small = _small_patch(bmap.grid.patch, patch)
     reach = check_count(reach, "reach", minimum=1)
     rounds = check_count(rounds, "rounds", minimum=1)
+    if band_no_blur is not None:
+        band_no_blur = check_probability(band_no_blur, "band_no_blur")
     problem = energy_problem(bmap, image=image, **regularize_options)
     band_prior = _band_prior(band_no_blur, regularize_options.get("label_prior"), bmap, sharp)
     raw = problem.bmap
@@ -179,7 +192,9 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
             settled = "no outline"
             break
         if sharp_side is None:  # the smaller windows, once there is an outline to place
-            sharp_side = _band_posterior(raw, image, small, sharp, cache=cache)
+            if small not in windows:
+                windows[small] = _band_posterior(raw, image, small, sharp, cache=cache)
+            sharp_side = windows[small]
             movable = _band(first, sharp, GROWTH * reach)[0]
         bands.append(band & movable & _rescorable(raw, sharp_side))
         solution, unary = solve(bands[-1], other)
@@ -193,7 +208,7 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
         settled = "rounds"
     rescored = np.logical_or.reduce(bands) if bands else np.zeros(first.shape, dtype=bool)
     record = {"patch": small, "reach": reach, "rounds": len(bands), "settled": settled,
-              "band_no_blur": "label prior" if band_no_blur is None else float(band_no_blur),
+              "band_no_blur": "label prior" if np.ndim(band_prior) else band_prior,
               "changed": int(np.count_nonzero(solution.labels != first)),
               "rescored": int(np.count_nonzero(rescored)),
               "band_energy": solution.energy}
@@ -236,7 +251,7 @@ def _band_prior(band_no_blur, label_prior, bmap, sharp):
     """The prior of no blur in the band: a number, or (K, rows, cols) where it is the label
     prior's (that of no blur against each label on each patch)."""
     if band_no_blur is not None:
-        return check_probability(band_no_blur, "band_no_blur")
+        return float(band_no_blur)
     prior = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     if prior is None:
         return BAND_NO_BLUR_PRIOR
