@@ -67,8 +67,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     image : array_like or dask.array.Array
         2-D grey image, of any integer or float type (integers are scaled to [0, 1], floats
         kept with their precision); colour with ``channel_axis``. A dask array is read tile
-        by tile, never whole, and gives the same map (:mod:`blurmap.scale_out`; not yet
-        with ``scene_blur="auto"``, several scales or ``channels="joint"``).
+        by tile, never whole, and gives the same map as the array in memory with
+        ``scales=1, dither=0`` (:mod:`blurmap.scale_out`; not yet with
+        ``scene_blur="auto"``, several scales, a dither or ``channels="joint"``): for an
+        8-bit image and a bank of Gaussians or disks, not the defaults' map.
     bank : PSFBank or str
         The candidate PSFs, or a bank spec for :meth:`PSFBank.from_spec`.
     patch : int or (int, int)
