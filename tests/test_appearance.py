@@ -15,6 +15,7 @@ from blurmap.appearance import (
 )
 from blurmap.outlines import refine_outlines
 from blurmap.simulation import patch_truth
+from cli_runs import identify_args, regularization
 
 BANK = PSFBank.motion([1, 3, 6])
 
@@ -341,18 +342,14 @@ def test_bad_images_are_refused(image, error, match):
 
 @pytest.mark.slow
 def test_cli_appearance(tmp_path, faint_object):
-    import json
-
     from blurmap.cli import main
 
     image, _, _ = faint_object
-    np.save(tmp_path / "scene.npy", image)
-    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,6", "--patch", "15",
-              "--step", "3", "--no-cache", "--quiet"]
+    common = identify_args(tmp_path, image, "box:1,3,6", step="3")
     out = tmp_path / "out"
     assert main([*common, "--regularize", "--no-blur-prior", "0.7", "--appearance",
                  "--out", str(out)]) == 0
-    record = json.loads((out / "summary.json").read_text())["regularization"]
+    record = regularization(out)
     assert record["appearance"]["weight"] == 0.5 and record["appearance"]["settled"]
     assert record["appearance"]["colour"] is False
     assert record["label_prior"] == "per patch"
@@ -366,7 +363,7 @@ def test_cli_appearance(tmp_path, faint_object):
     assert record["appearance"]["fitted to"] == "rounds of regularize"
     assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
                  "0.7", "--no-cache", "--out", str(tmp_path / "again")]) == 0
-    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    again = regularization(tmp_path / "again")
     assert again["appearance"]["fitted to"] == "the refined map" and "outlines" in again
     assert 1 <= again["appearance"]["refinements"] <= 2
     assert again["outlines"]["band_no_blur"] == "label prior"
@@ -383,18 +380,15 @@ def test_cli_appearance(tmp_path, faint_object):
 
 @pytest.mark.slow
 def test_cli_appearance_in_colour(tmp_path, tinted_object):
-    import json
-
     from blurmap import BlurMap
     from blurmap.cli import main
 
     rgb, grey, bmap, _ = tinted_object
-    np.save(tmp_path / "tinted.npy", rgb)
     out = tmp_path / "out"
-    assert main(["identify", str(tmp_path / "tinted.npy"), "--bank", "box:1,3,6", "--patch",
-                 "15", "--step", "3", "--no-cache", "--quiet", "--regularize",
-                 "--no-blur-prior", "0.7", "--appearance", "--out", str(out)]) == 0
-    record = json.loads((out / "summary.json").read_text())["regularization"]
+    assert main([*identify_args(tmp_path, rgb, "box:1,3,6", name="tinted.npy", step="3"),
+                 "--regularize", "--no-blur-prior", "0.7", "--appearance",
+                 "--out", str(out)]) == 0
+    record = regularization(out)
     assert record["appearance"]["colour"] is True
     labels = BlurMap.load(out / "blurmap.npz").label
     expected = {name: regularize(bmap, image=grey, label_prior=appearance_prior(
@@ -403,12 +397,11 @@ def test_cli_appearance_in_colour(tmp_path, tinted_object):
     assert np.array_equal(labels, expected["colour"])
     assert not np.array_equal(labels, expected["grey"])
     assert main(["regularize", str(out), "--appearance", "--out", str(tmp_path / "again")]) == 0
-    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    again = regularization(tmp_path / "again")
     assert again["appearance"]["colour"] is True
     assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
                  "0.7", "--no-cache", "--out", str(tmp_path / "refined")]) == 0
-    refined = json.loads((tmp_path / "refined" / "summary.json").read_text())
-    assert refined["regularization"]["appearance"]["colour"] is True
+    assert regularization(tmp_path / "refined")["appearance"]["colour"] is True
     expected = refine_with_appearance(bmap, rgb, channel_axis=-1, label_prior=0.7,
                                       cache=False).label
     assert np.array_equal(BlurMap.load(tmp_path / "refined" / "blurmap.npz").label, expected)

@@ -19,6 +19,7 @@ from blurmap.outlines import (
 )
 from blurmap.regularize import _MAX_UNARY, energy_problem
 from blurmap.simulation import patch_truth
+from cli_runs import identify_args, regularization
 
 BANK = PSFBank.motion([1, 3, 6])
 
@@ -222,19 +223,15 @@ def test_refine_outlines_refuses_a_map_of_several_scales():
 
 
 def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
-    import json
-
     from blurmap import BlurMap
     from blurmap.cli import main
 
     image, _, _ = ellipse_scene
-    np.save(tmp_path / "scene.npy", image)
-    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,6", "--patch", "15",
-              "--step", "3", "--no-cache", "--quiet"]
+    common = identify_args(tmp_path, image, "box:1,3,6", step="3")
     out = tmp_path / "out"
     assert main([*common, "--regularize", "--no-blur-prior", "0.5", "--fitted-prior",
                  "--outlines", "--out", str(out)]) == 0
-    record = json.loads((out / "summary.json").read_text())["regularization"]
+    record = regularization(out)
     assert record["label_prior_fit"].startswith("the blurs' shares fitted")
     assert record["outlines"]["patch"] == [7, 7]
     assert record["label_prior"][0] == pytest.approx(0.5)
@@ -243,7 +240,7 @@ def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
     assert saved.regularization["outlines"]["changed"] == record["outlines"]["changed"]
     assert main(["regularize", str(out), "--outlines", "--no-cache", "--out",
                  str(tmp_path / "again")]) == 0
-    again = json.loads((tmp_path / "again" / "summary.json").read_text())["regularization"]
+    again = regularization(tmp_path / "again")
     assert again["label_prior"] is None and "label_prior_fit" not in again
     assert "outlines" in again
     bad = tmp_path / "bad"
@@ -261,9 +258,8 @@ def test_cli_fitted_prior_and_outlines(tmp_path, ellipse_scene):
 def test_cli_option_errors_name_the_option(tmp_path, capsys):
     from blurmap.cli import main
 
-    np.save(tmp_path / "flat.npy", np.tile(np.linspace(0, 1, 64), (48, 1)))
-    common = ["identify", str(tmp_path / "flat.npy"), "--bank", "box:1,3,6", "--patch", "15",
-              "--no-cache", "--quiet"]
+    common = identify_args(tmp_path, np.tile(np.linspace(0, 1, 64), (48, 1)), "box:1,3,6",
+                           name="flat.npy")
     assert main([*common, "--fitted-prior", "--out", str(tmp_path / "bad")]) == 2
     assert "--fitted-prior is an option of the regularised map" in capsys.readouterr().err
     assert main([*common, "--regularize", "--outlines", "--scales", "1,2", "--out",
@@ -274,9 +270,7 @@ def test_cli_option_errors_name_the_option(tmp_path, capsys):
     out = tmp_path / "flat"
     assert main([*common, "--regularize", "--no-blur-prior", "0.5", "--fitted-prior",
                  "--out", str(out)]) == 0
-    import json
-
-    record = json.loads((out / "summary.json").read_text())["regularization"]
+    record = regularization(out)
     assert record["label_prior_fit"].startswith("even")
     assert record["label_prior"] == pytest.approx([0.5, 0.25, 0.25])
 

@@ -18,6 +18,7 @@ from blurmap.prior import (
     scene_spectrum,
 )
 from blurmap.simulation import patch_truth, simulate
+from cli_runs import identify_args
 from test_engine import convolution_matrix, difference_operator
 
 
@@ -371,10 +372,8 @@ def test_too_few_sharp_patches_keep_the_pilots_prior():
 
 def test_cli_sharpest_and_the_no_blur_prior(tmp_path):
     image, _, _ = half_moving(0.8, seed=1)
-    np.save(tmp_path / "scene.npy", image)
     out = tmp_path / "out"
-    common = ["identify", str(tmp_path / "scene.npy"), "--bank", "box:1,3,5", "--patch", "15",
-              "--step", "8", "--no-cache", "--quiet"]
+    common = identify_args(tmp_path, image, "box:1,3,5", step="8")
     assert main([*common, "--scene-blur", "sharpest", "--regularize", "--no-blur-prior",
                  "0.5", "--out", str(out)]) == 0
     bmap = BlurMap.load(out / "blurmap.npz")
