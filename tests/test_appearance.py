@@ -16,6 +16,7 @@ from blurmap.appearance import (
 from blurmap.outlines import refine_outlines
 from blurmap.simulation import patch_truth
 from cli_runs import identify_args, regularization
+from test_outlines import shares
 
 BANK = PSFBank.motion([1, 3, 6])
 
@@ -53,12 +54,6 @@ def tinted_object():
     rgb = np.stack([image for image, _ in channels], axis=-1)
     bmap = identify(rgb, BANK, patch=15, step=3, channel_axis=-1, cache=False)
     return rgb, rgb @ luminance, bmap, patch_truth(channels[0][1], bmap.grid) != 0
-
-
-def shares(labels, moving):
-    """The object's patches found moving, and the moving patches in the object."""
-    found = labels != 0
-    return (found & moving).sum() / moving.sum(), (found & moving).sum() / found.sum()
 
 
 def test_the_appearance_fills_an_object_whose_blur_is_weakly_seen(faint_object):

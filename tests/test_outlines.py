@@ -37,6 +37,7 @@ def ellipse_scene():
 
 
 def shares(labels, moving):
+    """The object's patches found moving, and the moving patches in the object."""
     found = labels != 0
     return (found & moving).sum() / moving.sum(), (found & moving).sum() / found.sum()
 
