@@ -347,6 +347,7 @@ def test_cli_appearance(tmp_path, faint_object):
     record = regularization(out)
     assert record["appearance"]["weight"] == 0.5 and record["appearance"]["settled"]
     assert record["appearance"]["colour"] is False
+    assert record["appearance"]["label_prior"] == pytest.approx([0.7, 0.15, 0.15])
     assert record["label_prior"] == "per patch"
     plain = tmp_path / "plain"
     assert main([*common, "--regularize", "--no-blur-prior", "0.7", "--out", str(plain)]) == 0

@@ -23,7 +23,13 @@ from . import outlines
 from .checks import as_float_channels, as_float_image, check_count, check_real
 from .maps import BlurMap
 from .posterior import check_probability
-from .regularize import _check_image, _check_label_prior, _softmax_of_negative, regularize
+from .regularize import (
+    _check_image,
+    _check_label_prior,
+    _softmax_of_negative,
+    label_prior_record,
+    regularize,
+)
 
 FEATURES = ("mean", "log contrast", "log gradient energy")
 """The features of a patch, over its window: the mean brightness (of each channel, for a
@@ -276,8 +282,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         current, done = found, done + 1
     current.regularization["appearance"] = {
         "weight": weight, "colour": channel_axis is not None,
-        "label_prior": None if base is None else (
-            base.tolist() if base.ndim == 1 else "per patch"),
+        "label_prior": label_prior_record(base),
         "refinements": done, "settled": settled}
     current.timings["appearance_s"] = time.perf_counter() - started
     return current

@@ -370,7 +370,7 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
     with ``--outlines``."""
     from .appearance import DEFAULT_WEIGHT, appearance_prior, refine_with_appearance
     from .outlines import refine_outlines
-    from .regularize import regularize
+    from .regularize import _check_label_prior, label_prior_record, regularize
 
     fitted = None
     if args.fitted_prior:
@@ -395,8 +395,10 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
         regularized = regularize(bmap, smoothness=smoothness, image=image,
                                  label_prior=looks.prior)
         regularized.regularization["appearance"] = {
-            "weight": DEFAULT_WEIGHT, "colour": colour, "fitted to": "rounds of regularize",
-            "rounds": looks.rounds, "settled": looks.settled}
+            "weight": DEFAULT_WEIGHT, "colour": colour, "label_prior": label_prior_record(
+                _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)),
+            "fitted to": "rounds of regularize", "rounds": looks.rounds,
+            "settled": looks.settled}
     elif args.outlines:
         regularized = refine_outlines(bmap, image, smoothness=smoothness,
                                       label_prior=label_prior, cache=cache)

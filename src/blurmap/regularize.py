@@ -900,9 +900,16 @@ def energy_problem(bmap, *, smoothness=None, pairwise=None, image=None, solver="
     record = {"smoothness": smoothness, "pairwise": pairwise_name,
               "solver": "expansion" if solver == "expansion" else "trws",
               "energy": None, "contrast": image is not None, "connectivity": connectivity,
-              "iterations": None, "label_prior": None if prior is None else (
-                  prior.tolist() if prior.ndim == 1 else "per patch")}
+              "iterations": None, "label_prior": label_prior_record(prior)}
     return EnergyProblem(bmap, unary, cost_matrix, weights, solver, iterations, record)
+
+
+def label_prior_record(prior):
+    """A checked label prior (:func:`_check_label_prior`) as ``regularization`` records it:
+    the K probabilities, "per patch", or None for the uniform one."""
+    if prior is None:
+        return None
+    return prior.tolist() if prior.ndim == 1 else "per patch"
 
 
 def _check_label_prior(label_prior, bank, grid_shape):
