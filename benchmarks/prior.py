@@ -31,12 +31,13 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     (``appearance_prior``; with the outlines, ``refine_with_appearance``); besides the
     IoU, the share of each object's patches labelled with its direction (inside) and the
     share of the patches of its direction that lie in it (precision); the same on four
-    backgrounds the settings were not chosen on (``HELD_OUT``). Also Fig. 1 regularised
-    with and without the label priors (the paper's own bank has a no-blur PSF, motion
-    1 px). Writes ``prior_spectrum.png``: three
+    backgrounds the settings were not chosen on (``HELD_OUT``); the same recipe with each
+    patch's scene allowed to be smoother along one axis (``local_smoothness=True``). Also
+    Fig. 1 regularised with and without the label priors (the paper's own bank has a
+    no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
     backgrounds, the regularised maps of the fitted scene blur, of the spectrum with
     P(no blur) = 0.5, of the fitted prior with the outlines refined, and of the recommended
-    setting (fitted prior, appearance, outlines refined).
+    setting (fitted prior, appearance, outlines refined), without and with local smoothness.
 
 Writes ``prior.md`` (and ``prior.png``: the Fig. 4 scene on one background, raw and
 regularised labels for both priors) to ``--out``. ``--quick``: small images, one background,
@@ -58,6 +59,7 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.appearance import DEFAULT_REFINEMENTS, appearance_prior, refine_with_appearance
+from blurmap.engine import SMOOTHNESS_EXPONENTS, SMOOTHNESS_KNEE, SMOOTHNESS_PRICE
 from blurmap.grid import PatchGrid
 from blurmap.outlines import DEFAULT_REACH, refine_outlines
 from blurmap.plot import save_figure
@@ -73,6 +75,10 @@ HELD_OUT = ("camera", "astronaut", "moon", "coins")
 """Backgrounds (e) was not tuned on: the fitted prior's share, the band, the windows and the
 rounds were chosen on ``BACKGROUNDS``."""
 PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
+FIGURE_PRIORS = {**{name: {"scene_blur": prior} for name, prior in PRIORS.items()},
+                 "fitted (auto), local smoothness": {"scene_blur": "auto",
+                                                     "local_smoothness": True}}
+"""The priors of (b): the options of :func:`blurmap.identify`."""
 NOISE = 0.01
 FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT, "shape": fig4_objects.SHAPE,
         "patch": fig4_objects.PATCH, "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5,
@@ -220,7 +226,13 @@ SPECTRUM_SETTINGS = {
     "spectrum (sharpest) + fitted prior, appearance": ("sharpest", "fitted appearance"),
     "spectrum (sharpest) + fitted prior, appearance, outlines refined":
         ("sharpest", "fitted appearance outlines"),
+    "spectrum (sharpest), local smoothness + fitted prior, appearance, outlines refined":
+        ("sharpest, local smoothness", "fitted appearance outlines"),
 }
+IDENTIFY_PRIORS = {"auto": {"scene_blur": "auto"}, "sharpest": {"scene_blur": "sharpest"},
+                   "sharpest, local smoothness": {"scene_blur": "sharpest",
+                                                  "local_smoothness": True}}
+"""The priors of ``SPECTRUM_SETTINGS``: the options of :func:`blurmap.identify`."""
 FITTED_NO_BLUR = 0.7
 """The no-blur share of the fitted label prior (``fitted_label_prior``): 0.6 and 0.8 trade
 the upper object for coffee's and chelsea's backgrounds (scratch sweep, this scene)."""
@@ -272,7 +284,7 @@ def spectrum_rows(background, settings, bank):
     shown = {}
     for seed in range(settings["seeds"]):
         image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
-        maps = {prior: identify(image, bank, scene_blur=prior, **grid)
+        maps = {prior: identify(image, bank, **IDENTIFY_PRIORS[prior], **grid)
                 for prior in {p for p, _ in SPECTRUM_SETTINGS.values()}}
         static = patch_truth(truth, maps["auto"].grid) == fig4_objects.label_of(bank, "none", 1)
         for name, (prior, label_prior) in SPECTRUM_SETTINGS.items():
@@ -305,15 +317,18 @@ def fig1_regularised_rows(settings):
     bank = PSFBank.motion(range(1, 11))
     scene = fig1_motion.scene_image("camera", settings["fig1_scale"])
     image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
-    bmap = identify(image, bank, patch=(1, 45), step=(1, 45))
-    true = patch_truth(truth, bmap.grid)
+    maps = {local: identify(image, bank, patch=(1, 45), step=(1, 45), local_smoothness=local)
+            for local in (False, True)}
+    true = patch_truth(truth, maps[False].grid)
     rows = []
-    for name, label_prior in (("uniform", None), ("P(no blur) = 0.5", 0.5),
-                              (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted"),
-                              ("fitted, outlines refined", "fitted outlines"),
-                              ("fitted, appearance, outlines refined",
-                               "fitted appearance outlines")):
-        smooth = regularised(bmap, image, label_prior)
+    for name, label_prior, local in (
+            ("uniform", None, False), ("P(no blur) = 0.5", 0.5, False),
+            (f"fitted (P(no blur) = {FITTED_NO_BLUR})", "fitted", False),
+            ("fitted, outlines refined", "fitted outlines", False),
+            ("fitted, appearance, outlines refined", "fitted appearance outlines", False),
+            ("fitted, appearance, outlines refined; local smoothness",
+             "fitted appearance outlines", True)):
+        smooth = regularised(maps[local], image, label_prior)
         near = np.abs(smooth.label - true) <= 1
         rows.append([f"Fig. 1 regularised, label prior {name}",
                      f"{100 * np.mean(smooth.label == true):.1f} %",
@@ -385,9 +400,11 @@ def spectrum_figure(shown):
              "spectrum (sharpest) + fitted prior, outlines refined":
                  "spectrum + fitted prior,\noutlines refined",
              "spectrum (sharpest) + fitted prior, appearance, outlines refined":
-                 "spectrum + fitted prior, appearance,\noutlines refined"}
-    fig = Figure(figsize=(15, 3 * len(shown)), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(len(shown), 5))
+                 "spectrum + fitted prior, appearance,\noutlines refined",
+             "spectrum (sharpest), local smoothness + fitted prior, appearance, outlines "
+             "refined": "the same, local smoothness"}
+    fig = Figure(figsize=(18, 3 * len(shown)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(shown), len(names) + 1))
     for row, (background, (image, maps)) in zip(axes, shown.items(), strict=True):
         row[0].imshow(image, cmap="gray")
         row[0].set_title(f"over {background}", fontsize=9)
@@ -409,10 +426,10 @@ def fig1_rows(settings):
     scene = fig1_motion.scene_image("camera", settings["fig1_scale"])
     image, truth = simulate(scene, bank, layout="rows", noise=NOISE, seed=0)
     rows = []
-    for name, prior in PRIORS.items():
-        bmap = identify(image, bank, patch=(1, 45), step=(1, 45), scene_blur=prior)
+    for name, options in FIGURE_PRIORS.items():
+        bmap = identify(image, bank, patch=(1, 45), step=(1, 45), **options)
         score = accuracy(bmap, truth)
-        rows.append(["Fig. 1: motion 1..10 px, 1 x 45", name, f"{bmap.scene_blur:.1f}",
+        rows.append(["Fig. 1: motion 1..10 px, 1 x 45", name, scene_blur_text(bmap),
                      f"{100 * score['correct']:.1f} %", f"{100 * score['within_one']:.1f} %",
                      "", f"{bmap.timings['total_s']:.2f}"])
     return rows
@@ -422,17 +439,22 @@ def stripes_rows(title, bank, settings, *, depth):
     scene = natural_strip(settings["height"], settings["stripe"] * len(bank))
     image, truth = simulate(scene, bank, layout="cols", noise=NOISE, seed=2)
     rows = []
-    for name, prior in PRIORS.items():
-        bmap = identify(image, bank, patch=(21, 21), step=settings["step2"], scene_blur=prior)
+    for name, options in FIGURE_PRIORS.items():
+        bmap = identify(image, bank, patch=(21, 21), step=settings["step2"], **options)
         score = accuracy(bmap, truth)
         true = patch_truth(truth, bmap.grid)
         used = (true >= 0) & bmap.estimated
         error = np.abs(bank.values[bmap.label[used]] - bank.values[true[used]]).mean()
-        rows.append([title, name, f"{bmap.scene_blur:.1f}", f"{100 * score['correct']:.1f} %",
+        rows.append([title, name, scene_blur_text(bmap), f"{100 * score['correct']:.1f} %",
                      f"{100 * score['within_one']:.1f} %",
                      f"{100 * error:.1f} cm" if depth else f"{error:.2f} px",
                      f"{bmap.timings['total_s']:.2f}"])
     return rows
+
+
+def scene_blur_text(bmap):
+    """The scene blur of the map's prior (of its base, under local smoothness), px."""
+    return f"{getattr(bmap.scene_blur, 'base', bmap.scene_blur):.1f}"
 
 
 def run_figures(settings):
@@ -566,7 +588,13 @@ def main():
         "again under it, the patches near the outlines included (`band_no_blur=None`), "
         f"up to {DEFAULT_REFINEMENTS} times. 'appearance s' is its time (its "
         "regularisations included; with the outlines, what follows the first refinement), "
-        "and 'outlines s' that of its last refinement.", "",
+        "and 'outlines s' that of its last refinement. 'Local smoothness': "
+        "`identify(..., local_smoothness=True)`, each PSF scored on each patch under the "
+        "spectrum and under it made smoother along the rows or the columns (a power law of "
+        f"exponent {' or '.join(map(str, SMOOTHNESS_EXPONENTS))} from {SMOOTHNESS_KNEE} "
+        f"cycles per px), each at a price of {SMOOTHNESS_PRICE:.0f} nats per unit of "
+        "exponent, keeping the best (`blurmap.engine.LocalSmoothness`); the smaller windows "
+        "of the outlines are scored under it too.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

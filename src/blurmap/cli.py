@@ -18,7 +18,7 @@ from .bank import PSFBank
 from .cache import DecompositionCache
 from .checks import as_float_image
 from .eight_bit import check_dither
-from .engine import SceneSpectrum
+from .engine import LocalSmoothness, SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .identify import identify
 from .maps import BlurMap
@@ -93,6 +93,11 @@ def _identify_options(p):
                         "paper's prior); 'auto' fits it to the image (photographs); "
                         "'sharpest' measures the scene's spectrum on the patches that read "
                         "as sharp (motion banks from 1 px; twice the time)")
+    p.add_argument("--local-smoothness", action="store_true",
+                   help="let each patch's scene be smoother than the prior along its rows or "
+                        "its columns, at a price: static fur and grain then read as static "
+                        "rather than as short motions (with --scene-blur sharpest; five "
+                        "times the scoring; one scale)")
     p.add_argument("--scales", default="default", metavar="auto|1|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, the factors, or 1 (full resolution only); default "
@@ -313,7 +318,12 @@ def _scene_blur(text):
 
 def _scene_blur_record(scene_blur):
     """The prior for summary.json: the scene blur (px), or the shape of a measured
-    spectrum's table (the table itself is in blurmap.npz)."""
+    spectrum's table (the table itself is in blurmap.npz); of a local smoothness, its base's
+    record and its parameters."""
+    if isinstance(scene_blur, LocalSmoothness):
+        return {"base": _scene_blur_record(scene_blur.base),
+                "local smoothness": {"price": scene_blur.price, "knee": scene_blur.knee,
+                                     "exponents": list(scene_blur.exponents)}}
     if isinstance(scene_blur, SceneSpectrum):
         return {"spectrum": list(scene_blur.ratio.shape)}
     return scene_blur
@@ -331,6 +341,9 @@ def _checked_prior_options(args, bank):
                                "--regularize too")
     if args.scene_blur == "sharpest":
         check_sharpest(bank, args.patch, args.channels)
+    scales = _scales(args.scales)
+    if args.local_smoothness and scales is not None and scales != (1,):
+        raise CommandError("--local-smoothness reads one scale: leave --scales out or give 1")
     return _label_prior(args, bank)
 
 
@@ -442,7 +455,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     bmap = identify(stored, bank, patch=grid.patch, step=grid.step, mask=mask,
                     channel_axis=stored_axis, channels=args.channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
-                    scales=scales,
+                    local_smoothness=args.local_smoothness, scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
                     dither=args.dither,
                     cache=cache, progress=progress)

@@ -26,7 +26,14 @@ from .eight_bit import (
     dithered,
     floor_on_coarse_scales,
 )
-from .engine import METHODS, SceneSpectrum, check_scene_blur
+from .engine import (
+    METHODS,
+    SMOOTHNESS_PRICE,
+    LocalSmoothness,
+    SceneSpectrum,
+    check_prior,
+    check_scene_blur,
+)
 from .execution import Execution
 from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
@@ -49,8 +56,8 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
-             method="exact", scene_blur=0.0, scales=None, channel_axis=None,
-             channels="luminance", aperture="auto", dither=None,
+             method="exact", scene_blur=0.0, local_smoothness=False, scales=None,
+             channel_axis=None, channels="luminance", aperture="auto", dither=None,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -108,7 +115,16 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         :class:`blurmap.engine.SceneSpectrum`: that spectrum. Recorded in
         ``bmap.scene_blur``; ``bmap.timings["sharp_patches"]``: how many patches the
         spectrum was measured on (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`,
-        the pilot's scene blur stays).
+        the pilot's scene blur stays). A :class:`blurmap.engine.LocalSmoothness`: that family.
+    local_smoothness : bool or float, optional
+        True: each patch may take a scene smoother than the prior along its rows or its
+        columns, at a price (:class:`blurmap.engine.LocalSmoothness` of the prior above, the
+        pilot's excepted; :data:`blurmap.engine.SMOOTHNESS_PRICE` nats); a number: that
+        price. For static textures smoother along one axis than the image's sharpest
+        regions (fur, grain), which read as short motions along it: with
+        ``scene_blur="sharpest"`` and :func:`blurmap.appearance.refine_with_appearance`,
+        ``benchmarks/results/prior.md`` (e). Five times the scoring; one scale; recorded in
+        ``bmap.scene_blur``.
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs
@@ -234,7 +250,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if is_dask_array(image):
         return _identify_dask(image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
                               score_all=score_all, method=method, scene_blur=scene_blur,
-                              scales=scales, channel_axis=channel_axis, channels=channels,
+                              local_smoothness=local_smoothness, scales=scales,
+                              channel_axis=channel_axis, channels=channels,
                               aperture=aperture, dither=dither, search=AlphaSearch(
                                   alpha_range, alpha_per_decade, refine_alpha, mode_tol),
                               execution=Execution(workers=workers, dtype=dtype,
@@ -247,9 +264,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     eight_bit = getattr(image, "dtype", None) == np.uint8
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
+    smoothness_price = _smoothness_price(local_smoothness, scene_blur)
     if scales is None:
         several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
-            and colour is None
+            and colour is None and smoothness_price is None
         scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
@@ -259,7 +277,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         if scene_blur == "sharpest":
             check_sharpest(bank, patch, channels if colour is not None else "luminance")
     else:
-        scene_blur = check_scene_blur(scene_blur)
+        scene_blur = check_prior(scene_blur)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
     search = AlphaSearch(alpha_range, alpha_per_decade, refine_alpha, mode_tol)
     execution = Execution(workers=workers, dtype=dtype, projection=projection,
@@ -292,6 +310,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
+        if smoothness_price is not None or isinstance(scene_blur, LocalSmoothness):
+            raise ValueError("local smoothness needs scales=1")
         options = {"method": method, "scene_blur": scene_blur, "alpha_range": alpha_range,
                    "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
                    "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
@@ -336,14 +356,18 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         timings["aperture_s"] = time.perf_counter() - t0
         return select(scores, bank, mask=mask, timings=timings, aperture=evidence)
 
-    bmap = labelled(scene_blur, cache)
+    def smoothed(prior):
+        return prior if smoothness_price is None else LocalSmoothness(prior,
+                                                                      price=smoothness_price)
+
+    bmap = labelled(scene_blur if sharpest else smoothed(scene_blur), cache)
     if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
         fitted = scene_spectrum(image, bmap)
-        if isinstance(fitted.scene_blur, SceneSpectrum):
+        if isinstance(fitted.scene_blur, SceneSpectrum) or smoothness_price is not None:
             fit_s = time.perf_counter() - started - texture_s
             # this image's own prior: its decompositions serve no other image, so they
             # stay in memory instead of filling the disk cache
-            bmap = labelled(fitted.scene_blur,  # its timings count the pilot in fit_s
+            bmap = labelled(smoothed(fitted.scene_blur),  # its timings count the pilot
                             cache if not cache.disk else DecompositionCache(disk=False))
         bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started
@@ -352,12 +376,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
 
 def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method, scene_blur,
-                   scales, channel_axis, channels, aperture, dither, search, execution, cache,
-                   min_edges, sigma):
+                   local_smoothness, scales, channel_axis, channels, aperture, dither, search,
+                   execution, cache, min_edges, sigma):
     """The checks of :func:`identify` for a dask array, then :func:`identify_dask`."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
     unsupported = {f"scene_blur={scene_blur!r}": isinstance(scene_blur, str),
+                   "local smoothness": _smoothness_price(local_smoothness, scene_blur)
+                   is not None or isinstance(scene_blur, LocalSmoothness),
                    "several scales": not (scales is None or isinstance(scales, numbers.Integral)
                                           and scales == 1),
                    "channels='joint'": channels == "joint" and channel_axis is not None,
@@ -386,6 +412,20 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     bmap.settings = {"eight_bit": bool(image.dtype == np.uint8), "scales": [1],
                      "dither": 0.0}
     return bmap
+
+
+def _smoothness_price(local_smoothness, scene_blur):
+    """The price of ``local_smoothness`` (None: not asked), checked."""
+    if isinstance(local_smoothness, (bool, np.bool_)):
+        price = SMOOTHNESS_PRICE if local_smoothness else None
+    elif isinstance(local_smoothness, numbers.Real):
+        price = LocalSmoothness(0.0, price=local_smoothness).price
+    else:
+        raise TypeError(f"local_smoothness must be a bool or a price in nats, got "
+                        f"{local_smoothness!r:.60}")
+    if price is not None and isinstance(scene_blur, LocalSmoothness):
+        raise ValueError("local_smoothness with a LocalSmoothness scene_blur: give it once")
+    return price
 
 
 def _default_mask(image, grid, legacy, *, min_edges, sigma):

@@ -8,12 +8,12 @@ import numpy as np
 from . import io
 from .aperture import ApertureEvidence
 from .bank import PSFBank
-from .engine import SceneSpectrum, check_scene_blur
+from .engine import LocalSmoothness, SceneSpectrum, check_scene_blur
 from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 7
+FILE_VERSION = 8
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -324,6 +324,7 @@ class BlurMap:
             patch=np.array(grid.patch), step=np.array(grid.step),
             image_shape=np.array(grid.image_shape), method=np.str_(self.method),
             scene_blur=_scene_blur_array(self.scene_blur),
+            local_smoothness=_smoothness_array(self.scene_blur),
             log_alpha_grid=self.scores.log_alpha_grid,
             version=np.int64(FILE_VERSION),
             regularization=np.str_(io.json_text(self.regularization)),
@@ -417,13 +418,35 @@ def _aperture(data, shape):
 
 
 def _scene_blur_array(scene_blur):
-    """The prior as stored: the scene blur, or the table of a scene spectrum (version 7)."""
+    """The prior as stored: the scene blur, or the table of a scene spectrum (version 7); of
+    a LocalSmoothness, its base (its parameters: :func:`_smoothness_array`)."""
+    scene_blur = getattr(scene_blur, "base", scene_blur)
     if isinstance(scene_blur, SceneSpectrum):
         return np.array(scene_blur.ratio)
     return np.float64(scene_blur)
 
 
+def _smoothness_array(scene_blur):
+    """``price, knee, exponents...`` of a LocalSmoothness (version 8), else empty."""
+    if not isinstance(scene_blur, LocalSmoothness):
+        return np.zeros(0)
+    return np.array([scene_blur.price, scene_blur.knee, *scene_blur.exponents])
+
+
 def _scene_blur(data):
+    """The prior: its base (:func:`_base_scene_blur`), in a LocalSmoothness where the file
+    holds one's parameters."""
+    base = _base_scene_blur(data)
+    smoothness = np.asarray(data.get("local_smoothness", np.zeros(0)))
+    if smoothness.size == 0:
+        return base
+    if smoothness.ndim != 1 or smoothness.size < 3 or smoothness.dtype.kind not in "fiu":
+        raise ValueError("local_smoothness must hold a price, a knee and exponents")
+    price, knee, *exponents = (float(v) for v in smoothness)
+    return LocalSmoothness(base, exponents=exponents, price=price, knee=knee)
+
+
+def _base_scene_blur(data):
     """The prior's scene blur: 0 in files of version 3 and before; a 2-D table is a scene
     spectrum."""
     if "scene_blur" not in data:

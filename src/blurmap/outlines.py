@@ -303,7 +303,8 @@ def _band_posterior(raw, image, small, sharp, *, cache):
     grid = raw.grid
     crop = image[_window_crop(grid, small)]
     cache = resolve_cache(cache)
-    if isinstance(raw.scene_blur, SceneSpectrum) and cache.disk:
+    prior = raw.scene_blur
+    if isinstance(getattr(prior, "base", prior), SceneSpectrum) and cache.disk:
         cache = DecompositionCache(disk=False)  # this image's own prior: as in identify
     windows = identify(crop, raw.bank, patch=small, step=grid.step, mask=raw.estimated,
                        method=raw.method, scene_blur=raw.scene_blur, scales=1,

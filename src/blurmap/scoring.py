@@ -166,8 +166,10 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", scene_blur=0.0, 
     mask : ndarray of bool, grid shape, optional
         Patches to score; default all.
     method : {"exact", "fourier"}, optional
-    scene_blur : float or SceneSpectrum, optional
+    scene_blur : float, SceneSpectrum or LocalSmoothness, optional
         The prior's scene blur in px, or its spectrum; 0 (the default) is the paper's prior.
+        Under a :class:`blurmap.engine.LocalSmoothness` each PSF takes on each patch the
+        member of least cost plus price (:func:`cheapest_member`).
     search : AlphaSearch, optional
     execution : Execution, optional
     cache : bool, path or DecompositionCache, optional
@@ -192,7 +194,7 @@ def score_grid(image, bank, grid, *, mask=None, method="exact", scene_blur=0.0, 
         raise ValueError("grid must be a PatchGrid of the image's shape")
     check_choice(method, "method", engine.METHODS)
     mask = check_patch_mask(mask, grid)
-    scene_blur = engine.check_scene_blur(scene_blur)
+    scene_blur = engine.check_prior(scene_blur)
     execution = execution or Execution()
     check_route(execution.projection, grid)
     return score_checked(image, bank, grid, mask, method=method, search=search or AlphaSearch(),
@@ -226,6 +228,11 @@ def check_route(projection, grid):
 def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
                   scene_blur=0.0):
     """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache)."""
+    if isinstance(scene_blur, engine.LocalSmoothness):
+        return cheapest_member(
+            [score_checked(image, bank, grid, mask, method=method, search=search,
+                           execution=execution, cache=cache, scene_blur=member)
+             for member in scene_blur.members], scene_blur)
     started = time.perf_counter()
     decompositions = cache.get_many(bank.psfs, grid.patch, method, scene_blur)
     scorers = [cache.scorer(psf, grid.patch, method, search.log_grid, mode_tol=search.mode_tol,
@@ -257,6 +264,29 @@ def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
         modes_projected=int(sum(len(s.g) for s in scorers)),
         modes_total=int(sum(len(d.g) for d in decompositions)))
     return out
+
+
+def cheapest_member(scores, family):
+    """The scores of each PSF and patch under the member of ``family`` (a
+    :class:`blurmap.engine.LocalSmoothness`) of least ``cost + price``, from ``scores`` (one
+    :class:`GridScores` per member, in order); the cost includes the price."""
+    first = scores[0]
+    prices = family.prices(first.grid.n_pixels)
+    cost = np.stack([s.cost + price for s, price in zip(scores, prices, strict=True)])
+    chosen = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)[None]
+
+    def pick(values):
+        return np.take_along_axis(values, chosen, axis=0)[0]
+
+    timings = collections.Counter()
+    for s in scores:
+        timings.update({k: v for k, v in s.timings.items() if not isinstance(v, str)})
+    return GridScores(
+        grid=first.grid, cost=pick(cost), log_alpha=pick(np.stack([s.log_alpha for s in scores])),
+        residual=pick(np.stack([s.residual for s in scores])),
+        at_edge=pick(np.stack([s.at_edge for s in scores])), scored=first.scored,
+        method=first.method, scene_blur=family, log_alpha_grid=first.log_alpha_grid,
+        timings={**dict(timings), "projection": first.timings.get("projection")})
 
 
 # -- the choice of route --------------------------------------------------------------------

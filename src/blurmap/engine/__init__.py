@@ -5,7 +5,8 @@
 - :mod:`.criterion`: eq. (3), ``log GL(alpha) = log(sum w_i z_i^2) - mean log w_i`` with
   ``w_i = alpha / (alpha + g_i)`` and ``z = U^T y``, and the noise level it implies;
 - :mod:`.alpha_search`: its minimum over alpha for a batch of patches (eq. 4 for a fixed PSF);
-- :mod:`.projection`: ``z`` of every patch position by FFT correlation, for dense grids.
+- :mod:`.projection`: ``z`` of every patch position by FFT correlation, for dense grids;
+- :mod:`.smoothness`: a family of scene priors among which each patch takes its own.
 """
 
 from .alpha_search import (
@@ -30,10 +31,18 @@ from .decomposition import (
     valid_convolution_matrix,
 )
 from .projection import BasisSpectra, basis_spectra, project_windows
+from .smoothness import (
+    SMOOTHNESS_EXPONENTS,
+    SMOOTHNESS_KNEE,
+    SMOOTHNESS_PRICE,
+    LocalSmoothness,
+    check_prior,
+)
 
-__all__ = ["CHEBYSHEV_DEGREE", "METHODS", "BasisSpectra", "Decomposition", "GridPass",
+__all__ = ["CHEBYSHEV_DEGREE", "METHODS", "SMOOTHNESS_EXPONENTS", "SMOOTHNESS_KNEE",
+           "SMOOTHNESS_PRICE", "BasisSpectra", "Decomposition", "GridPass", "LocalSmoothness",
            "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
-           "check_scene_blur", "curvature_bounds", "decompose", "laplacian_eigenvalues",
-           "log_gl", "log_gl_grid", "log_weights",
+           "check_prior", "check_scene_blur", "curvature_bounds", "decompose",
+           "laplacian_eigenvalues", "log_gl", "log_gl_grid", "log_weights",
            "noise_sigma", "prior_axes", "profile_prior", "project_windows", "score_patches",
            "valid_convolution_matrix"]

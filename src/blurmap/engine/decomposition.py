@@ -18,6 +18,7 @@ axis, in the same eigenbasis, for example one measured on the image's sharpest p
 """
 
 import hashlib
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,9 +149,10 @@ class SceneSpectrum:
 
 def profile_prior(scene_blur, angle):
     """The prior of the profiles across ``angle`` for the patches' ``scene_blur``: a scene
-    blur as it is, a :class:`SceneSpectrum` read along the profiles
+    blur as it is, a :class:`SceneSpectrum` (or a family of priors,
+    :class:`blurmap.engine.LocalSmoothness`) read along the profiles
     (:meth:`SceneSpectrum.along`)."""
-    return scene_blur.along(angle) if isinstance(scene_blur, SceneSpectrum) else scene_blur
+    return scene_blur if isinstance(scene_blur, numbers.Real) else scene_blur.along(angle)
 
 
 def prior_axes(patch_shape):
