@@ -1,0 +1,210 @@
+"""Local smoothness: the members against a dense evaluation, the cheapest member per PSF and
+patch, what it does on a static texture smoother along its rows, and where it is refused."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import fft
+
+from blurmap import BlurMap, DecompositionCache, PSFBank, identify, outlines, regularize, simulate
+from blurmap.bank import gaussian_psf
+from blurmap.cli import main
+from blurmap.engine import (
+    SMOOTHNESS_PRICE,
+    LocalSmoothness,
+    SceneSpectrum,
+    decompose,
+    log_gl_grid,
+)
+from blurmap.grid import PatchGrid
+from blurmap.outlines import refine_outlines
+from blurmap.posterior import no_blur_prior
+from blurmap.scoring import score_grid
+from blurmap.simulation import patch_truth
+from cli_runs import identify_args
+from test_prior import dense_log_gl, gaussian_free_field
+
+BANK = "box:1,3,5+box:3,5@90"
+
+
+def power_law(n, exponent, knee=0.1):
+    """``((4 sin^2(omega / 2) + lambda_0) / lambda_0) ** -q`` at the DCT nodes ``pi k / n``."""
+    omega = np.pi * np.arange(n) / n
+    floor = 4 * np.sin(np.pi * knee) ** 2
+    return ((4 * np.sin(omega / 2) ** 2 + floor) / floor) ** -exponent
+
+
+def test_the_members_are_the_base_made_smoother_along_one_axis():
+    rng = np.random.default_rng(0)
+    base = SceneSpectrum(rng.uniform(0.5, 2.0, size=(6, 7)))
+    prior = LocalSmoothness(base, exponents=(0.5, 2.0))
+    assert prior.members[0] is base and prior.member_exponents == (0.0, 0.5, 2.0, 0.5, 2.0)
+    expected = [base.ratio * power_law(6, 0.5)[:, None], base.ratio * power_law(6, 2.0)[:, None],
+                base.ratio * power_law(7, 0.5)[None, :], base.ratio * power_law(7, 2.0)[None, :]]
+    for member, table in zip(prior.members[1:], expected, strict=True):
+        ratio = member.ratio / table  # a SceneSpectrum keeps its table up to a scale
+        np.testing.assert_allclose(ratio, ratio[0, 0], rtol=1e-12)
+    blur = LocalSmoothness(0.7)  # a scene blur's members: its spectrum as a table
+    omega = np.pi * np.arange(32) / 32
+    table = np.exp(-0.49 * omega[None, :] ** 2) * power_law(32, 1.0)[None, :]
+    assert blur.members[0] == 0.7
+    np.testing.assert_allclose(blur.members[4].ratio[0] / table[0],
+                               blur.members[4].ratio[0, 0] / table[0, 0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("patch_shape, psf", [((4, 5), gaussian_psf(0.8)),
+                                              ((5, 4), np.ones((1, 3)) / 3)])
+def test_a_smoother_member_matches_the_dense_formula(patch_shape, psf):
+    rng = np.random.default_rng(5)
+    grid = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
+    base = SceneSpectrum(rng.uniform(0.5, 2.0, size=grid))  # read at its own nodes
+    y = rng.normal(size=patch_shape[0] * patch_shape[1])
+    for member in LocalSmoothness(base).members[1:]:
+        d = decompose(psf, patch_shape, scene_blur=member)
+        for log_alpha in (-6.0, -1.0, 2.0):
+            engine, _ = log_gl_grid((y @ d.basis)[None] ** 2, d.g, np.array([log_alpha]))
+            assert engine[0, 0] == pytest.approx(dense_log_gl(
+                y, psf, patch_shape, log_alpha, member.ratio, form="covariance"), abs=1e-8)
+
+
+def test_each_psf_takes_the_member_of_least_cost_plus_price():
+    image = gaussian_free_field((30, 40), 2)
+    image[:, 20:] = smoother_along_rows(gaussian_free_field((30, 40), 3), 1.0)[:, 20:]
+    image += np.random.default_rng(1).normal(0, 0.005, image.shape)
+    bank = PSFBank.from_spec(BANK)
+    grid = PatchGrid.for_image(image.shape, (9, 9), step=4)
+    cache = DecompositionCache(disk=False)
+    prior = LocalSmoothness(0.3, price=2.0)
+    members = [score_grid(image, bank, grid, scene_blur=m, cache=cache) for m in prior.members]
+    family = score_grid(image, bank, grid, scene_blur=prior, cache=cache)
+    priced = np.stack([s.cost + 2 * 2.0 * q / 80 for s, q in
+                       zip(members, prior.member_exponents, strict=True)])
+    np.testing.assert_allclose(family.cost, priced.min(axis=0), rtol=0, atol=1e-14)
+    chosen = priced.argmin(axis=0)
+    assert 0 < np.mean(chosen > 0) < 1  # some patches and PSFs each way
+    for name in ("log_alpha", "residual"):
+        expected = np.take_along_axis(np.stack([getattr(s, name) for s in members]),
+                                      chosen[None], axis=0)[0]
+        np.testing.assert_array_equal(getattr(family, name), expected)
+    assert family.scene_blur == prior
+    priceless = score_grid(image, bank, grid, scene_blur=LocalSmoothness(0.3, price=1e9),
+                           cache=cache)
+    np.testing.assert_array_equal(priceless.cost, members[0].cost)
+
+
+def smoother_along_rows(field, exponent):
+    """``field`` with its spectrum along the rows multiplied by the members' power law."""
+    omega = 2 * np.pi * fft.fftfreq(field.shape[1])
+    floor = 4 * np.sin(np.pi * 0.1) ** 2
+    amplitude = ((4 * np.sin(omega / 2) ** 2 + floor) / floor) ** (-exponent / 2)
+    out = fft.ifft2(fft.fft2(field) * amplitude[None, :]).real
+    return (out - out.min()) / np.ptp(out)
+
+
+@pytest.fixture(scope="module")
+def three_thirds():
+    """A scene of the paper's prior: its left third static, its middle third static and
+    smoother along the rows (the members' power law, exponent 1), its right third moving
+    5 px horizontally; noise 0.005."""
+    bank = PSFBank.from_spec(BANK)
+    scene = gaussian_free_field((96, 240), 0)
+    scene[:, 80:160] = smoother_along_rows(gaussian_free_field((96, 240), 1), 1.0)[:, 80:160]
+    labels = np.zeros(scene.shape, dtype=np.int64)
+    labels[:, 160:] = 2
+    image, truth = simulate(scene, bank, labels=labels, noise=0.005, seed=0)
+    return image, truth, bank, DecompositionCache(disk=False)
+
+
+def shares(bmap, truth):
+    """'No motion' on the static thirds, the true label on the moving one."""
+    true = patch_truth(truth, bmap.grid)
+    cols = bmap.grid.centres()[1][None, :]
+    where = bmap.estimated if bmap.regularization is None else np.ones(true.shape, bool)
+    left, middle = (true == 0) & where & (cols < 80), (true == 0) & where & (cols > 80)
+    moving = (true == 2) & where
+    return (np.mean(bmap.label[left] == 0), np.mean(bmap.label[middle] == 0),
+            np.mean(bmap.label[moving] == 2))
+
+
+def test_a_static_texture_smoother_along_its_rows_reads_static(three_thirds):
+    image, truth, bank, cache = three_thirds
+    options = {"patch": 25, "step": 8, "cache": cache}
+    plain = identify(image, bank, **options)
+    free = identify(image, bank, local_smoothness=0.0, **options)
+    priced = identify(image, bank, local_smoothness=10.0, **options)
+    left, middle, moving = shares(plain, truth)
+    # the paper's prior reads the smoother texture as a horizontal motion ...
+    assert middle < 0.2 and left > 0.9 and moving > 0.9
+    # ... a free choice of smoothness as static, and a 5 px motion stays a motion
+    assert shares(free, truth)[1] > 0.9 and shares(free, truth)[2] > 0.9
+    assert shares(priced, truth)[1] > middle + 0.4  # a price keeps part of them moving
+    prior = no_blur_prior(bank, 0.7)
+    regularised = [shares(regularize(m, image=image, label_prior=prior), truth)
+                   for m in (plain, priced)]
+    assert regularised[1][1] > 0.9 > regularised[0][1] + 0.5
+    assert min(regularised[1][0], regularised[1][2]) > 0.9
+
+
+def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch):
+    image, truth, bank, cache = three_thirds
+    bmap = identify(image, bank, patch=25, step=8, scene_blur="sharpest",
+                    local_smoothness=True, cache=cache)
+    assert isinstance(bmap.scene_blur, LocalSmoothness)
+    assert isinstance(bmap.scene_blur.base, SceneSpectrum)  # the measured spectrum
+    assert bmap.scene_blur.price == SMOOTHNESS_PRICE
+    bmap.save(tmp_path / "map.npz")
+    assert BlurMap.load(tmp_path / "map.npz") == bmap
+    bmap.to_zarr(tmp_path / "map.zarr")
+    assert BlurMap.from_zarr(tmp_path / "map.zarr").scene_blur == bmap.scene_blur
+    # the outlines score their smaller windows under the same family
+    priors = []
+
+    def recorded(*args, **kwargs):
+        priors.append(kwargs["scene_blur"])
+        return identify(*args, **kwargs)
+
+    monkeypatch.setattr(outlines, "identify", recorded)
+    refine_outlines(bmap, image, cache=cache)
+    assert priors and all(prior == bmap.scene_blur for prior in priors)
+
+
+@pytest.mark.parametrize("options, error", [
+    ({"local_smoothness": -1.0}, ValueError),
+    ({"local_smoothness": "yes"}, TypeError),
+    ({"local_smoothness": True, "scales": (1, 2)}, ValueError),
+    ({"local_smoothness": True, "scene_blur": LocalSmoothness(0.0)}, ValueError),
+])
+def test_bad_local_smoothness_is_refused(options, error):
+    image = np.random.default_rng(0).random((40, 40))
+    with pytest.raises(error):
+        identify(image, PSFBank.from_spec(BANK), patch=15, cache=False, **options)
+
+
+@pytest.mark.parametrize("options", [
+    {"exponents": ()}, {"exponents": (0.5, -1.0)}, {"price": np.nan}, {"knee": 0.5},
+    {"knee": 0.0}])
+def test_bad_members_are_refused(options):
+    with pytest.raises(ValueError):
+        LocalSmoothness(0.0, **options)
+
+
+def test_dask_arrays_refuse_local_smoothness():
+    da = pytest.importorskip("dask.array")
+    image = da.from_array(np.random.default_rng(0).random((40, 40)), chunks=20)
+    with pytest.raises(ValueError, match="local smoothness"):
+        identify(image, PSFBank.from_spec(BANK), patch=15, local_smoothness=True)
+
+
+def test_cli_local_smoothness(three_thirds, tmp_path):
+    image, _, _, _ = three_thirds
+    common = identify_args(tmp_path, image[:, :120], BANK, patch="25", step="8")
+    out = tmp_path / "out"
+    assert main([*common, "--local-smoothness", "--out", str(out)]) == 0
+    assert isinstance(BlurMap.load(out / "blurmap.npz").scene_blur, LocalSmoothness)
+    record = json.loads((out / "summary.json").read_text())["settings"]["scene_blur"]
+    assert record == {"base": 0.0, "local smoothness": {
+        "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
+    assert main([*common, "--local-smoothness", "--scales", "1,2", "--out",
+                 str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
