@@ -17,8 +17,9 @@ over every patch, with ``identify(aperture=False)`` (before) and the default (af
 regularised with the scene's spectrum measured on its sharp patches and a label prior
 (``scene_blur="sharpest"``, ``regularize(..., label_prior=0.5)``), and with a fitted label
 prior and the outlines refined (``fitted_label_prior``, ``refine_outlines``), the fitted
-prior weighed by each region's appearance too (``refine_with_appearance``): the options
-for moving objects over a static scene, see ``prior.py`` (e).
+prior weighed by each region's appearance too (``refine_with_appearance``), and that on a
+map with local smoothness (``identify(..., local_smoothness=True)``): the options for
+moving objects over a static scene, see ``prior.py`` (e).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
 regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: three
@@ -171,6 +172,12 @@ def run_scene(textures, bank, settings):
     maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
     maps["appearance outlines regularised"] = refine_with_appearance(sharpest, blurred,
                                                                      label_prior=fitted)
+    smooth = identify(blurred, bank, patch=settings["patch"], step=settings["step"],
+                      scene_blur="sharpest", local_smoothness=True)
+    maps["local smoothness regularised"] = refine_with_appearance(
+        smooth, blurred, label_prior=fitted_label_prior(smooth.posterior, bank,
+                                                        no_blur=FITTED_NO_BLUR,
+                                                        where=smooth.estimated))
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -194,10 +201,11 @@ def report(rows, settings):
               "raw before", "raw after", "regularised before", "regularised after",
               "regularised, sharpest + P(no blur) = 0.5", "sharpest + fitted prior",
               "sharpest + fitted prior, outlines refined",
-              "sharpest + fitted prior, appearance, outlines refined"]
+              "sharpest + fitted prior, appearance, outlines refined",
+              "the same, local smoothness"]
     columns = ("before", "after", "before regularised", "after regularised",
                "sharpest regularised", "fitted regularised", "fitted outlines regularised",
-               "appearance outlines regularised")
+               "appearance outlines regularised", "local smoothness regularised")
     lines, totals = [], {}
     for scene, row in rows.items():
         for region in ("background", "objects"):
@@ -225,8 +233,10 @@ def report(rows, settings):
         "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5, with a "
         f"fitted label prior (fitted_label_prior, P(no blur) = {FITTED_NO_BLUR}), and with "
         "it and the outlines refined (refine_outlines), and with the fitted prior weighed by "
-        "each region's appearance too (refine_with_appearance): the options for moving objects "
-        "over a static scene, prior.md (e).", "",
+        "each region's appearance too (refine_with_appearance), and the same on a map whose "
+        "patches may take a smoother scene along one axis (identify(..., "
+        "local_smoothness=True)): the options for moving objects over a static scene, "
+        "prior.md (e).", "",
         markdown_table(header, lines), "",
         f"identify takes {ratio:.2f} times as long with the profile scores (mean over the "
         "scenes; the decompositions of the projected PSFs are cached).", "",
