@@ -1,6 +1,7 @@
 """Local smoothness: the members against a dense evaluation, the cheapest member per PSF and
 patch, what it does on a static texture smoother along its rows, and where it is refused."""
 
+import importlib.util
 import json
 
 import numpy as np
@@ -20,6 +21,7 @@ from blurmap.engine import (
 from blurmap.grid import PatchGrid
 from blurmap.outlines import refine_outlines
 from blurmap.posterior import no_blur_prior
+from blurmap.prior import MIN_SHARP_PATCHES
 from blurmap.scoring import score_grid
 from blurmap.simulation import patch_truth
 from cli_runs import identify_args
@@ -116,6 +118,14 @@ def three_thirds():
     return image, truth, bank, DecompositionCache(disk=False)
 
 
+def three_thirds_moving():
+    """The scene of ``three_thirds`` moving 5 px horizontally everywhere."""
+    bank = PSFBank.from_spec(BANK)
+    scene = gaussian_free_field((96, 240), 0)
+    image, truth = simulate(scene, bank, labels=np.full(scene.shape, 2), noise=0.005, seed=0)
+    return image, truth, bank, DecompositionCache(disk=False)
+
+
 def shares(bmap, truth):
     """'No motion' on the static thirds, the true label on the moving one."""
     true = patch_truth(truth, bmap.grid)
@@ -155,9 +165,11 @@ def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch)
     assert bmap.scene_blur.price == SMOOTHNESS_PRICE
     bmap.save(tmp_path / "map.npz")
     assert BlurMap.load(tmp_path / "map.npz") == bmap
-    bmap.to_zarr(tmp_path / "map.zarr")
-    assert BlurMap.from_zarr(tmp_path / "map.zarr").scene_blur == bmap.scene_blur
-    # the outlines score their smaller windows under the same family
+    if importlib.util.find_spec("zarr"):
+        bmap.to_zarr(tmp_path / "map.zarr")
+        assert BlurMap.from_zarr(tmp_path / "map.zarr").scene_blur == bmap.scene_blur
+    # the outlines score their smaller windows under the same family, in memory (a prior
+    # measured on this image)
     priors = []
 
     def recorded(*args, **kwargs):
@@ -165,20 +177,63 @@ def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch)
         return identify(*args, **kwargs)
 
     monkeypatch.setattr(outlines, "identify", recorded)
-    refine_outlines(bmap, image, cache=cache)
+    refine_outlines(bmap, image, cache=tmp_path / "cache")
     assert priors and all(prior == bmap.scene_blur for prior in priors)
+    assert not list((tmp_path / "cache").glob("*.npz"))
 
 
-@pytest.mark.parametrize("options, error", [
-    ({"local_smoothness": -1.0}, ValueError),
-    ({"local_smoothness": "yes"}, TypeError),
-    ({"local_smoothness": True, "scales": (1, 2)}, ValueError),
-    ({"local_smoothness": True, "scene_blur": LocalSmoothness(0.0)}, ValueError),
+@pytest.mark.parametrize("options, error, match", [
+    ({"local_smoothness": -1.0}, ValueError, "price must be >= 0"),
+    ({"local_smoothness": "yes"}, TypeError, "a bool or a price"),
+    ({"local_smoothness": True, "scales": (1, 2)}, ValueError, "scales=1"),
+    ({"local_smoothness": True, "scene_blur": LocalSmoothness(0.0)}, ValueError, "once"),
+    ({"local_smoothness": True, "channel_axis": -1, "channels": "joint"}, ValueError,
+     "joint"),
 ])
-def test_bad_local_smoothness_is_refused(options, error):
-    image = np.random.default_rng(0).random((40, 40))
-    with pytest.raises(error):
+def test_bad_local_smoothness_is_refused(options, error, match):
+    image = np.random.default_rng(0).random((40, 40, 3))
+    if "channel_axis" not in options:
+        image = image[..., 0]
+    with pytest.raises(error, match=match):
         identify(image, PSFBank.from_spec(BANK), patch=15, cache=False, **options)
+
+
+def test_defaults_keep_one_scale_under_a_family():
+    # an 8-bit image with a defocus bank takes several scales by default; a family one
+    image = (np.random.default_rng(0).random((60, 60)) * 255).astype(np.uint8)
+    bank = PSFBank.gaussian([1.0, 4.0, 8.0])
+    for options in ({"local_smoothness": True}, {"scene_blur": LocalSmoothness(0.0)}):
+        bmap = identify(image, bank, patch=15, step=15, cache=False, **options)
+        assert bmap.settings["scales"] == [1]
+        assert isinstance(bmap.scene_blur, LocalSmoothness)
+
+
+def test_one_row_patches_score_only_the_members_along_them():
+    image = np.random.default_rng(2).random((6, 60))
+    bank = PSFBank.motion([1, 3])
+    grid = PatchGrid.for_image(image.shape, (1, 20), step=(1, 10))
+    prior = LocalSmoothness(0.0, price=0.0)
+    assert prior.scored_on((1,)) == [0, 3, 4] and prior.scored_on((0, 1)) == [0, 1, 2, 3, 4]
+    family = score_grid(image, bank, grid, scene_blur=prior, cache=False)
+    along = [score_grid(image, bank, grid, scene_blur=prior.members[i], cache=False).cost
+             for i in (0, 3, 4)]
+    np.testing.assert_array_equal(family.cost, np.min(along, axis=0))
+    assert family.timings["modes_total"] == 3 * len(bank) * 19
+
+
+def test_a_wide_scene_blur_has_members_too():
+    prior = LocalSmoothness(8.0)
+    assert all(np.all(m.ratio > 0) for m in prior.members[1:])
+
+
+def test_sharpest_with_too_few_sharp_patches_keeps_the_pilots_blur_in_a_family():
+    # every patch moves: no sharp patch to measure a spectrum on
+    image, truth, bank, cache = three_thirds_moving()
+    bmap = identify(image, bank, patch=25, step=8, scene_blur="sharpest",
+                    local_smoothness=True, cache=cache)
+    assert isinstance(bmap.scene_blur, LocalSmoothness)
+    assert not isinstance(bmap.scene_blur.base, SceneSpectrum)
+    assert bmap.timings["sharp_patches"] < MIN_SHARP_PATCHES
 
 
 @pytest.mark.parametrize("options", [

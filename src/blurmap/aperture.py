@@ -292,9 +292,9 @@ def aperture_evidence(image, bank, grid, where, *, score, scene_blur=0.0, orient
         ``score(image, bank, grid, mask, scene_blur=...) -> GridScores``: the scoring of the
         map (its method, alpha search, cache), applied to the profiles under the prior
         ``scene_blur`` of each direction's profiles.
-    scene_blur : float or SceneSpectrum, optional
-        The prior of the map's patches; a spectrum is read along each direction's profiles
-        (:func:`blurmap.engine.profile_prior`).
+    scene_blur : float, SceneSpectrum or LocalSmoothness, optional
+        The prior of the map's patches; a spectrum (or each member of a family) is read
+        along each direction's profiles (:func:`blurmap.engine.profile_prior`).
     orientations : (coherence, angle), optional
         Of every patch, if known (a tile of a larger image); default :func:`orientation`.
 

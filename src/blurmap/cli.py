@@ -96,8 +96,8 @@ def _identify_options(p):
     p.add_argument("--local-smoothness", action="store_true",
                    help="let each patch's scene be smoother than the prior along its rows or "
                         "its columns, at a price: static fur and grain then read as static "
-                        "rather than as short motions (with --scene-blur sharpest; five "
-                        "times the scoring; one scale)")
+                        "rather than as short motions (best with --scene-blur sharpest; "
+                        "five scorings instead of one; one scale)")
     p.add_argument("--scales", default="default", metavar="auto|1|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, the factors, or 1 (full resolution only); default "
@@ -344,6 +344,8 @@ def _checked_prior_options(args, bank):
     scales = _scales(args.scales)
     if args.local_smoothness and scales is not None and scales != (1,):
         raise CommandError("--local-smoothness reads one scale: leave --scales out or give 1")
+    if args.local_smoothness and args.channels == "joint":
+        raise CommandError("--local-smoothness is not for --channels joint yet")
     return _label_prior(args, bank)
 
 
@@ -508,8 +510,9 @@ def _cmd_batch(args):
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
     # the decompositions of the bank, computed once here and scattered to every worker
     cache = DecompositionCache(disk=not args.no_cache)
-    cache.get_many(bank.psfs, as_pair(args.patch, "--patch"), args.method,
-                   scene_blur if not isinstance(scene_blur, str) else 0.0)  # fitted: per image
+    prior = scene_blur if not isinstance(scene_blur, str) else 0.0  # fitted: per image
+    for member in LocalSmoothness(prior).members if args.local_smoothness else [prior]:
+        cache.get_many(bank.psfs, as_pair(args.patch, "--patch"), args.method, member)
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,
                        force=args.force, progress=not args.quiet)

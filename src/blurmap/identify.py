@@ -31,6 +31,7 @@ from .engine import (
     SMOOTHNESS_PRICE,
     LocalSmoothness,
     SceneSpectrum,
+    check_price,
     check_prior,
     check_scene_blur,
 )
@@ -99,7 +100,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     method : {"exact", "fourier"}, optional
         "exact": valid convolution, no boundary assumption. "fourier": the same criterion
         under a periodic model of the patch (the paper's comparison).
-    scene_blur : float, "auto", "sharpest" or SceneSpectrum, optional
+    scene_blur : float, "auto", "sharpest", SceneSpectrum or LocalSmoothness, optional
         The blur (px, a Gaussian's sigma) of the sharp scene under the prior: 0, the
         default, is the paper's prior (white first-order differences); ``"auto"`` fits it to
         the image by maximum likelihood (:func:`blurmap.prior.fit_scene_blur`), for
@@ -119,11 +120,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     local_smoothness : bool or float, optional
         True: each patch may take a scene smoother than the prior along its rows or its
         columns, at a price (:class:`blurmap.engine.LocalSmoothness` of the prior above, the
-        pilot's excepted; :data:`blurmap.engine.SMOOTHNESS_PRICE` nats); a number: that
-        price. For static textures smoother along one axis than the image's sharpest
-        regions (fur, grain), which read as short motions along it: with
-        ``scene_blur="sharpest"`` and :func:`blurmap.appearance.refine_with_appearance`,
-        ``benchmarks/results/prior.md`` (e). Five times the scoring; one scale; recorded in
+        pilot's excepted, at :data:`blurmap.engine.SMOOTHNESS_PRICE` nats); a number: that
+        price in nats (1 is one nat, not True). For static textures smoother along one axis
+        than the image's sharpest regions (fur, grain), which read as short motions along
+        it: with ``scene_blur="sharpest"`` and
+        :func:`blurmap.appearance.refine_with_appearance`, ``benchmarks/results/prior.md``
+        (e). One scoring per member (five on 2-D patches; with ``"sharpest"`` about three
+        times the time); one scale; not with ``channels="joint"``; recorded in
         ``bmap.scene_blur``.
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
@@ -265,9 +268,13 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
+    smooth = smoothness_price is not None or isinstance(scene_blur, LocalSmoothness)
+    if smooth and colour is not None:
+        raise ValueError("local smoothness is not for channels='joint' yet: each channel "
+                         "would take its own member")
     if scales is None:
         several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
-            and colour is None and smoothness_price is None
+            and colour is None and not smooth
         scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
@@ -310,7 +317,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
-        if smoothness_price is not None or isinstance(scene_blur, LocalSmoothness):
+        if smooth:
             raise ValueError("local smoothness needs scales=1")
         options = {"method": method, "scene_blur": scene_blur, "alpha_range": alpha_range,
                    "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
@@ -363,12 +370,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     bmap = labelled(scene_blur if sharpest else smoothed(scene_blur), cache)
     if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
         fitted = scene_spectrum(image, bmap)
-        if isinstance(fitted.scene_blur, SceneSpectrum) or smoothness_price is not None:
+        measured = isinstance(fitted.scene_blur, SceneSpectrum)
+        if measured or smoothness_price is not None:
             fit_s = time.perf_counter() - started - texture_s
             # this image's own prior: its decompositions serve no other image, so they
             # stay in memory instead of filling the disk cache
             bmap = labelled(smoothed(fitted.scene_blur),  # its timings count the pilot
-                            cache if not cache.disk else DecompositionCache(disk=False))
+                            DecompositionCache(disk=False) if measured and cache.disk
+                            else cache)
         bmap.timings["sharp_patches"] = fitted.patches
     bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = settings
@@ -419,7 +428,7 @@ def _smoothness_price(local_smoothness, scene_blur):
     if isinstance(local_smoothness, (bool, np.bool_)):
         price = SMOOTHNESS_PRICE if local_smoothness else None
     elif isinstance(local_smoothness, numbers.Real):
-        price = LocalSmoothness(0.0, price=local_smoothness).price
+        price = check_price(local_smoothness)
     else:
         raise TypeError(f"local_smoothness must be a bool or a price in nats, got "
                         f"{local_smoothness!r:.60}")

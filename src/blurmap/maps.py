@@ -139,7 +139,8 @@ class BlurMap:
     @property
     def scene_blur(self):
         """The prior's scene blur in px (0: the paper's prior), fitted or given, or its
-        :class:`blurmap.engine.SceneSpectrum` (``scene_blur="sharpest"``)."""
+        :class:`blurmap.engine.SceneSpectrum` (``scene_blur="sharpest"``), or a
+        :class:`blurmap.engine.LocalSmoothness` of either (``local_smoothness=True``)."""
         return self.scores.scene_blur
 
     @property

@@ -116,9 +116,10 @@ class GridScores:
         has ``S = 0`` for every PSF: no likelihood at all).
     method : str
         "exact" or "fourier".
-    scene_blur : float or SceneSpectrum
+    scene_blur : float, SceneSpectrum or LocalSmoothness
         The prior's scene blur in px (0: the paper's prior), or its spectrum (see
-        :mod:`blurmap.engine.decomposition`).
+        :mod:`blurmap.engine.decomposition`), or a family of them (``cost`` then includes
+        the chosen member's price, :func:`cheapest_member`).
     log_alpha_grid : ndarray
         The grid of the search.
     timings : dict
@@ -133,7 +134,7 @@ class GridScores:
     at_edge: np.ndarray
     scored: np.ndarray
     method: str = "exact"
-    scene_blur: "float | engine.SceneSpectrum" = 0.0
+    scene_blur: "float | engine.SceneSpectrum | engine.LocalSmoothness" = 0.0
     log_alpha_grid: np.ndarray = field(default_factory=lambda: AlphaSearch().log_grid)
     timings: dict = field(default_factory=dict)
 
@@ -229,10 +230,11 @@ def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
                   scene_blur=0.0):
     """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache)."""
     if isinstance(scene_blur, engine.LocalSmoothness):
+        scored = scene_blur.scored_on(engine.prior_axes(grid.patch))
         return cheapest_member(
             [score_checked(image, bank, grid, mask, method=method, search=search,
-                           execution=execution, cache=cache, scene_blur=member)
-             for member in scene_blur.members], scene_blur)
+                           execution=execution, cache=cache, scene_blur=scene_blur.members[i])
+             for i in scored], scene_blur, members=scored)
     started = time.perf_counter()
     decompositions = cache.get_many(bank.psfs, grid.patch, method, scene_blur)
     scorers = [cache.scorer(psf, grid.patch, method, search.log_grid, mode_tol=search.mode_tol,
@@ -266,12 +268,15 @@ def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
     return out
 
 
-def cheapest_member(scores, family):
+def cheapest_member(scores, family, *, members=None):
     """The scores of each PSF and patch under the member of ``family`` (a
     :class:`blurmap.engine.LocalSmoothness`) of least ``cost + price``, from ``scores`` (one
-    :class:`GridScores` per member, in order); the cost includes the price."""
+    :class:`GridScores` per member of ``members``, indices into ``family.members``, default
+    all, the base first); the cost includes the price, the timings are summed over the
+    members (``projection``: the base's route)."""
     first = scores[0]
-    prices = family.prices(first.grid.n_pixels)
+    members = range(len(family.members)) if members is None else members
+    prices = family.prices(first.grid.n_pixels)[list(members)]
     cost = np.stack([s.cost + price for s, price in zip(scores, prices, strict=True)])
     chosen = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)[None]
 

@@ -36,13 +36,14 @@ from .smoothness import (
     SMOOTHNESS_KNEE,
     SMOOTHNESS_PRICE,
     LocalSmoothness,
+    check_price,
     check_prior,
 )
 
 __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "SMOOTHNESS_EXPONENTS", "SMOOTHNESS_KNEE",
            "SMOOTHNESS_PRICE", "BasisSpectra", "Decomposition", "GridPass", "LocalSmoothness",
            "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
-           "check_prior", "check_scene_blur", "curvature_bounds", "decompose",
+           "check_price", "check_prior", "check_scene_blur", "curvature_bounds", "decompose",
            "laplacian_eigenvalues", "log_gl", "log_gl_grid", "log_weights",
            "noise_sigma", "prior_axes", "profile_prior", "project_windows", "score_patches",
            "valid_convolution_matrix"]

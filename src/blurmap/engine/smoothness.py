@@ -34,10 +34,13 @@ class LocalSmoothness:
     """A scene prior each patch may make smoother along its rows or its columns, at a price.
 
     The members are ``base`` and, for each axis and each exponent ``q`` of ``exponents``, the
-    base's spectrum times ``((lambda(omega) + lambda_0) / lambda_0) ** -q`` along that axis
-    (``lambda(omega) = 4 sin^2(omega / 2)``, the eigenvalue of the first differences, and
-    ``lambda_0`` its value at ``knee`` cycles per px): the coarse frequencies as in the base,
-    the fine ones falling faster. Scored under it (:func:`blurmap.scoring.score_grid`,
+    base's spectrum times ``((lambda(omega) + lambda_0) / lambda_0) ** -q`` in the
+    frequency ``omega`` along that axis (``lambda(omega) = 4 sin^2(omega / 2)``, the
+    eigenvalue of the first differences, and ``lambda_0`` its value at ``knee`` cycles per
+    px): the coarse frequencies as in the base, the fine ones falling faster. Axis 0 first
+    (a scene smoother down its columns: less vertical detail), then axis 1 (smoother along
+    its rows). On a patch of one row or one column the members of the other axis are the
+    base and are not scored. Scored under it (:func:`blurmap.scoring.score_grid`,
     ``identify(..., local_smoothness=True)``), every PSF takes on every patch the member that
     minimises ``log GL + 2 price q / (N - 1)`` over alpha (eq. 3's profile likelihood,
     ``GL^(-(N-1)/2)``, less ``price * q`` nats): the smoothness fitted per patch jointly with
@@ -61,9 +64,11 @@ class LocalSmoothness:
     base, exponents, price, knee
         As given (``exponents`` a tuple of floats).
     members : tuple
-        The base, then a :class:`SceneSpectrum` per axis (rows, then columns) and exponent.
+        The base, then a :class:`SceneSpectrum` per axis (0, then 1) and exponent.
     member_exponents : tuple of float
         ``q`` of each member (0 for the base).
+    member_axes : tuple
+        The axis each member is smoother along (None for the base).
     token : str
         A digest of the members and the price.
 
@@ -88,18 +93,21 @@ class LocalSmoothness:
         if isinstance(base, LocalSmoothness):
             raise TypeError("base must be a scene blur or a SceneSpectrum, not a "
                             "LocalSmoothness")
-        self.base = check_scene_blur(base)
+        base = check_scene_blur(base)
         self.exponents = _checked_exponents(exponents)
-        self.price = _checked_number(price, "price", low=0.0)
+        self.price = check_price(price)
         self.knee = _checked_number(knee, "knee", low=0.0, high=0.5, open_low=True)
-        table = _table_of(self.base)
+        table = _table_of(base)
         smoother = [SceneSpectrum(table * _power_law(table.shape, axis, q, self.knee))
                     for axis in (0, 1) for q in self.exponents]
-        self._set_members((self.base, *smoother), (0.0, *self.exponents * 2))
+        axes = [axis for axis in (0, 1) for _ in self.exponents]
+        self._set_members((base, *smoother), (0.0, *self.exponents * 2), (None, *axes))
 
-    def _set_members(self, members, member_exponents):
+    def _set_members(self, members, member_exponents, member_axes):
         self.members = tuple(members)
+        self.base = self.members[0]
         self.member_exponents = tuple(float(q) for q in member_exponents)
+        self.member_axes = tuple(member_axes)
         names = "".join(m.token if isinstance(m, SceneSpectrum) else repr(float(m))
                         for m in self.members)
         self.token = hashlib.sha256(
@@ -107,14 +115,20 @@ class LocalSmoothness:
 
     def along(self, angle):
         """The same family for the profiles across ``angle`` (see
-        :meth:`SceneSpectrum.along`): each member read along them, the same prices."""
+        :meth:`SceneSpectrum.along`): each member read along them (a table of one row, so
+        every member is scored), the same prices."""
         profiles = object.__new__(LocalSmoothness)
-        profiles.base, profiles.exponents = self.base, self.exponents
-        profiles.price, profiles.knee = self.price, self.knee
+        profiles.exponents, profiles.price, profiles.knee = self.exponents, self.price, self.knee
         profiles._set_members(
             [m.along(angle) if isinstance(m, SceneSpectrum) else m for m in self.members],
-            self.member_exponents)
+            self.member_exponents, [None if axis is None else 1 for axis in self.member_axes])
         return profiles
+
+    def scored_on(self, prior_axes):
+        """The indices of the members that differ from the base on patches whose prior acts
+        along ``prior_axes`` (:func:`blurmap.engine.prior_axes`), the base first."""
+        return [i for i, axis in enumerate(self.member_axes)
+                if axis is None or axis in prior_axes]
 
     def prices(self, n_pixels):
         """The price of each member in units of ``log GL`` on patches of ``n_pixels``."""
@@ -138,12 +152,19 @@ def check_prior(scene_blur):
     return scene_blur if isinstance(scene_blur, LocalSmoothness) else check_scene_blur(scene_blur)
 
 
+def check_price(price):
+    """``price`` as a float, finite and >= 0 (nats), or a TypeError / ValueError."""
+    return _checked_number(price, "price", low=0.0)
+
+
 def _table_of(base):
-    """The base's ratio ``r`` at the nodes of a SceneSpectrum table."""
+    """The base's ratio ``r`` at the nodes of a SceneSpectrum table (a wide scene blur's
+    kept above the smallest positive float)."""
     if isinstance(base, SceneSpectrum):
         return np.array(base.ratio)
     omega = np.pi * np.arange(TABLE_NODES) / TABLE_NODES
-    return np.exp(-base ** 2 * (omega[:, None] ** 2 + omega[None, :] ** 2))
+    table = np.exp(-base ** 2 * (omega[:, None] ** 2 + omega[None, :] ** 2))
+    return np.maximum(table, np.finfo(np.float64).tiny)
 
 
 def _power_law(shape, axis, exponent, knee):
