@@ -77,10 +77,10 @@ def test_each_psf_takes_the_member_of_least_cost_plus_price():
     bank = PSFBank.from_spec(BANK)
     grid = PatchGrid.for_image(image.shape, (9, 9), step=4)
     cache = DecompositionCache(disk=False)
-    prior = LocalSmoothness(0.3, price=2.0)
+    prior = LocalSmoothness(0.3, price=0.02)  # nats per pixel difference
     members = [score_grid(image, bank, grid, scene_blur=m, cache=cache) for m in prior.members]
     family = score_grid(image, bank, grid, scene_blur=prior, cache=cache)
-    priced = np.stack([s.cost + 2 * 2.0 * q / 80 for s, q in
+    priced = np.stack([s.cost + 2 * 0.02 * q for s, q in
                        zip(members, prior.member_exponents, strict=True)])
     np.testing.assert_allclose(family.cost, priced.min(axis=0), rtol=0, atol=1e-14)
     chosen = priced.argmin(axis=0)
@@ -142,7 +142,7 @@ def test_a_static_texture_smoother_along_its_rows_reads_static(three_thirds):
     options = {"patch": 25, "step": 8, "cache": cache}
     plain = identify(image, bank, **options)
     free = identify(image, bank, local_smoothness=0.0, **options)
-    priced = identify(image, bank, local_smoothness=10.0, **options)
+    priced = identify(image, bank, local_smoothness=10 / 624, **options)  # 10 nats a patch
     left, middle, moving = shares(plain, truth)
     # the paper's prior reads the smoother texture as a horizontal motion ...
     assert middle < 0.2 and left > 0.9 and moving > 0.9

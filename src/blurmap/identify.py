@@ -120,8 +120,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     local_smoothness : bool or float, optional
         True: each patch may take a scene smoother than the prior along its rows or its
         columns, at a price (:class:`blurmap.engine.LocalSmoothness` of the prior above, the
-        pilot's excepted, at :data:`blurmap.engine.SMOOTHNESS_PRICE` nats); a number: that
-        price in nats (1 is one nat, not True). For static textures smoother along one axis
+        pilot's excepted, at :data:`blurmap.engine.SMOOTHNESS_PRICE` nats per pixel
+        difference, 45 on a 25 x 25 patch); a number: that price (1 is one nat per pixel
+        difference, not True). For static textures smoother along one axis
         than the image's sharpest regions (fur, grain), which read as short motions along
         it: with ``scene_blur="sharpest"`` and
         :func:`blurmap.appearance.refine_with_appearance`, ``benchmarks/results/prior.md``
@@ -430,7 +431,7 @@ def _smoothness_price(local_smoothness, scene_blur):
     elif isinstance(local_smoothness, numbers.Real):
         price = check_price(local_smoothness)
     else:
-        raise TypeError(f"local_smoothness must be a bool or a price in nats, got "
+        raise TypeError(f"local_smoothness must be a bool or a price in nats per pixel, got "
                         f"{local_smoothness!r:.60}")
     if price is not None and isinstance(scene_blur, LocalSmoothness):
         raise ValueError("local_smoothness with a LocalSmoothness scene_blur: give it once")

@@ -276,7 +276,7 @@ def cheapest_member(scores, family, *, members=None):
     members (``projection``: the base's route)."""
     first = scores[0]
     members = range(len(family.members)) if members is None else members
-    prices = family.prices(first.grid.n_pixels)[list(members)]
+    prices = family.prices()[list(members)]
     cost = np.stack([s.cost + price for s, price in zip(scores, prices, strict=True)])
     chosen = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)[None]
 

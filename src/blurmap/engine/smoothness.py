@@ -21,11 +21,14 @@ SMOOTHNESS_EXPONENTS = (0.5, 1.0)
 """Exponents ``q`` of the power law of the smoother members, each along each axis."""
 SMOOTHNESS_KNEE = 0.1
 """Frequency (cycles per px) from which a smoother member steepens the base's spectrum."""
-SMOOTHNESS_PRICE = 45.0
-"""Nats of log-likelihood a member of exponent ``q`` costs, times ``q``. Measured on the Fig. 4
-scene over ten backgrounds (``benchmarks/results/prior.md`` (e)): at 35 to 40 nats one object
-of brick's dissolves into a smooth static scene (IoU 0.66), at 50 nats chelsea's fur keeps
-reading as motion (its lower object at 0.77); 45 is between."""
+SMOOTHNESS_PRICE = 45.0 / 624
+"""Nats of log-likelihood per pixel difference that a member of exponent ``q`` costs, times
+``q``: 45 nats on a 25 x 25 patch (624 differences), about 12 on the 13 x 13 windows of
+:func:`blurmap.outlines.refine_outlines`, 1.7 on a profile of 25 samples. A rate, so that a
+member wins where it explains more per pixel than it costs, whatever the window. Measured on
+the Fig. 4 scene over ten backgrounds (``benchmarks/results/prior.md`` (e)): at 35 to 40
+nats on a 25 x 25 patch one object of brick's dissolves into a smooth static scene (IoU
+0.66), at 50 to 55 chelsea's fur keeps reading as motion; 45 is between."""
 TABLE_NODES = 32
 """Nodes along each axis of the table of a scene blur's smoother members."""
 
@@ -42,9 +45,9 @@ class LocalSmoothness:
     its rows). On a patch of one row or one column the members of the other axis are the
     base and are not scored. Scored under it (:func:`blurmap.scoring.score_grid`,
     ``identify(..., local_smoothness=True)``), every PSF takes on every patch the member that
-    minimises ``log GL + 2 price q / (N - 1)`` over alpha (eq. 3's profile likelihood,
-    ``GL^(-(N-1)/2)``, less ``price * q`` nats): the smoothness fitted per patch jointly with
-    alpha, exactly.
+    minimises ``log GL + 2 price q`` over alpha (eq. 3's profile likelihood,
+    ``GL^(-(N-1)/2)``, less ``price (N - 1) q`` nats on a patch of ``N`` pixels): the
+    smoothness fitted per patch jointly with alpha, exactly.
 
     Parameters
     ----------
@@ -54,7 +57,8 @@ class LocalSmoothness:
         The exponents ``q`` (> 0) of the smoother members (default
         :data:`SMOOTHNESS_EXPONENTS`).
     price : float, optional
-        Nats per unit of ``q`` (>= 0; default :data:`SMOOTHNESS_PRICE`).
+        Nats per pixel difference and unit of ``q`` (>= 0; default
+        :data:`SMOOTHNESS_PRICE`, 45 nats on a 25 x 25 patch).
     knee : float, optional
         ``lambda_0``'s frequency, cycles per px in (0, 0.5) (default
         :data:`SMOOTHNESS_KNEE`).
@@ -130,9 +134,9 @@ class LocalSmoothness:
         return [i for i, axis in enumerate(self.member_axes)
                 if axis is None or axis in prior_axes]
 
-    def prices(self, n_pixels):
-        """The price of each member in units of ``log GL`` on patches of ``n_pixels``."""
-        return 2.0 * self.price * np.array(self.member_exponents) / max(n_pixels - 1, 1)
+    def prices(self):
+        """The price of each member in units of ``log GL`` (the same on every patch)."""
+        return 2.0 * self.price * np.array(self.member_exponents)
 
     def __eq__(self, other):
         if not isinstance(other, LocalSmoothness):
@@ -153,7 +157,8 @@ def check_prior(scene_blur):
 
 
 def check_price(price):
-    """``price`` as a float, finite and >= 0 (nats), or a TypeError / ValueError."""
+    """``price`` as a float, finite and >= 0 (nats per pixel difference), or a TypeError /
+    ValueError."""
     return _checked_number(price, "price", low=0.0)
 
 
