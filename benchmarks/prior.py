@@ -592,9 +592,10 @@ def main():
         "`identify(..., local_smoothness=True)`, each PSF scored on each patch under the "
         "spectrum and under it made smoother along the rows or the columns (a power law of "
         f"exponent {' or '.join(map(str, SMOOTHNESS_EXPONENTS))} from {SMOOTHNESS_KNEE} "
-        f"cycles per px), each at a price of {SMOOTHNESS_PRICE:.0f} nats per unit of "
-        "exponent, keeping the best (`blurmap.engine.LocalSmoothness`); the smaller windows "
-        "of the outlines are scored under it too.", "",
+        f"cycles per px), each at a price of {SMOOTHNESS_PRICE:.4f} nats per pixel "
+        f"difference and unit of exponent ({SMOOTHNESS_PRICE * 624:.0f} nats on a 25 x 25 "
+        "patch), keeping the best (`blurmap.engine.LocalSmoothness`); the smaller windows "
+        "of the outlines and the aperture's profiles are scored under it too.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

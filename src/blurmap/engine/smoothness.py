@@ -26,9 +26,11 @@ SMOOTHNESS_PRICE = 45.0 / 624
 ``q``: 45 nats on a 25 x 25 patch (624 differences), about 12 on the 13 x 13 windows of
 :func:`blurmap.outlines.refine_outlines`, 1.7 on a profile of 25 samples. A rate, so that a
 member wins where it explains more per pixel than it costs, whatever the window. Measured on
-the Fig. 4 scene over ten backgrounds (``benchmarks/results/prior.md`` (e)): at 35 to 40
-nats on a 25 x 25 patch one object of brick's dissolves into a smooth static scene (IoU
-0.66), at 50 to 55 chelsea's fur keeps reading as motion; 45 is between."""
+the Fig. 4 scene (``benchmarks/results/prior.md`` (e); scratch sweeps over four of its
+backgrounds): 35 and 45 nats on a 25 x 25 patch meet the same ones, at 55 chelsea's static
+fur reads as motion again on one seed (its lower object 0.66). A price per patch instead
+(the same nats on every window) let brick's upper object dissolve into a smooth static
+scene at 35 to 40 (IoU 0.66)."""
 TABLE_NODES = 32
 """Nodes along each axis of the table of a scene blur's smoother members."""
 
