@@ -208,17 +208,19 @@ def test_defaults_keep_one_scale_under_a_family():
         assert isinstance(bmap.scene_blur, LocalSmoothness)
 
 
-def test_one_row_patches_score_only_the_members_along_them():
+def test_one_row_patches_and_profiles_take_the_base():
     image = np.random.default_rng(2).random((6, 60))
     bank = PSFBank.motion([1, 3])
     grid = PatchGrid.for_image(image.shape, (1, 20), step=(1, 10))
-    prior = LocalSmoothness(0.0, price=0.0)
-    assert prior.scored_on((1,)) == [0, 3, 4] and prior.scored_on((0, 1)) == [0, 1, 2, 3, 4]
+    prior = LocalSmoothness(0.0, price=0.0)  # free: any member would win somewhere
+    assert prior.scored_on((1,)) == [0] and prior.scored_on((0, 1)) == [0, 1, 2, 3, 4]
     family = score_grid(image, bank, grid, scene_blur=prior, cache=False)
-    along = [score_grid(image, bank, grid, scene_blur=prior.members[i], cache=False).cost
-             for i in (0, 3, 4)]
-    np.testing.assert_array_equal(family.cost, np.min(along, axis=0))
-    assert family.timings["modes_total"] == 3 * len(bank) * 19
+    base = score_grid(image, bank, grid, cache=False)
+    np.testing.assert_array_equal(family.cost, base.cost)
+    assert family.timings["modes_total"] == len(bank) * 19
+    spectrum = SceneSpectrum(np.random.default_rng(3).uniform(0.5, 2, (6, 6)))
+    assert LocalSmoothness(spectrum).along(0.3) == spectrum.along(0.3)
+    assert LocalSmoothness(0.4).along(0.3) == 0.4
 
 
 def test_a_wide_scene_blur_has_members_too():

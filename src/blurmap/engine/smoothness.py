@@ -44,8 +44,8 @@ class LocalSmoothness:
     eigenvalue of the first differences, and ``lambda_0`` its value at ``knee`` cycles per
     px): the coarse frequencies as in the base, the fine ones falling faster. Axis 0 first
     (a scene smoother down its columns: less vertical detail), then axis 1 (smoother along
-    its rows). On a patch of one row or one column the members of the other axis are the
-    base and are not scored. Scored under it (:func:`blurmap.scoring.score_grid`,
+    its rows). Only 2-D patches score the members: a patch of one row or one column, and
+    the aperture's profiles, take the base. Scored under it (:func:`blurmap.scoring.score_grid`,
     ``identify(..., local_smoothness=True)``), every PSF takes on every patch the member that
     minimises ``log GL + 2 price q`` over alpha (eq. 3's profile likelihood,
     ``GL^(-(N-1)/2)``, less ``price (N - 1) q`` nats on a patch of ``N`` pixels): the
@@ -120,21 +120,17 @@ class LocalSmoothness:
             f"{names}|{self.member_exponents}|{self.price!r}".encode()).hexdigest()[:16]
 
     def along(self, angle):
-        """The same family for the profiles across ``angle`` (see
-        :meth:`SceneSpectrum.along`): each member read along them (a table of one row, so
-        every member is scored), the same prices."""
-        profiles = object.__new__(LocalSmoothness)
-        profiles.exponents, profiles.price, profiles.knee = self.exponents, self.price, self.knee
-        profiles._set_members(
-            [m.along(angle) if isinstance(m, SceneSpectrum) else m for m in self.members],
-            self.member_exponents, [None if axis is None else 1 for axis in self.member_axes])
-        return profiles
+        """The prior of the profiles across ``angle`` (:mod:`blurmap.aperture`): the base's,
+        read along them (:meth:`SceneSpectrum.along`). A profile has one axis, and a scene
+        smoother along one axis than along the other needs two."""
+        return self.base.along(angle) if isinstance(self.base, SceneSpectrum) else self.base
 
     def scored_on(self, prior_axes):
-        """The indices of the members that differ from the base on patches whose prior acts
-        along ``prior_axes`` (:func:`blurmap.engine.prior_axes`), the base first."""
-        return [i for i, axis in enumerate(self.member_axes)
-                if axis is None or axis in prior_axes]
+        """The indices of the members scored on patches whose prior acts along
+        ``prior_axes`` (:func:`blurmap.engine.prior_axes`): all on 2-D patches, the base
+        alone on a row or a column of pixels, where smoother along its one axis would be a
+        blur along it (a motion's, but for the zeros of its spectrum)."""
+        return list(range(len(self.members))) if len(prior_axes) == 2 else [0]
 
     def prices(self):
         """The price of each member in units of ``log GL`` (the same on every patch)."""
