@@ -595,7 +595,8 @@ def main():
         f"cycles per px), each at a price of {SMOOTHNESS_PRICE:.4f} nats per pixel "
         f"difference and unit of exponent ({SMOOTHNESS_PRICE * 624:.0f} nats on a 25 x 25 "
         "patch), keeping the best (`blurmap.engine.LocalSmoothness`); the smaller windows "
-        "of the outlines and the aperture's profiles are scored under it too.", "",
+        "of the outlines are scored under it too, the aperture's profiles under the "
+        "spectrum alone.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
         f"({', '.join(settings['held_out'])}):", "",

@@ -24,7 +24,7 @@ SMOOTHNESS_KNEE = 0.1
 SMOOTHNESS_PRICE = 45.0 / 624
 """Nats of log-likelihood per pixel difference that a member of exponent ``q`` costs, times
 ``q``: 45 nats on a 25 x 25 patch (624 differences), about 12 on the 13 x 13 windows of
-:func:`blurmap.outlines.refine_outlines`, 1.7 on a profile of 25 samples. A rate, so that a
+:func:`blurmap.outlines.refine_outlines`. A rate, so that a
 member wins where it explains more per pixel than it costs, whatever the window. Measured on
 the Fig. 4 scene (``benchmarks/results/prior.md`` (e); scratch sweeps over four of its
 backgrounds): 35 and 45 nats on a 25 x 25 patch meet the same ones, at 55 chelsea's static
