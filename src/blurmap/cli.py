@@ -510,8 +510,10 @@ def _cmd_batch(args):
         raise CommandError(f"--workers must be at least 1, got {args.workers}")
     # the decompositions of the bank, computed once here and scattered to every worker
     cache = DecompositionCache(disk=not args.no_cache)
-    prior = scene_blur if not isinstance(scene_blur, str) else 0.0  # fitted: per image
-    for member in LocalSmoothness(prior).members if args.local_smoothness else [prior]:
+    fitted = isinstance(scene_blur, str)  # per image: only the paper's prior to warm
+    prior = 0.0 if fitted else scene_blur
+    smooth = args.local_smoothness and not fitted
+    for member in LocalSmoothness(prior).members if smooth else [prior]:
         cache.get_many(bank.psfs, as_pair(args.patch, "--patch"), args.method, member)
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,
