@@ -151,7 +151,7 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     if base is None:
         base = np.full(len(bmap.bank), 1.0 / len(bmap.bank))
-    cost_of_base = -np.log(base if base.ndim == 3 else base[:, None, None])
+    cost_of_base = _cost_of(base)
     features = patch_features(grey, bmap.grid, means=means)
 
     def relabelled(prior):
@@ -159,8 +159,7 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
     current = relabelled(base) if labels is None else _checked_labels(labels, bmap)
     for done in range(1, rounds + 1):
-        densities = label_log_densities(features, current, len(bmap.bank))
-        prior = _positive(_softmax_of_negative(cost_of_base - weight * densities))
+        prior = _weighed_prior(cost_of_base, features, current, weight)
         if done == rounds:
             return AppearancePrior(prior, current, rounds, False)
         found = relabelled(prior)
@@ -260,10 +259,13 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
     if band_no_blur is not None:
         check_probability(band_no_blur, "band_no_blur")
-    grey, _ = _checked_images(image, channel_axis, bmap.grid)
+    grey, means = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
     refinements = check_count(refinements, "refinements", minimum=1)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
+    cost_of_base = _cost_of(base if base is not None
+                            else np.full(len(bmap.bank), 1.0 / len(bmap.bank)))
+    features = patch_features(grey, bmap.grid, means=means)  # once, for every refinement
     windows = {}  # the smaller windows' posterior: scored once, for every refinement
 
     def refined(prior, band):
@@ -274,10 +276,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     current = refined(label_prior, outlines.BAND_NO_BLUR_PRIOR)
     started = time.perf_counter()
     settled, done = False, 0
-    while done < refinements and not settled:  # given labels, one round: no regularize
-        looks = appearance_prior(bmap, image, channel_axis=channel_axis, labels=current.label,
-                                 weight=weight, rounds=1, label_prior=label_prior)
-        found = refined(looks.prior, band_no_blur)
+    while done < refinements and not settled:  # appearance_prior(labels=, rounds=1)
+        prior = _weighed_prior(cost_of_base, features, current.label, weight)
+        found = refined(prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
     current.regularization["appearance"] = {
@@ -385,6 +386,18 @@ def _checked_labels(labels, bmap):
     if labels.min() < 0 or labels.max() >= len(bmap.bank):
         raise ValueError(f"labels must lie in 0..{len(bmap.bank) - 1} (every patch labelled)")
     return labels
+
+
+def _cost_of(base):
+    """``-log`` of a checked label prior, (K,) or (K, rows, cols), broadcast per patch."""
+    return -np.log(base if base.ndim == 3 else base[:, None, None])
+
+
+def _weighed_prior(cost_of_base, features, labels, weight):
+    """One round's prior: the label prior weighed by each label's density at every patch's
+    features, to the power ``weight``."""
+    densities = label_log_densities(features, labels, len(cost_of_base))
+    return _positive(_softmax_of_negative(cost_of_base - weight * densities))
 
 
 def _checked_images(image, channel_axis, grid):
