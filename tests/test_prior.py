@@ -177,10 +177,6 @@ def test_identify_refuses_an_unknown_scene_blur_before_any_work():
     with pytest.raises(ValueError, match="2-D patches"):
         identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur="sharpest",
                  cache=False)
-    colour = np.random.default_rng(0).random((40, 40, 3))
-    with pytest.raises(ValueError, match="luminance"):
-        identify(colour, PSFBank.motion([1, 2]), patch=15, channel_axis=-1, channels="joint",
-                 scene_blur="sharpest", cache=False)
     with pytest.raises(TypeError, match="scene_blur"):
         identify(image, PSFBank.motion([1, 2]), patch=(1, 20), scene_blur=[1], cache=False)
 

@@ -10,6 +10,8 @@ from scipy import fft
 
 from blurmap import BlurMap, DecompositionCache, PSFBank, identify, outlines, regularize, simulate
 from blurmap.bank import gaussian_psf
+from blurmap.channels import score_joint
+from blurmap.checks import as_float_image
 from blurmap.cli import main
 from blurmap.engine import (
     SMOOTHNESS_PRICE,
@@ -18,11 +20,12 @@ from blurmap.engine import (
     decompose,
     log_gl_grid,
 )
+from blurmap.execution import Execution
 from blurmap.grid import PatchGrid
 from blurmap.outlines import refine_outlines
 from blurmap.posterior import no_blur_prior
 from blurmap.prior import MIN_SHARP_PATCHES
-from blurmap.scoring import score_grid
+from blurmap.scoring import AlphaSearch, score_grid
 from blurmap.simulation import patch_truth
 from cli_runs import identify_args
 from test_prior import dense_log_gl, gaussian_free_field
@@ -187,13 +190,9 @@ def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch)
     ({"local_smoothness": "yes"}, TypeError, "a bool or a price"),
     ({"local_smoothness": True, "scales": (1, 2)}, ValueError, "scales=1"),
     ({"local_smoothness": True, "scene_blur": LocalSmoothness(0.0)}, ValueError, "once"),
-    ({"local_smoothness": True, "channel_axis": -1, "channels": "joint"}, ValueError,
-     "joint"),
 ])
 def test_bad_local_smoothness_is_refused(options, error, match):
-    image = np.random.default_rng(0).random((40, 40, 3))
-    if "channel_axis" not in options:
-        image = image[..., 0]
+    image = np.random.default_rng(0).random((40, 40))
     with pytest.raises(error, match=match):
         identify(image, PSFBank.from_spec(BANK), patch=15, cache=False, **options)
 
@@ -265,3 +264,56 @@ def test_cli_local_smoothness(three_thirds, tmp_path):
     assert main([*common, "--local-smoothness", "--scales", "1,2", "--out",
                  str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+    colour = identify_args(tmp_path, np.repeat(image[:, :120, None], 3, axis=-1), BANK,
+                           name="colour.npy", patch="25", step="8")
+    joint = tmp_path / "joint"
+    assert main([*colour, "--channels", "joint", "--scene-blur", "sharpest",
+                 "--local-smoothness", "--out", str(joint)]) == 0
+    record = json.loads((joint / "summary.json").read_text())["settings"]
+    assert record["scene_blur"]["base"] == {"spectrum": [25, 25]}
+    assert record["channels"] == "joint"
+
+
+def test_joint_channels_share_each_patchs_member():
+    # one channel smoother along its rows, one along its columns: each alone would take
+    # its own member; jointly a patch takes one, its price counted once on the mean cost
+    along_rows = smoother_along_rows(gaussian_free_field((40, 40), 4), 1.0)
+    along_cols = smoother_along_rows(gaussian_free_field((40, 40), 5), 1.0).T
+    noise = np.random.default_rng(6).normal(0, 0.005, (3, 40, 40))
+    channels = [along_rows + noise[0], along_cols + noise[1],
+                gaussian_free_field((40, 40), 7) + noise[2]]
+    bank = PSFBank.from_spec(BANK)
+    grid = PatchGrid.for_image((40, 40), (9, 9), step=4)
+    cache = DecompositionCache(disk=False)
+    prior = LocalSmoothness(0.3, price=0.02)
+    member_costs = np.stack([np.mean([score_grid(c, bank, grid, scene_blur=m, cache=cache).cost
+                                      for c in channels], axis=0) for m in prior.members])
+    priced = member_costs + 2 * 0.02 * np.array(prior.member_exponents)[:, None, None, None]
+    joint = score_joint(channels, bank, grid, np.ones(grid.shape, bool), method="exact",
+                        search=AlphaSearch(), execution=Execution(), cache=cache,
+                        scene_blur=prior)
+    np.testing.assert_allclose(joint.cost, priced.min(axis=0), rtol=0, atol=1e-14)
+    assert joint.scene_blur == prior
+    each_its_own = np.mean([score_grid(c, bank, grid, scene_blur=prior, cache=cache).cost
+                            for c in channels], axis=0)
+    assert np.all(joint.cost >= each_its_own - 1e-14)
+    assert np.mean(joint.cost > each_its_own + 1e-9) > 0.2  # the channels disagree there
+    image = np.stack(channels, axis=-1)
+    bmap = identify(image, bank, patch=9, step=4, channel_axis=-1, channels="joint",
+                    local_smoothness=0.02, scene_blur=0.3, score_all=True, cache=cache)
+    np.testing.assert_allclose(bmap.scores.cost, joint.cost, rtol=0, atol=1e-14)
+
+
+def test_sharpest_on_joint_channels_of_a_grey_scene_is_the_grey_map(three_thirds):
+    image, _, bank, cache = three_thirds
+    rgb = np.repeat(image[:, :120, None], 3, axis=-1)
+    grey = as_float_image(rgb, channel_axis=-1)  # what the texture test and the pilot read
+    options = {"patch": 25, "step": 8, "scene_blur": "sharpest", "local_smoothness": True,
+               "cache": cache}
+    joint = identify(rgb, bank, channel_axis=-1, channels="joint", **options)
+    alone = identify(grey, bank, **options)
+    assert isinstance(joint.scene_blur.base, SceneSpectrum)
+    np.testing.assert_allclose(joint.scene_blur.base.ratio, alone.scene_blur.base.ratio,
+                               rtol=1e-9)
+    np.testing.assert_array_equal(joint.label, alone.label)
+    np.testing.assert_allclose(joint.cost, alone.cost, rtol=0, atol=1e-9, equal_nan=True)

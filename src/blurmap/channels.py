@@ -7,13 +7,57 @@ three times the evidence of one: the joint cost kept is the *mean* of the channe
 on the scale of one channel's, which the calibrated posterior of
 :mod:`blurmap.posterior` reads as one channel's evidence (a conservative choice; the
 argmin is the same as the sum's).
+
+Under a family of priors (:class:`blurmap.engine.LocalSmoothness`), the channels of a patch
+share its member as they share its PSF: one scene, one smoothness. :func:`score_joint` takes,
+per PSF and patch, the member of least joint cost plus its price, counted once on that
+one-channel scale (:func:`blurmap.scoring.cheapest_member`).
 """
 
 import dataclasses
 
 import numpy as np
 
+from . import engine
+from .scoring import cheapest_member, score_checked
+
 CHANNEL_MODES = ("luminance", "joint")
+
+
+def score_joint(channels, bank, grid, mask, *, method, search, execution, cache,
+                scene_blur=0.0):
+    """The joint scores of the channels of one image (:func:`joint_scores`), each scored by
+    :func:`blurmap.scoring.score_checked`; under a :class:`blurmap.engine.LocalSmoothness`,
+    the member of least joint ``cost + price`` per PSF and patch, shared by the channels.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> from blurmap.cache import DecompositionCache
+    >>> from blurmap.engine import LocalSmoothness
+    >>> from blurmap.execution import Execution
+    >>> from blurmap.grid import PatchGrid
+    >>> from blurmap.scoring import AlphaSearch
+    >>> rng = np.random.default_rng(0)
+    >>> channels = [rng.random((24, 24)) for _ in range(3)]
+    >>> grid = PatchGrid.for_image((24, 24), 8, step=8)
+    >>> family = LocalSmoothness(0.0)
+    >>> scores = score_joint(channels, PSFBank.motion([1, 3]), grid, np.ones(grid.shape, bool),
+    ...                      method="exact", search=AlphaSearch(), execution=Execution(),
+    ...                      cache=DecompositionCache(disk=False), scene_blur=family)
+    >>> scores.cost.shape, scores.scene_blur == family
+    ((2, 3, 3), True)
+    """
+    def joint(prior):
+        return joint_scores([score_checked(channel, bank, grid, mask, method=method,
+                                           search=search, execution=execution, cache=cache,
+                                           scene_blur=prior) for channel in channels])
+
+    if isinstance(scene_blur, engine.LocalSmoothness):
+        members = scene_blur.scored_on(engine.prior_axes(grid.patch))
+        return cheapest_member([joint(scene_blur.members[i]) for i in members], scene_blur,
+                               members=members)
+    return joint(scene_blur)
 
 
 def joint_scores(per_channel):

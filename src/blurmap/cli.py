@@ -340,12 +340,10 @@ def _checked_prior_options(args, bank):
             raise CommandError(f"{option} is an option of the regularised map: give "
                                "--regularize too")
     if args.scene_blur == "sharpest":
-        check_sharpest(bank, args.patch, args.channels)
+        check_sharpest(bank, args.patch)
     scales = _scales(args.scales)
     if args.local_smoothness and scales is not None and scales != (1,):
         raise CommandError("--local-smoothness reads one scale: leave --scales out or give 1")
-    if args.local_smoothness and args.channels == "joint":
-        raise CommandError("--local-smoothness is not for --channels joint yet")
     return _label_prior(args, bank)
 
 

@@ -17,7 +17,7 @@ from .aperture import aperture_evidence
 from .aperture import applies as aperture_applies
 from .bank import PSFBank
 from .cache import DecompositionCache, resolve_cache
-from .channels import CHANNEL_MODES, joint_scores
+from .channels import CHANNEL_MODES, score_joint
 from .checks import as_float_channels, as_float_image, check_choice
 from .eight_bit import (
     check_dither,
@@ -112,7 +112,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         under ``"auto"`` that read as sharp (:func:`blurmap.prior.scene_spectrum`; the
         pilot doubles the time), for motion scenes whose static regions are smoother or
         more oriented than the paper's prior; use it with
-        ``regularize(..., label_prior=0.5)``; not with ``channels="joint"``. A
+        ``regularize(..., label_prior=0.5)``; with ``channels="joint"`` the pilot is
+        joint and the spectrum is measured on every channel of its sharp patches. A
         :class:`blurmap.engine.SceneSpectrum`: that spectrum. Recorded in
         ``bmap.scene_blur``; ``bmap.timings["sharp_patches"]``: how many patches the
         spectrum was measured on (with fewer than :data:`blurmap.prior.MIN_SHARP_PATCHES`,
@@ -127,8 +128,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         it: with ``scene_blur="sharpest"`` and
         :func:`blurmap.appearance.refine_with_appearance`, ``benchmarks/results/prior.md``
         (e). One scoring per member (five on 2-D patches; with ``"sharpest"`` about three
-        times the time); one scale; not with ``channels="joint"``; recorded in
-        ``bmap.scene_blur``.
+        times the time); one scale; with ``channels="joint"`` the channels of a patch share
+        its member as they share its PSF (:func:`blurmap.channels.score_joint`); recorded
+        in ``bmap.scene_blur``.
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs
@@ -270,9 +272,6 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
     smooth = smoothness_price is not None or isinstance(scene_blur, LocalSmoothness)
-    if smooth and colour is not None:
-        raise ValueError("local smoothness is not for channels='joint' yet: each channel "
-                         "would take its own member")
     if scales is None:
         several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
             and colour is None and not smooth
@@ -283,7 +282,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
             raise ValueError("scene_blur must be a number of px, 'auto' or 'sharpest', got "
                              f"{scene_blur!r}")
         if scene_blur == "sharpest":
-            check_sharpest(bank, patch, channels if colour is not None else "luminance")
+            check_sharpest(bank, patch)
     else:
         scene_blur = check_prior(scene_blur)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
@@ -345,10 +344,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
     def labelled(scene_blur, cache):
         t0 = time.perf_counter()
-        scores = [score_checked(channel, bank, grid, scored, method=method, search=search,
-                                execution=execution, cache=cache, scene_blur=scene_blur)
-                  for channel in (colour or [image])]
-        scores = joint_scores(scores) if colour is not None else scores[0]
+        options = {"method": method, "search": search, "execution": execution, "cache": cache,
+                   "scene_blur": scene_blur}
+        scores = (score_checked(image, bank, grid, scored, **options) if colour is None
+                  else score_joint(colour, bank, grid, scored, **options))
         score_s = time.perf_counter() - t0 - scores.timings["decompose_s"]
         timings = {"texture_s": texture_s, "scene_blur_fit_s": fit_s, "score_s": score_s,
                    **scores.timings, "cache_hits": cache.hits, "cache_misses": cache.misses}
@@ -370,7 +369,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
     bmap = labelled(scene_blur if sharpest else smoothed(scene_blur), cache)
     if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
-        fitted = scene_spectrum(image, bmap)
+        fitted = scene_spectrum(image, bmap, channels=colour)
         measured = isinstance(fitted.scene_blur, SceneSpectrum)
         if measured or smoothness_price is not None:
             fit_s = time.perf_counter() - started - texture_s

@@ -140,7 +140,7 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
                         patches=int(chosen.sum()))
 
 
-def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
+def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     """The scene's spectrum, measured on the patches of the image that read as sharp.
 
     The patches of a pilot map whose most probable PSF is the bank's no-blur one, under a
@@ -159,6 +159,11 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
         (:meth:`blurmap.PSFBank.no_blur`).
     no_blur_prior : float, optional
         In (0, 1): the prior of the no-blur PSF (0.5: as likely sharp as blurred).
+    channels : list of array_like, 2-D, optional
+        The colour channels of a pilot identified on them jointly
+        (``identify(..., channels="joint")``): the spectrum is measured on the sharp patches
+        of every channel (their noise is the pilot's, the channels' root mean square), as
+        the channels' scores share the prior. Default: on ``image``.
 
     Returns
     -------
@@ -169,7 +174,8 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
     Raises
     ------
     ValueError
-        A bank without a no-blur PSF, 1-D patches, an image of another shape, a bad prior.
+        A bank without a no-blur PSF, 1-D patches, an image or a channel of another shape, a
+        bad prior.
 
     Notes
     -----
@@ -195,10 +201,13 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
     >>> fit.patches >= 20, type(fit.scene_blur).__name__
     (True, 'SceneSpectrum')
     """
-    image = as_float_image(image)
     grid = pilot.grid
-    if image.shape != grid.image_shape:
-        raise ValueError(f"image of shape {image.shape} for a map of {grid.image_shape}")
+    measured_on = [as_float_image(c) for c in ([image] if channels is None else channels)]
+    if not measured_on:
+        raise ValueError("channels must hold at least one channel")
+    for c in measured_on:
+        if c.shape != grid.image_shape:
+            raise ValueError(f"image of shape {c.shape} for a map of {grid.image_shape}")
     none = pilot.bank.no_blur()
     if not none:
         raise ValueError("a scene spectrum is measured on the patches the bank's no-blur PSF "
@@ -219,7 +228,7 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR):
         return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
                                 patches=int(sharp.sum()))
     noise = engine.noise_sigma(residual[sharp], grid.n_pixels)
-    spectrum = measured_spectrum(grid.windows(image)[sharp],
+    spectrum = measured_spectrum(np.concatenate([grid.windows(c)[sharp] for c in measured_on]),
                                  noise_variance=float(np.median(noise)) ** 2)
     return SceneSpectrumFit(scene_blur=spectrum, pilot=pilot.scene_blur,
                             patches=int(sharp.sum()))
@@ -265,7 +274,7 @@ def measured_spectrum(windows, *, noise_variance=0.0):
                                     floor * eigenvalues.max()))
 
 
-def check_sharpest(bank, patch, channels="luminance"):
+def check_sharpest(bank, patch):
     """Whether ``identify(..., scene_blur="sharpest")`` can run, before any work.
 
     Parameters
@@ -274,8 +283,6 @@ def check_sharpest(bank, patch, channels="luminance"):
         It needs a no-blur PSF (:meth:`blurmap.PSFBank.no_blur`).
     patch : int or (int, int)
         2-D patches: the spectrum is measured on them.
-    channels : {"luminance", "joint"}, optional
-        The spectrum is measured on the luminance: not with joint channels.
 
     Raises
     ------
@@ -293,9 +300,6 @@ def check_sharpest(bank, patch, channels="luminance"):
     if min(as_pair(patch, "patch")) < 2:
         raise ValueError("scene_blur='sharpest' needs 2-D patches: a spectrum is measured on "
                          "them")
-    if channels == "joint":
-        raise ValueError("scene_blur='sharpest' is measured on the luminance: use "
-                         "channels='luminance'")
 
 
 def fit_patch_shape(patch):
