@@ -245,11 +245,20 @@ def test_bad_members_are_refused(options):
         LocalSmoothness(0.0, **options)
 
 
-def test_dask_arrays_refuse_local_smoothness():
+@pytest.mark.parametrize("chunks", [(96, 120), (41, 37)])
+def test_a_dask_image_gives_the_in_memory_map_under_local_smoothness(three_thirds, chunks):
     da = pytest.importorskip("dask.array")
-    image = da.from_array(np.random.default_rng(0).random((40, 40)), chunks=20)
-    with pytest.raises(ValueError, match="local smoothness"):
-        identify(image, PSFBank.from_spec(BANK), patch=15, local_smoothness=True)
+    image, _, bank, cache = three_thirds
+    image = image[:, 40:200]
+    options = {"patch": 25, "step": 8, "local_smoothness": 10 / 624, "scene_blur": 0.3}
+    eager = identify(image, bank, cache=cache, **options)
+    lazy = identify(da.from_array(image, chunks=chunks), bank, cache=cache, **options)
+    assert lazy.scene_blur == eager.scene_blur == LocalSmoothness(0.3, price=10 / 624)
+    np.testing.assert_array_equal(lazy.label, eager.label)
+    np.testing.assert_array_equal(lazy.ambiguous, eager.ambiguous)
+    np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-10, equal_nan=True)
+    np.testing.assert_allclose(lazy.posterior, eager.posterior, atol=1e-9, equal_nan=True)
+    assert 0.1 < np.mean(eager.label[eager.estimated] == 0) < 0.9  # static and moving
 
 
 def test_cli_local_smoothness(three_thirds, tmp_path):

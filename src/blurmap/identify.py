@@ -33,7 +33,6 @@ from .engine import (
     SceneSpectrum,
     check_price,
     check_prior,
-    check_scene_blur,
 )
 from .execution import Execution
 from .grid import PatchGrid
@@ -391,8 +390,6 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
     unsupported = {f"scene_blur={scene_blur!r}": isinstance(scene_blur, str),
-                   "local smoothness": _smoothness_price(local_smoothness, scene_blur)
-                   is not None or isinstance(scene_blur, LocalSmoothness),
                    "several scales": not (scales is None or isinstance(scales, numbers.Integral)
                                           and scales == 1),
                    "channels='joint'": channels == "joint" and channel_axis is not None,
@@ -400,7 +397,10 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     named = [name for name, used in unsupported.items() if used]
     if named:
         raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
-    scene_blur = check_scene_blur(scene_blur)
+    price = _smoothness_price(local_smoothness, scene_blur)
+    scene_blur = check_prior(scene_blur)
+    if price is not None:
+        scene_blur = LocalSmoothness(scene_blur, price=price)
     shape = image.shape if channel_axis is None else tuple(
         n for axis, n in enumerate(image.shape) if axis != channel_axis % image.ndim)
     if len(shape) != 2 or min(shape) == 0:

@@ -17,8 +17,9 @@ The maps come back as numpy arrays in a :class:`BlurMap` (their size is the grid
 for the scores), equal to those of the in-memory ``identify`` on the same image: labels
 equal, costs to rounding (tested on chunkings not aligned with the step). The tasks run on
 dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
-is active. Not on dask arrays yet: ``scene_blur="auto"`` or ``"sharpest"`` (a given
-scene spectrum works), several scales and ``channels="joint"``.
+is active. A family of priors (``local_smoothness``) has its members' decompositions made
+beforehand, like the prior's. Not on dask arrays yet: ``scene_blur="auto"`` or
+``"sharpest"`` (a given scene spectrum works), several scales and ``channels="joint"``.
 
 :func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
 cluster of processes or a remote ``distributed`` cluster, with the decompositions computed
@@ -43,6 +44,7 @@ from .aperture import (
 )
 from .aperture import applies as aperture_applies
 from .checks import _native_float, _to_luminance
+from .engine import LocalSmoothness, prior_axes
 from .execution import blas_limit
 from .grid import PatchGrid
 from .scoring import GridScores, score_checked
@@ -90,7 +92,8 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
             default_min_edges(grid.patch) if min_edges is None else min_edges)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cache.get_many(bank.psfs, grid.patch, method, scene_blur)
+    for prior in _scored_priors(scene_blur, grid):  # every task finds them made
+        cache.get_many(bank.psfs, grid.patch, method, prior)
     decompose_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     wanted = np.ones(grid.shape, dtype=bool) if score_all else mask
@@ -183,6 +186,14 @@ def _pixels(grid, block, shape, *, reach=0):
                                                                           strict=True)]
     return (tuple(slice(a, b) for a, b in outer),
             tuple(slice(a - o, b - o) for (a, b), (o, _) in zip(inner, outer, strict=True)))
+
+
+def _scored_priors(scene_blur, grid):
+    """The priors the patches of ``grid`` are scored under: a family's members on them
+    (:meth:`blurmap.engine.LocalSmoothness.scored_on`), or ``scene_blur`` itself."""
+    if isinstance(scene_blur, LocalSmoothness):
+        return [scene_blur.members[i] for i in scene_blur.scored_on(prior_axes(grid.patch))]
+    return [scene_blur]
 
 
 def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search, execution,
