@@ -87,6 +87,7 @@ def test_each_psf_takes_the_member_of_least_cost_plus_price():
                        zip(members, prior.member_exponents, strict=True)])
     np.testing.assert_allclose(family.cost, priced.min(axis=0), rtol=0, atol=1e-14)
     chosen = priced.argmin(axis=0)
+    np.testing.assert_array_equal(family.member, chosen)
     assert 0 < np.mean(chosen > 0) < 1  # some patches and PSFs each way
     for name in ("log_alpha", "residual"):
         expected = np.take_along_axis(np.stack([getattr(s, name) for s in members]),
@@ -152,6 +153,16 @@ def test_a_static_texture_smoother_along_its_rows_reads_static(three_thirds):
     # ... a free choice of smoothness as static, and a 5 px motion stays a motion
     assert shares(free, truth)[1] > 0.9 and shares(free, truth)[2] > 0.9
     assert shares(priced, truth)[1] > middle + 0.4  # a price keeps part of them moving
+    # the member each patch took: the scene's smoothness fitted per patch
+    axes = np.array([-1 if a is None else a for a in priced.scene_blur.member_axes])
+    cols = priced.grid.centres()[1][None, :] + np.zeros(priced.grid.shape)
+    member = priced.prior_member
+    estimated = priced.estimated
+    assert np.all(member[estimated] >= 0) and np.all(member[~estimated] == -1)
+    assert np.mean(member[estimated & (cols < 70)] == 0) > 0.9  # the paper's texture: base
+    assert np.mean(axes[member[estimated & (cols > 90) & (cols < 150)]] == 1) > 0.5
+    assert np.mean(member[estimated & (cols > 170)] == 0) > 0.8  # the motion: base
+    assert np.all(plain.prior_member == -1) and plain.scores.member is None
     prior = no_blur_prior(bank, 0.7)
     regularised = [shares(regularize(m, image=image, label_prior=prior), truth)
                    for m in (plain, priced)]
@@ -167,10 +178,15 @@ def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch)
     assert isinstance(bmap.scene_blur.base, SceneSpectrum)  # the measured spectrum
     assert bmap.scene_blur.price == SMOOTHNESS_PRICE
     bmap.save(tmp_path / "map.npz")
-    assert BlurMap.load(tmp_path / "map.npz") == bmap
+    back = BlurMap.load(tmp_path / "map.npz")
+    assert back == bmap
+    np.testing.assert_array_equal(back.prior_member, bmap.prior_member)
+    assert (bmap.prior_member[bmap.estimated] >= 0).all()
     if importlib.util.find_spec("zarr"):
         bmap.to_zarr(tmp_path / "map.zarr")
-        assert BlurMap.from_zarr(tmp_path / "map.zarr").scene_blur == bmap.scene_blur
+        zarr_back = BlurMap.from_zarr(tmp_path / "map.zarr")
+        assert zarr_back.scene_blur == bmap.scene_blur
+        np.testing.assert_array_equal(zarr_back.scores.member, bmap.scores.member)
     # the outlines score their smaller windows under the same family, in memory (a prior
     # measured on this image)
     priors = []
@@ -259,6 +275,7 @@ def test_a_dask_image_gives_the_in_memory_map_under_local_smoothness(three_third
     np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-10, equal_nan=True)
     np.testing.assert_allclose(lazy.posterior, eager.posterior, atol=1e-9, equal_nan=True)
     assert 0.1 < np.mean(eager.label[eager.estimated] == 0) < 0.9  # static and moving
+    np.testing.assert_array_equal(lazy.scores.member, eager.scores.member)
 
 
 def test_cli_local_smoothness(three_thirds, tmp_path):
@@ -302,6 +319,7 @@ def test_joint_channels_share_each_patchs_member():
                         search=AlphaSearch(), execution=Execution(), cache=cache,
                         scene_blur=prior)
     np.testing.assert_allclose(joint.cost, priced.min(axis=0), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(joint.member, priced.argmin(axis=0))
     assert joint.scene_blur == prior
     each_its_own = np.mean([score_grid(c, bank, grid, scene_blur=prior, cache=cache).cost
                             for c in channels], axis=0)
@@ -326,3 +344,20 @@ def test_sharpest_on_joint_channels_of_a_grey_scene_is_the_grey_map(three_thirds
                                rtol=1e-9)
     np.testing.assert_array_equal(joint.label, alone.label)
     np.testing.assert_allclose(joint.cost, alone.cost, rtol=0, atol=1e-9, equal_nan=True)
+
+
+@pytest.mark.parametrize("damage, match", [
+    (lambda data: {**data, "member": data["member"] + 5}, "member must lie"),
+    (lambda data: {**data, "member": data["member"][:1]}, "member must be integers"),
+    (lambda data: {**{k: v for k, v in data.items() if k != "local_smoothness"},
+                   "member": data["member"]}, "local smoothness"),
+])
+def test_a_damaged_member_array_is_one_line(tmp_path, damage, match):
+    image = np.random.default_rng(0).random((40, 40))
+    bmap = identify(image, PSFBank.from_spec(BANK), patch=15, step=8, local_smoothness=0.0,
+                    cache=False)
+    bmap.save(tmp_path / "map.npz")
+    with np.load(tmp_path / "map.npz") as stored:
+        np.savez(tmp_path / "bad.npz", **damage(dict(stored)))
+    with pytest.raises(ValueError, match=match):
+        BlurMap.load(tmp_path / "bad.npz")

@@ -13,7 +13,7 @@ from .grid import NOT_COVERED, PatchGrid
 from .posterior import refined_value
 from .scoring import AlphaSearch, GridScores
 
-FILE_VERSION = 8
+FILE_VERSION = 9
 _PATCH_FIELDS = ("label", "value", "value_refined", "alpha", "noise_sigma", "confidence",
                  "alpha_at_edge", "mask")
 
@@ -174,6 +174,21 @@ class BlurMap:
         return self.label >= 0
 
     @property
+    def prior_member(self):
+        """Under local smoothness (``scene_blur`` a
+        :class:`blurmap.engine.LocalSmoothness`), the member of the prior that each patch's
+        label took: the scene's smoothness fitted on the patch, an index into
+        ``scene_blur.members`` (0: the base; else smoother along the axis
+        ``scene_blur.member_axes[m]`` with the exponent ``scene_blur.member_exponents[m]``).
+        -1 where the patch has no label or no score, and everywhere under one prior (or in
+        a file of version 8 and before)."""
+        member = self.scores.member
+        if member is None:
+            return np.full(self.grid.shape, -1, dtype=np.int64)
+        chosen = np.take_along_axis(member, np.maximum(self.label, 0)[None], axis=0)[0]
+        return np.where(self.label >= 0, chosen, -1)
+
+    @property
     def ambiguous(self):
         """Boolean grid of the patches with one dominant orientation along which the bank
         holds PSFs that the patch cannot tell apart (the aperture problem): scored on their
@@ -205,6 +220,8 @@ class BlurMap:
                            for name, values in self.aperture.arrays().items()})
         for score in ("cost", "log_alpha", "residual", "at_edge", "scored"):
             arrays[score] = getattr(self.scores, score)
+        if self.scores.member is not None:
+            arrays["member"] = self.scores.member
         return arrays
 
     def to_pixels(self, field="value", *, kind="nearest", uncovered=None):
@@ -379,6 +396,7 @@ def _from_arrays(data):
         scored=data.get("scored", np.isfinite(cost).all(axis=0)), method=str(data["method"]),
         scene_blur=_scene_blur(data),
         log_alpha_grid=data.get("log_alpha_grid", AlphaSearch().log_grid))
+    scores.member = _member(data, scores)
     mask = data["mask"] if "mask" in data else data["textured"]
     optional = ("value_refined",)  # absent from files of version 2 and before
     fields_ = {name: _real(data, name) for name in _PATCH_FIELDS
@@ -400,6 +418,21 @@ def _from_arrays(data):
                    posterior=posterior, regularization=_record(data, "regularization"),
                    scale=scale, aperture=_aperture(data, cost.shape),
                    settings=_record(data, "settings"))
+
+
+def _member(data, scores):
+    """The member of the family each PSF took per patch (version 9); None in files of one
+    prior, and of a family before version 9."""
+    if "member" not in data:
+        return None
+    member = np.asarray(data["member"])
+    if not isinstance(scores.scene_blur, LocalSmoothness):
+        raise ValueError("member is for a map under local smoothness")
+    if member.shape != scores.cost.shape or member.dtype.kind not in "iu":
+        raise ValueError(f"member must be integers of the costs' shape {scores.cost.shape}")
+    if np.any(member < -1) or np.any(member >= len(scores.scene_blur.members)):
+        raise ValueError(f"member must lie in -1..{len(scores.scene_blur.members) - 1}")
+    return member.astype(np.int64)
 
 
 def _aperture(data, shape):

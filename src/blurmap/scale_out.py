@@ -114,6 +114,8 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
         for name in ("cost", "log_alpha", "residual", "at_edge"):
             getattr(scores, name)[(slice(None), *block)] = getattr(part, name)
         scores.scored[block] = part.scored
+        if scores.member is not None:
+            scores.member[(slice(None), *block)] = part.member
         if evidence is not None:
             for name, values in part_evidence.arrays().items():
                 getattr(evidence, name)[(Ellipsis, *block)] = values

@@ -125,6 +125,9 @@ class GridScores:
     timings : dict
         ``decompose_s``, ``projection_s`` and ``search_s`` (the last two summed over
         threads), ``projection`` (the route), ``modes_projected``, ``modes_total``.
+    member : ndarray of int, shape (K, rows, cols), or None
+        Under a family of priors, the member each PSF took on each patch (an index into
+        ``scene_blur.members``; -1 where not scored); None under one prior.
     """
 
     grid: PatchGrid
@@ -137,14 +140,17 @@ class GridScores:
     scene_blur: "float | engine.SceneSpectrum | engine.LocalSmoothness" = 0.0
     log_alpha_grid: np.ndarray = field(default_factory=lambda: AlphaSearch().log_grid)
     timings: dict = field(default_factory=dict)
+    member: np.ndarray | None = None
 
     @classmethod
     def empty(cls, grid, n_psfs, **kwargs):
-        """Scores with nothing scored yet."""
+        """Scores with nothing scored yet (with ``member`` all -1 under a family of priors)."""
         shape = (n_psfs, *grid.shape)
+        member = (np.full(shape, -1, dtype=np.int64)
+                  if isinstance(kwargs.get("scene_blur"), engine.LocalSmoothness) else None)
         return cls(grid=grid, cost=np.full(shape, np.nan), log_alpha=np.full(shape, np.nan),
                    residual=np.full(shape, np.nan), at_edge=np.zeros(shape, dtype=bool),
-                   scored=np.zeros(grid.shape, dtype=bool), **kwargs)
+                   scored=np.zeros(grid.shape, dtype=bool), member=member, **kwargs)
 
     def _store(self, k, rows, selected, scores):
         """Scores of PSF k for the ``selected`` patches of grid rows ``rows``."""
@@ -272,13 +278,14 @@ def cheapest_member(scores, family, *, members=None):
     """The scores of each PSF and patch under the member of ``family`` (a
     :class:`blurmap.engine.LocalSmoothness`) of least ``cost + price``, from ``scores`` (one
     :class:`GridScores` per member of ``members``, indices into ``family.members``, default
-    all, the base first); the cost includes the price, the timings are summed over the
-    members (``projection``: the base's route)."""
+    all, the base first); the cost includes the price, ``member`` says which member, the
+    timings are summed over the members (``projection``: the base's route)."""
     first = scores[0]
     members = range(len(family.members)) if members is None else members
     prices = family.prices()[list(members)]
     cost = np.stack([s.cost + price for s, price in zip(scores, prices, strict=True)])
     chosen = np.argmin(np.where(np.isnan(cost), np.inf, cost), axis=0)[None]
+    member = np.where(np.isnan(cost).all(axis=0), -1, np.asarray(members)[chosen[0]])
 
     def pick(values):
         return np.take_along_axis(values, chosen, axis=0)[0]
@@ -291,7 +298,8 @@ def cheapest_member(scores, family, *, members=None):
         residual=pick(np.stack([s.residual for s in scores])),
         at_edge=pick(np.stack([s.at_edge for s in scores])), scored=first.scored,
         method=first.method, scene_blur=family, log_alpha_grid=first.log_alpha_grid,
-        timings={**dict(timings), "projection": first.timings.get("projection")})
+        timings={**dict(timings), "projection": first.timings.get("projection")},
+        member=member.astype(np.int64))
 
 
 # -- the choice of route --------------------------------------------------------------------
