@@ -283,7 +283,21 @@ def test_cli_local_smoothness(three_thirds, tmp_path):
     common = identify_args(tmp_path, image[:, :120], BANK, patch="25", step="8")
     out = tmp_path / "out"
     assert main([*common, "--local-smoothness", "--out", str(out)]) == 0
-    assert isinstance(BlurMap.load(out / "blurmap.npz").scene_blur, LocalSmoothness)
+    bmap = BlurMap.load(out / "blurmap.npz")
+    assert isinstance(bmap.scene_blur, LocalSmoothness)
+    counts = json.loads((out / "summary.json").read_text())["counts"]["per_prior_member"]
+    assert list(counts) == ["0: the prior", "1: smoother along the columns, q = 0.5",
+                            "2: smoother along the columns, q = 1",
+                            "3: smoother along the rows, q = 0.5",
+                            "4: smoother along the rows, q = 1"]
+    assert sum(counts.values()) == bmap.estimated.sum()
+    assert np.array_equal([counts[k] for k in counts], np.bincount(
+        bmap.prior_member[bmap.estimated], minlength=5))
+    assert (out / "smoothness.png").is_file()
+    regularised = tmp_path / "regularised"
+    assert main([*common, "--local-smoothness", "--regularize", "--out",
+                 str(regularised)]) == 0
+    assert (regularised / "smoothness.png").is_file()
     record = json.loads((out / "summary.json").read_text())["settings"]["scene_blur"]
     assert record == {"base": 0.0, "local smoothness": {
         "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
@@ -361,3 +375,12 @@ def test_a_damaged_member_array_is_one_line(tmp_path, damage, match):
         np.savez(tmp_path / "bad.npz", **damage(dict(stored)))
     with pytest.raises(ValueError, match=match):
         BlurMap.load(tmp_path / "bad.npz")
+
+
+def test_the_smoothness_picture_needs_the_members():
+    from blurmap.plot import smoothness_figure
+
+    image = np.random.default_rng(0).random((40, 40))
+    plain = identify(image, PSFBank.from_spec(BANK), patch=15, step=8, cache=False)
+    with pytest.raises(ValueError, match="local_smoothness"):
+        smoothness_figure(plain)

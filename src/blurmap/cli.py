@@ -266,6 +266,7 @@ def _summary(args_used, image_path, bmap, seconds):
             "alpha_at_edge": int(bmap.alpha_at_edge.sum()),
             "ambiguous": int(bmap.ambiguous.sum()),
             "per_label": {f"{k}: {bank.descriptions[k]}": int(c) for k, c in enumerate(counts)},
+            **_member_counts(bmap),
         },
         "median_noise_sigma": (float(np.nanmedian(bmap.noise_sigma))
                                if bmap.estimated.any() else None),
@@ -274,15 +275,29 @@ def _summary(args_used, image_path, bmap, seconds):
     }
 
 
+def _member_counts(bmap):
+    """Under local smoothness, the scored patches per member of the prior at their label
+    (``per_prior_member``); nothing otherwise."""
+    if bmap.scores.member is None:
+        return {}
+    member = bmap.prior_member
+    counts = np.bincount(member[member >= 0], minlength=len(bmap.scene_blur.members))
+    return {"per_prior_member": {f"{m}: {name}": int(c) for m, (name, c) in enumerate(
+        zip(plot.member_names(bmap.scene_blur), counts, strict=True))}}
+
+
 def write_results(out_dir, image, bmap, summary):
     """``blurmap.npz``, ``label.png``, ``confidence.png``, ``overlay.png``, ``overview.png``
-    (image, map, confidence) and ``summary.json`` in ``out_dir``; for a regularised map also
+    (image, map, confidence) and ``summary.json`` in ``out_dir``; under local smoothness
+    ``smoothness.png`` (:func:`blurmap.plot.smoothness_figure`); for a regularised map also
     ``label_raw.png`` and ``before_after.png`` (``blurmap.npz`` holds both maps: the raw one
     is rebuilt from the scores it keeps, :meth:`BlurMap.raw`)."""
     out_dir = Path(out_dir)
     bmap.save(out_dir / "blurmap.npz")
     plot.save_figure(plot.map_figure(bmap), out_dir / "label.png")
     plot.save_figure(plot.confidence_figure(bmap), out_dir / "confidence.png")
+    if bmap.scores.member is not None:
+        plot.save_figure(plot.smoothness_figure(bmap), out_dir / "smoothness.png")
     if bmap.regularization is not None:
         raw = bmap.raw()
         plot.save_figure(plot.map_figure(raw, title="raw labels"), out_dir / "label_raw.png")

@@ -219,6 +219,60 @@ def confidence_figure(bmap, *, title=None):
     return fig
 
 
+def member_names(family):
+    """What each member of a :class:`blurmap.engine.LocalSmoothness` is, in words."""
+    along = {0: "the columns", 1: "the rows"}
+    return ["the prior" if axis is None else f"smoother along {along[axis]}, q = {q:g}"
+            for axis, q in zip(family.member_axes, family.member_exponents, strict=True)]
+
+
+def smoothness_figure(bmap, *, title=None):
+    """The member of the prior family each patch's label took (``bmap.prior_member``): where
+    the scene was read as smoother than the prior along the rows or the columns.
+
+    Raises
+    ------
+    ValueError
+        A map not identified under local smoothness, or from a file that does not keep
+        the members (version 8 and before).
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> img = np.random.default_rng(0).random((40, 40))
+    >>> bmap = identify(img, PSFBank.motion([1, 3]), patch=15, step=5, local_smoothness=0.0,
+    ...                 cache=False)
+    >>> len(smoothness_figure(bmap).axes)
+    2
+    """
+    family = bmap.scene_blur
+    if bmap.scores.member is None:
+        raise ValueError("the map keeps no member of a prior family: identify it with "
+                         "local_smoothness (files of version 9 keep them)")
+    ramps = {None: lambda share: "#f0e442", 1: colormaps["Greens"], 0: colormaps["Blues"]}
+    top = max(family.member_exponents)
+    colours = [ramps[axis](0.35 + 0.6 * q / top) for axis, q in
+               zip(family.member_axes, family.member_exponents, strict=True)]
+    n_members = len(colours)
+    cmap = ListedColormap(colours).with_extremes(bad=NOT_ESTIMATED_GREY)
+    member = bmap.prior_member.astype(np.float64)
+    member[member < 0] = np.nan
+    fig = _figure_for(bmap.image_shape, extra_width=3.2)
+    ax = fig.add_subplot()
+    shown = ax.imshow(bmap.grid.to_pixels(member), cmap=cmap, interpolation="nearest",
+                      norm=BoundaryNorm(np.arange(-0.5, n_members), n_members))
+    bar = fig.colorbar(shown, ax=ax, ticks=np.arange(n_members), shrink=0.85)
+    bar.ax.set_yticklabels(member_names(family))
+    bar.set_label("the scene's prior at the label")
+    scored = bmap.prior_member[bmap.prior_member >= 0]
+    smoother = np.mean(scored > 0) if scored.size else 0.0
+    ax.set_title(title or f"local smoothness: {100 * smoother:.0f} % of the scored patches "
+                          "smoother than the prior at their label (grey: none)")
+    ax.set_xlabel("column (px)")
+    ax.set_ylabel("row (px)")
+    return fig
+
+
 def before_after_figure(before, after, *, titles=("raw", "regularised")):
     """Two label maps of the same grid and bank side by side, in the same colours.
 
