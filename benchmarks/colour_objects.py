@@ -108,7 +108,7 @@ def background_rows(background, settings, bank):
     for seed in range(settings["seeds"]):
         image, truth = simulate_colour(scene, bank, labels, seed)
         maps = {}
-        for channels in {c for c, _ in SETTINGS.values()}:
+        for channels in dict.fromkeys(c for c, _ in SETTINGS.values()):  # luminance first
             started = time.perf_counter()
             maps[channels] = identify(image, bank, patch=settings["patch"],
                                       step=settings["step"], channel_axis=-1,

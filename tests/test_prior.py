@@ -331,6 +331,15 @@ def test_sharpest_measures_the_spectrum_on_its_pilots_sharp_patches(tmp_path):
     sharpest = identify(image, bank, patch=15, step=8, scene_blur="sharpest", cache=cache)
     assert sharpest.scene_blur == fit.scene_blur
     assert sharpest.timings["sharp_patches"] == fit.patches
+    # a joint pilot's channels: the spectrum of their windows, not of the image's
+    other = half_moving(0.3, seed=2)[0]
+    assert scene_spectrum(image, pilot, channels=[other]) == scene_spectrum(other, pilot)
+    assert scene_spectrum(image, pilot, channels=[image, other]).scene_blur not in (
+        fit.scene_blur, scene_spectrum(other, pilot).scene_blur)
+    with pytest.raises(ValueError, match="shape"):
+        scene_spectrum(image, pilot, channels=[other[:, :40]])
+    with pytest.raises(ValueError, match="shape"):
+        scene_spectrum(image[:, :40], pilot, channels=[other])
     assert sharpest == identify(image, bank, patch=15, step=8, scene_blur=fit.scene_blur,
                                 cache=cache)
     scaled = identify(image, bank, patch=15, step=8, scene_blur="sharpest", scales=(1, 2),

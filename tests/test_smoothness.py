@@ -10,7 +10,7 @@ from scipy import fft
 
 from blurmap import BlurMap, DecompositionCache, PSFBank, identify, outlines, regularize, simulate
 from blurmap.bank import gaussian_psf
-from blurmap.channels import score_joint
+from blurmap.channels import joint_scores, score_joint
 from blurmap.checks import as_float_image
 from blurmap.cli import main
 from blurmap.engine import (
@@ -298,6 +298,9 @@ def test_cli_local_smoothness(three_thirds, tmp_path):
     assert main([*common, "--local-smoothness", "--regularize", "--out",
                  str(regularised)]) == 0
     assert (regularised / "smoothness.png").is_file()
+    counts = json.loads((regularised / "summary.json").read_text())["counts"]
+    smooth = BlurMap.load(regularised / "blurmap.npz")
+    assert sum(counts["per_prior_member"].values()) == smooth.scores.scored.sum()
     record = json.loads((out / "summary.json").read_text())["settings"]["scene_blur"]
     assert record == {"base": 0.0, "local smoothness": {
         "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
@@ -334,6 +337,10 @@ def test_joint_channels_share_each_patchs_member():
                         scene_blur=prior)
     np.testing.assert_allclose(joint.cost, priced.min(axis=0), rtol=0, atol=1e-14)
     np.testing.assert_array_equal(joint.member, priced.argmin(axis=0))
+    assert joint.timings["channels"] == 3  # counted once, not once per member
+    with pytest.raises(ValueError, match="score_joint"):
+        joint_scores([score_grid(c, bank, grid, scene_blur=prior, cache=cache)
+                      for c in channels])
     assert joint.scene_blur == prior
     each_its_own = np.mean([score_grid(c, bank, grid, scene_blur=prior, cache=cache).cost
                             for c in channels], axis=0)
@@ -362,14 +369,18 @@ def test_sharpest_on_joint_channels_of_a_grey_scene_is_the_grey_map(three_thirds
 
 @pytest.mark.parametrize("damage, match", [
     (lambda data: {**data, "member": data["member"] + 5}, "member must lie"),
+    (lambda data: {**data, "member": np.maximum(data["member"], 0)}, "no cost"),
     (lambda data: {**data, "member": data["member"][:1]}, "member must be integers"),
     (lambda data: {**{k: v for k, v in data.items() if k != "local_smoothness"},
                    "member": data["member"]}, "local smoothness"),
 ])
 def test_a_damaged_member_array_is_one_line(tmp_path, damage, match):
     image = np.random.default_rng(0).random((40, 40))
+    some = np.ones((4, 4), bool)
+    some[0] = False  # a row of patches left unscored: no cost, no member
     bmap = identify(image, PSFBank.from_spec(BANK), patch=15, step=8, local_smoothness=0.0,
-                    cache=False)
+                    mask=some, cache=False)
+    assert (bmap.scores.member[:, 0] == -1).all() and (bmap.scores.member[:, 1:] >= 0).all()
     bmap.save(tmp_path / "map.npz")
     with np.load(tmp_path / "map.npz") as stored:
         np.savez(tmp_path / "bad.npz", **damage(dict(stored)))

@@ -6,12 +6,14 @@ joint choice. The channels of a photograph share most of their structure, so the
 three times the evidence of one: the joint cost kept is the *mean* of the channels' costs,
 on the scale of one channel's, which the calibrated posterior of
 :mod:`blurmap.posterior` reads as one channel's evidence (a conservative choice; the
-argmin is the same as the sum's).
+argmin over the PSFs is the same as the sum's).
 
 Under a family of priors (:class:`blurmap.engine.LocalSmoothness`), the channels of a patch
 share its member as they share its PSF: one scene, one smoothness. :func:`score_joint` takes,
-per PSF and patch, the member of least joint cost plus its price, counted once on that
-one-channel scale (:func:`blurmap.scoring.cheapest_member`).
+per PSF and patch, the member of least joint cost plus its price, the price added to the
+channels' mean cost as to one channel's (:func:`blurmap.scoring.cheapest_member`): the
+family chooses on one channel's worth of evidence, as the posterior reads it (on the scale
+of the sum, every channel pays the price).
 """
 
 import dataclasses
@@ -83,6 +85,9 @@ def joint_scores(per_channel):
     """
     if not per_channel:
         raise ValueError("no channel scores to combine")
+    if any(s.member is not None for s in per_channel):
+        raise ValueError("each channel took its own member of a prior family: combine the "
+                         "channels member by member (score_joint)")
     first = per_channel[0]
     if any(s.grid != first.grid or s.cost.shape != first.cost.shape for s in per_channel):
         raise ValueError("the channels' scores are not of one grid and one bank")

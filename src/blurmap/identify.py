@@ -128,8 +128,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         :func:`blurmap.appearance.refine_with_appearance`, ``benchmarks/results/prior.md``
         (e). One scoring per member (five on 2-D patches; with ``"sharpest"`` about three
         times the time); one scale; with ``channels="joint"`` the channels of a patch share
-        its member as they share its PSF (:func:`blurmap.channels.score_joint`); recorded
-        in ``bmap.scene_blur``.
+        its member as they share its PSF, the price added to their mean cost as to one
+        channel's (:func:`blurmap.channels.score_joint`); recorded in ``bmap.scene_blur``,
+        the member of each patch in ``bmap.prior_member``.
     scales : None, 1, "auto" or sequence of int, optional
         1: the image at full resolution only. ``"auto"``: also on images of 2 x 2, 4 x 4, ...
         block means, as many as the bank's widest PSF needs

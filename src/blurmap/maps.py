@@ -180,8 +180,10 @@ class BlurMap:
         label took: the scene's smoothness fitted on the patch, an index into
         ``scene_blur.members`` (0: the base; else smoother along the axis
         ``scene_blur.member_axes[m]`` with the exponent ``scene_blur.member_exponents[m]``).
-        -1 where the patch has no label or no score, and everywhere under one prior (or in
-        a file of version 8 and before)."""
+        On an ambiguous patch, whose label its profile chose, the member the whole patch
+        took at that label: a striped patch reads smoother along its stripes. -1 where the
+        patch has no label or no score (a regularised map labels unscored patches too),
+        and everywhere under one prior (or in a file of version 8 and before)."""
         member = self.scores.member
         if member is None:
             return np.full(self.grid.shape, -1, dtype=np.int64)
@@ -432,6 +434,8 @@ def _member(data, scores):
         raise ValueError(f"member must be integers of the costs' shape {scores.cost.shape}")
     if np.any(member < -1) or np.any(member >= len(scores.scene_blur.members)):
         raise ValueError(f"member must lie in -1..{len(scores.scene_blur.members) - 1}")
+    if not np.array_equal(member < 0, np.isnan(scores.cost)):
+        raise ValueError("member must be -1 exactly where a PSF has no cost")
     return member.astype(np.int64)
 
 

@@ -220,7 +220,14 @@ def confidence_figure(bmap, *, title=None):
 
 
 def member_names(family):
-    """What each member of a :class:`blurmap.engine.LocalSmoothness` is, in words."""
+    """What each member of a :class:`blurmap.engine.LocalSmoothness` is, in words.
+
+    Examples
+    --------
+    >>> from blurmap.engine import LocalSmoothness
+    >>> member_names(LocalSmoothness(0.0, exponents=(1.0,)))
+    ['the prior', 'smoother along the columns, q = 1', 'smoother along the rows, q = 1']
+    """
     along = {0: "the columns", 1: "the rows"}
     return ["the prior" if axis is None else f"smoother along {along[axis]}, q = {q:g}"
             for axis, q in zip(family.member_axes, family.member_exponents, strict=True)]

@@ -162,8 +162,9 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     channels : list of array_like, 2-D, optional
         The colour channels of a pilot identified on them jointly
         (``identify(..., channels="joint")``): the spectrum is measured on the sharp patches
-        of every channel (their noise is the pilot's, the channels' root mean square), as
-        the channels' scores share the prior. Default: on ``image``.
+        of every channel instead of ``image``'s (their noise is the pilot's, the channels'
+        root mean square), as the channels' scores share the prior. Default: on
+        ``image``.
 
     Returns
     -------
@@ -202,10 +203,11 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     (True, 'SceneSpectrum')
     """
     grid = pilot.grid
-    measured_on = [as_float_image(c) for c in ([image] if channels is None else channels)]
+    image = as_float_image(image)
+    measured_on = [image] if channels is None else [as_float_image(c) for c in channels]
     if not measured_on:
         raise ValueError("channels must hold at least one channel")
-    for c in measured_on:
+    for c in [image, *measured_on]:
         if c.shape != grid.image_shape:
             raise ValueError(f"image of shape {c.shape} for a map of {grid.image_shape}")
     none = pilot.bank.no_blur()

@@ -290,15 +290,16 @@ def cheapest_member(scores, family, *, members=None):
     def pick(values):
         return np.take_along_axis(values, chosen, axis=0)[0]
 
-    timings = collections.Counter()
+    timings = collections.Counter()  # the work of every member; the rest is the base's
     for s in scores:
-        timings.update({k: v for k, v in s.timings.items() if not isinstance(v, str)})
+        timings.update({k: v for k, v in s.timings.items()
+                        if k.endswith("_s") or k.startswith("modes_")})
     return GridScores(
         grid=first.grid, cost=pick(cost), log_alpha=pick(np.stack([s.log_alpha for s in scores])),
         residual=pick(np.stack([s.residual for s in scores])),
         at_edge=pick(np.stack([s.at_edge for s in scores])), scored=first.scored,
         method=first.method, scene_blur=family, log_alpha_grid=first.log_alpha_grid,
-        timings={**dict(timings), "projection": first.timings.get("projection")},
+        timings={**first.timings, **dict(timings)},
         member=member.astype(np.int64))
 
 
