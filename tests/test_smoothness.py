@@ -388,10 +388,16 @@ def test_a_damaged_member_array_is_one_line(tmp_path, damage, match):
         BlurMap.load(tmp_path / "bad.npz")
 
 
-def test_the_smoothness_picture_needs_the_members():
-    from blurmap.plot import smoothness_figure
+def test_the_pictures_name_the_member_and_need_it():
+    from blurmap.plot import member_names, patch_figure, smoothness_figure
 
     image = np.random.default_rng(0).random((40, 40))
     plain = identify(image, PSFBank.from_spec(BANK), patch=15, step=8, cache=False)
     with pytest.raises(ValueError, match="local_smoothness"):
         smoothness_figure(plain)
+    assert "; prior" not in patch_figure(plain, image, 20, 20).axes[1].get_title()
+    family = identify(image, PSFBank.from_spec(BANK), patch=15, step=8, local_smoothness=0.0,
+                      cache=False)
+    i, j = family.grid.nearest_patch(20, 20)
+    name = member_names(family.scene_blur)[family.prior_member[i, j]]
+    assert f"; prior {name}" in patch_figure(family, image, 20, 20).axes[1].get_title()

@@ -374,6 +374,9 @@ def patch_figure(bmap, image, row, col):
         ax.set_xticks(k, names, rotation=60, ha="right", fontsize=7)
         ax.set_ylabel(what)
     chosen = f"chosen: {names[label]}" if label >= 0 else "not estimated"
+    member = int(bmap.prior_member[i, j])
+    if member >= 0:  # under local smoothness: the scene's prior at the label
+        chosen += f"; prior {member_names(bmap.scene_blur)[member]}"
     axes[1].set_title(f"cost per PSF ({chosen})")
     axes[2].set_title("posterior" + (f" (confidence {bmap.confidence[i, j]:.2f})"
                                      if label >= 0 else ""))
