@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from scipy import fft
+from scipy import fft, ndimage
 
 from blurmap import BlurMap, DecompositionCache, PSFBank, identify, outlines, regularize, simulate
 from blurmap.bank import gaussian_psf
@@ -204,7 +204,6 @@ def test_the_map_keeps_its_local_smoothness(three_thirds, tmp_path, monkeypatch)
 @pytest.mark.parametrize("options, error, match", [
     ({"local_smoothness": -1.0}, ValueError, "price must be >= 0"),
     ({"local_smoothness": "yes"}, TypeError, "a bool or a price"),
-    ({"local_smoothness": True, "scales": (1, 2)}, ValueError, "scales=1"),
     ({"local_smoothness": True, "scene_blur": LocalSmoothness(0.0)}, ValueError, "once"),
 ])
 def test_bad_local_smoothness_is_refused(options, error, match):
@@ -213,14 +212,31 @@ def test_bad_local_smoothness_is_refused(options, error, match):
         identify(image, PSFBank.from_spec(BANK), patch=15, cache=False, **options)
 
 
-def test_defaults_keep_one_scale_under_a_family():
-    # an 8-bit image with a defocus bank takes several scales by default; a family one
-    image = (np.random.default_rng(0).random((60, 60)) * 255).astype(np.uint8)
-    bank = PSFBank.gaussian([1.0, 4.0, 8.0])
-    for options in ({"local_smoothness": True}, {"scene_blur": LocalSmoothness(0.0)}):
-        bmap = identify(image, bank, patch=15, step=15, cache=False, **options)
-        assert bmap.settings["scales"] == [1]
-        assert isinstance(bmap.scene_blur, LocalSmoothness)
+def test_several_scales_under_a_family(tmp_path):
+    # an 8-bit image with a defocus bank takes several scales by default, a family too
+    scene = gaussian_free_field((96, 96), 8)
+    scene[:, 48:] = ndimage.gaussian_filter(scene, 2.0)[:, 48:]  # read at scale 2 (15 px)
+    image = (np.clip(scene + np.random.default_rng(9).normal(0, 0.005, scene.shape), 0, 1)
+             * 255).astype(np.uint8)
+    bank = PSFBank.gaussian([0.5, 1.0, 2.0, 4.0, 8.0])
+    cache = DecompositionCache(disk=False)
+    options = {"patch": 15, "step": 8, "cache": cache}
+    family = identify(image, bank, local_smoothness=10 / 624, **options)
+    plain = identify(image, bank, **options)
+    assert family.settings["scales"] == plain.settings["scales"] and len(
+        plain.settings["scales"]) > 1
+    assert isinstance(family.scene_blur, LocalSmoothness)
+    coarse = (family.scale > 1) & (plain.scale == family.scale)
+    assert coarse.sum() >= 5  # patches the coarse scales decided, in both maps
+    assert np.all(family.scores.member[:, coarse] >= 0)
+    assert np.all(family.cost[:, coarse] <= plain.cost[:, coarse] + 1e-12)
+    assert (family.cost[:, coarse] < plain.cost[:, coarse] - 1e-6).any()
+    priceless = identify(image, bank, local_smoothness=1e9, **options)  # the base everywhere
+    np.testing.assert_array_equal(priceless.label, plain.label)
+    np.testing.assert_array_equal(priceless.scale, plain.scale)
+    np.testing.assert_allclose(priceless.cost, plain.cost, rtol=0, atol=1e-12, equal_nan=True)
+    family.save(tmp_path / "map.npz")
+    assert BlurMap.load(tmp_path / "map.npz") == family
 
 
 def test_one_row_patches_and_profiles_take_the_base():
@@ -305,8 +321,8 @@ def test_cli_local_smoothness(three_thirds, tmp_path):
     assert record == {"base": 0.0, "local smoothness": {
         "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
     assert main([*common, "--local-smoothness", "--scales", "1,2", "--out",
-                 str(tmp_path / "bad")]) == 2
-    assert not (tmp_path / "bad").exists()
+                 str(tmp_path / "scales")]) == 0
+    assert BlurMap.load(tmp_path / "scales" / "blurmap.npz").settings["scales"] == [1, 2]
     colour = identify_args(tmp_path, np.repeat(image[:, :120, None], 3, axis=-1), BANK,
                            name="colour.npy", patch="25", step="8")
     joint = tmp_path / "joint"

@@ -356,9 +356,6 @@ def _checked_prior_options(args, bank):
                                "--regularize too")
     if args.scene_blur == "sharpest":
         check_sharpest(bank, args.patch)
-    scales = _scales(args.scales)
-    if args.local_smoothness and scales is not None and scales != (1,):
-        raise CommandError("--local-smoothness reads one scale: leave --scales out or give 1")
     return _label_prior(args, bank)
 
 

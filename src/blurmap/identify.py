@@ -127,7 +127,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         it: with ``scene_blur="sharpest"`` and
         :func:`blurmap.appearance.refine_with_appearance`, ``benchmarks/results/prior.md``
         (e). One scoring per member (five on 2-D patches; with ``"sharpest"`` about three
-        times the time); one scale; with ``channels="joint"`` the channels of a patch share
+        times the time); with several scales each coarse scale's prior takes the same
+        members and price (:func:`blurmap.multiscale.coarse_scene_blur`); with
+        ``channels="joint"`` the channels of a patch share
         its member as they share its PSF, the price added to their mean cost as to one
         channel's (:func:`blurmap.channels.score_joint`); recorded in ``bmap.scene_blur``,
         the member of each patch in ``bmap.prior_member``.
@@ -271,10 +273,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
-    smooth = smoothness_price is not None or isinstance(scene_blur, LocalSmoothness)
     if scales is None:
         several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
-            and colour is None and not smooth
+            and colour is None
         scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
@@ -317,9 +318,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
-        if smooth:
-            raise ValueError("local smoothness needs scales=1")
-        options = {"method": method, "scene_blur": scene_blur, "alpha_range": alpha_range,
+        options = {"method": method, "scene_blur": scene_blur,
+                   "local_smoothness": False if smoothness_price is None else smoothness_price,
+                   "alpha_range": alpha_range,
                    "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
                    "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
                    "workers": workers, "cache": cache, "chunk_size": chunk_size,

@@ -30,7 +30,7 @@ import numpy as np
 from skimage.transform import downscale_local_mean
 
 from .bank import PSFBank, _overlap_matrix
-from .engine import SceneSpectrum
+from .engine import LocalSmoothness, SceneSpectrum
 from .grid import PatchGrid, as_pair
 from .scoring import GridScores
 from .selection import select
@@ -99,11 +99,20 @@ def coarse_scene_blur(scene_blur, factor):
     ``"sharpest"``) holds at full resolution only, the coarse scales reading their block
     means under :func:`block_mean_scene_blur`.
 
+    A family of priors (:class:`blurmap.engine.LocalSmoothness`) keeps its members' law
+    and its price around its base's coarse scene blur.
+
     Examples
     --------
     >>> coarse_scene_blur(0.0, 1), coarse_scene_blur("auto", 4)
     (0.0, 'auto')
+    >>> coarse_scene_blur(LocalSmoothness(0.0), 2) == LocalSmoothness(block_mean_scene_blur(2))
+    True
     """
+    if isinstance(scene_blur, LocalSmoothness):
+        return scene_blur if factor == 1 else LocalSmoothness(
+            coarse_scene_blur(scene_blur.base, factor), exponents=scene_blur.exponents,
+            price=scene_blur.price, knee=scene_blur.knee)
     if scene_blur == "sharpest" or isinstance(scene_blur, SceneSpectrum):
         # a spectrum of full-resolution patches: block means have their own
         return scene_blur if factor == 1 else block_mean_scene_blur(factor)
@@ -298,6 +307,10 @@ def _copy_scores(merged, scores, index, claim, factor):
         getattr(merged, name)[:, claim] = getattr(scores, name)[(slice(None), *index)][:, claim]
     # S is the squared residual: the noise of a block mean is the factor times smaller
     merged.residual[:, claim] = scores.residual[(slice(None), *index)][:, claim] * factor ** 2
+    if scores.member is not None:  # a family's member at each scale (the same law)
+        if merged.member is None:
+            merged.member = np.full(merged.cost.shape, -1, dtype=np.int64)
+        merged.member[:, claim] = scores.member[(slice(None), *index)][:, claim]
     merged.scored[claim] = True
     merged.method = scores.method
     merged.scene_blur = scores.scene_blur
