@@ -212,7 +212,8 @@ def test_bad_local_smoothness_is_refused(options, error, match):
         identify(image, PSFBank.from_spec(BANK), patch=15, cache=False, **options)
 
 
-def test_several_scales_under_a_family(tmp_path):
+@pytest.mark.parametrize("given", ["price", "family"])
+def test_several_scales_under_a_family(tmp_path, given):
     # an 8-bit image with a defocus bank takes several scales by default, a family too
     scene = gaussian_free_field((96, 96), 8)
     scene[:, 48:] = ndimage.gaussian_filter(scene, 2.0)[:, 48:]  # read at scale 2 (15 px)
@@ -221,7 +222,9 @@ def test_several_scales_under_a_family(tmp_path):
     bank = PSFBank.gaussian([0.5, 1.0, 2.0, 4.0, 8.0])
     cache = DecompositionCache(disk=False)
     options = {"patch": 15, "step": 8, "cache": cache}
-    family = identify(image, bank, local_smoothness=10 / 624, **options)
+    prior = ({"local_smoothness": 10 / 624} if given == "price" else
+             {"scene_blur": LocalSmoothness(0.0, exponents=(1.0,), price=10 / 624, knee=0.2)})
+    family = identify(image, bank, **prior, **options)
     plain = identify(image, bank, **options)
     assert family.settings["scales"] == plain.settings["scales"] and len(
         plain.settings["scales"]) > 1
@@ -229,6 +232,8 @@ def test_several_scales_under_a_family(tmp_path):
     coarse = (family.scale > 1) & (plain.scale == family.scale)
     assert coarse.sum() >= 5  # patches the coarse scales decided, in both maps
     assert np.all(family.scores.member[:, coarse] >= 0)
+    assert family.scene_blur.price == 10 / 624
+    assert family.scores.member.max() == len(family.scene_blur.members) - 1  # 3 or 5
     assert np.all(family.cost[:, coarse] <= plain.cost[:, coarse] + 1e-12)
     assert (family.cost[:, coarse] < plain.cost[:, coarse] - 1e-6).any()
     priceless = identify(image, bank, local_smoothness=1e9, **options)  # the base everywhere

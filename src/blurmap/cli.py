@@ -97,7 +97,7 @@ def _identify_options(p):
                    help="let each patch's scene be smoother than the prior along its rows or "
                         "its columns, at a price: static fur and grain then read as static "
                         "rather than as short motions (best with --scene-blur sharpest; "
-                        "five scorings instead of one; one scale)")
+                        "five scorings instead of one)")
     p.add_argument("--scales", default="default", metavar="auto|1|1,2,4",
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, the factors, or 1 (full resolution only); default "

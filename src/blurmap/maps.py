@@ -181,7 +181,9 @@ class BlurMap:
         ``scene_blur.members`` (0: the base; else smoother along the axis
         ``scene_blur.member_axes[m]`` with the exponent ``scene_blur.member_exponents[m]``).
         On an ambiguous patch, whose label its profile chose, the member the whole patch
-        took at that label: a striped patch reads smoother along its stripes. -1 where the
+        took at that label: a striped patch reads smoother along its stripes. On a patch a
+        coarse scale decided (``bmap.scale``), the member of that scale's family: the same
+        axis and exponent, in the scale's pixels. -1 where the
         patch has no label or no score (a regularised map labels unscored patches too),
         and everywhere under one prior (or in a file of version 8 and before)."""
         member = self.scores.member

@@ -99,14 +99,17 @@ def coarse_scene_blur(scene_blur, factor):
     ``"sharpest"``) holds at full resolution only, the coarse scales reading their block
     means under :func:`block_mean_scene_blur`.
 
-    A family of priors (:class:`blurmap.engine.LocalSmoothness`) keeps its members' law
-    and its price around its base's coarse scene blur.
+    A family of priors (:class:`blurmap.engine.LocalSmoothness`) keeps its members' law,
+    knee and price around its base's coarse scene blur, in the scale's own pixels (a
+    coarse patch has the pixels of a full-resolution one, so it pays the same price).
 
     Examples
     --------
     >>> coarse_scene_blur(0.0, 1), coarse_scene_blur("auto", 4)
     (0.0, 'auto')
-    >>> coarse_scene_blur(LocalSmoothness(0.0), 2) == LocalSmoothness(block_mean_scene_blur(2))
+    >>> family = LocalSmoothness(0.0, exponents=(2.0,), price=0.3, knee=0.2)
+    >>> coarse_scene_blur(family, 2) == LocalSmoothness(block_mean_scene_blur(2),
+    ...                                                 exponents=(2.0,), price=0.3, knee=0.2)
     True
     """
     if isinstance(scene_blur, LocalSmoothness):
