@@ -24,7 +24,8 @@ Reported per background (mean over the seeds): the static background's share lab
 motion", each object's IoU (a patch counts as an object's when its label has the object's
 direction), and the seconds of ``identify``. Writes ``colour_objects.md`` and
 ``colour_objects.png`` (the image and each setting's map, first seed) to ``--out``.
-``--quick``: a 120 x 112 scene, 15 x 15 patches, one background, one seed (seconds).
+``--quick``: a 90 x 84 scene, 15 x 15 patches, a bank of the objects' motions and no
+motion, one background, one seed (seconds).
 
 Usage: python colour_objects.py [--quick] [--out DIR]
 """
@@ -48,9 +49,10 @@ from maps import object_iou
 NOISE = 0.01
 FITTED_NO_BLUR = 0.7
 FULL = {"backgrounds": ("rocket", "coffee", "chelsea", "astronaut"), "seeds": 2,
-        "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP}
-QUICK = {"backgrounds": ("rocket",), "seeds": 1, "shape": (120, 112), "patch": (15, 15),
-         "step": 5}
+        "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP,
+        "bank": fig4_objects.BANK_SPEC}
+QUICK = {"backgrounds": ("rocket",), "seeds": 1, "shape": (90, 84), "patch": (15, 15),
+         "step": 5, "bank": "box:1,8+box:4@90"}  # the objects' motions and no motion
 SETTINGS = {"luminance, grey look": ("luminance", False),
             "luminance, colour look": ("luminance", True),
             "joint, colour look": ("joint", True)}
@@ -135,8 +137,7 @@ def background_rows(background, settings, bank):
     return rows, shown
 
 
-def figure(shown):
-    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+def figure(shown, bank):
     code_of = np.array([{"none": 0.0, "horizontal": 1.0, "vertical": 2.0}[d]
                         for d in fig4_objects.direction_of(bank)])
     fig = Figure(figsize=(3.1 * (len(SETTINGS) + 1), 3.4 * len(shown)), layout="constrained")
@@ -159,7 +160,7 @@ def figure(shown):
 def main():
     args = benchmark_parser(__doc__).parse_args()
     settings = QUICK if args.quick else FULL
-    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    bank = PSFBank.from_spec(settings["bank"])
     started = time.perf_counter()
     rows, shown = [], {}
     for background in settings["backgrounds"]:
@@ -173,7 +174,8 @@ def main():
     text = "\n".join([
         "# The recipe on colour scenes: the luminance against joint channels", "",
         f"Machine: {machine()}", "",
-        f"Fig. 4 scene {settings['shape'][0]} x {settings['shape'][1]} in colour, patches "
+        f"Fig. 4 scene {settings['shape'][0]} x {settings['shape'][1]} in colour, bank "
+        f"`{settings['bank']}`, patches "
         f"{settings['patch'][0]} x {settings['patch'][1]}, step {settings['step']}, noise "
         f"{NOISE} per channel, mean of {settings['seeds']} seed(s); `identify(..., "
         "scene_blur=\"sharpest\", local_smoothness=True)`, then `refine_with_appearance` "
@@ -184,7 +186,7 @@ def main():
     ]) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "colour_objects.md").write_text(text)
-    save_figure(figure(shown), args.out / "colour_objects.png")
+    save_figure(figure(shown, bank), args.out / "colour_objects.png")
 
 
 if __name__ == "__main__":

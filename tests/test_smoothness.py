@@ -301,7 +301,8 @@ def test_a_dask_image_gives_the_in_memory_map_under_local_smoothness(three_third
 
 def test_cli_local_smoothness(three_thirds, tmp_path):
     image, _, _, _ = three_thirds
-    common = identify_args(tmp_path, image[:, :120], BANK, patch="25", step="8")
+    # 15 x 15 patches: every run makes its decompositions (--no-cache)
+    common = identify_args(tmp_path, image[:, :120], BANK, patch="15", step="8")
     out = tmp_path / "out"
     assert main([*common, "--local-smoothness", "--out", str(out)]) == 0
     bmap = BlurMap.load(out / "blurmap.npz")
@@ -315,26 +316,24 @@ def test_cli_local_smoothness(three_thirds, tmp_path):
     assert np.array_equal([counts[k] for k in counts], np.bincount(
         bmap.prior_member[bmap.estimated], minlength=5))
     assert (out / "smoothness.png").is_file()
-    regularised = tmp_path / "regularised"
-    assert main([*common, "--local-smoothness", "--regularize", "--out",
+    record = json.loads((out / "summary.json").read_text())["settings"]["scene_blur"]
+    assert record == {"base": 0.0, "local smoothness": {
+        "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
+    regularised = tmp_path / "regularised"  # several scales, regularised
+    assert main([*common, "--local-smoothness", "--scales", "1,2", "--regularize", "--out",
                  str(regularised)]) == 0
     assert (regularised / "smoothness.png").is_file()
     counts = json.loads((regularised / "summary.json").read_text())["counts"]
     smooth = BlurMap.load(regularised / "blurmap.npz")
+    assert smooth.settings["scales"] == [1, 2]
     assert sum(counts["per_prior_member"].values()) == smooth.scores.scored.sum()
-    record = json.loads((out / "summary.json").read_text())["settings"]["scene_blur"]
-    assert record == {"base": 0.0, "local smoothness": {
-        "price": SMOOTHNESS_PRICE, "knee": 0.1, "exponents": [0.5, 1.0]}}
-    assert main([*common, "--local-smoothness", "--scales", "1,2", "--out",
-                 str(tmp_path / "scales")]) == 0
-    assert BlurMap.load(tmp_path / "scales" / "blurmap.npz").settings["scales"] == [1, 2]
     colour = identify_args(tmp_path, np.repeat(image[:, :120, None], 3, axis=-1), BANK,
-                           name="colour.npy", patch="25", step="8")
+                           name="colour.npy", patch="15", step="8")
     joint = tmp_path / "joint"
     assert main([*colour, "--channels", "joint", "--scene-blur", "sharpest",
                  "--local-smoothness", "--out", str(joint)]) == 0
     record = json.loads((joint / "summary.json").read_text())["settings"]
-    assert record["scene_blur"]["base"] == {"spectrum": [25, 25]}
+    assert record["scene_blur"]["base"] == {"spectrum": [15, 15]}
     assert record["channels"] == "joint"
 
 
