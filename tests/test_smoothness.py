@@ -376,7 +376,7 @@ def test_sharpest_on_joint_channels_of_a_grey_scene_is_the_grey_map(three_thirds
     image, _, bank, cache = three_thirds
     rgb = np.repeat(image[:, :120, None], 3, axis=-1)
     grey = as_float_image(rgb, channel_axis=-1)  # what the texture test and the pilot read
-    options = {"patch": 25, "step": 8, "scene_blur": "sharpest", "local_smoothness": True,
+    options = {"patch": 15, "step": 8, "scene_blur": "sharpest", "local_smoothness": True,
                "cache": cache}
     joint = identify(rgb, bank, channel_axis=-1, channels="joint", **options)
     alone = identify(grey, bank, **options)
