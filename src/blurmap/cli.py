@@ -25,6 +25,7 @@ from .maps import BlurMap
 from .posterior import fitted_label_prior, no_blur_prior
 from .prior import check_sharpest
 from .restoration import METHODS, deblur
+from .scoring import scored_priors
 from .simulation import LAYOUTS, accuracy, simulate
 from .texture import default_min_edges, texture_mask
 
@@ -522,9 +523,11 @@ def _cmd_batch(args):
     cache = DecompositionCache(disk=not args.no_cache)
     fitted = isinstance(scene_blur, str)  # per image: only the paper's prior to warm
     prior = 0.0 if fitted else scene_blur
-    smooth = args.local_smoothness and not fitted
-    for member in LocalSmoothness(prior).members if smooth else [prior]:
-        cache.get_many(bank.psfs, as_pair(args.patch, "--patch"), args.method, member)
+    if args.local_smoothness and not fitted:
+        prior = LocalSmoothness(prior)
+    patch = as_pair(args.patch, "--patch")
+    for member in scored_priors(prior, patch):
+        cache.get_many(bank.psfs, patch, args.method, member)
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,
                        force=args.force, progress=not args.quiet)

@@ -44,10 +44,9 @@ from .aperture import (
 )
 from .aperture import applies as aperture_applies
 from .checks import _native_float, _to_luminance
-from .engine import LocalSmoothness, prior_axes
 from .execution import blas_limit
 from .grid import PatchGrid
-from .scoring import GridScores, score_checked
+from .scoring import GridScores, score_checked, scored_priors
 from .selection import select
 from .texture import band_edges, default_min_edges, dynamic_range, edge_bands
 
@@ -92,7 +91,7 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
             default_min_edges(grid.patch) if min_edges is None else min_edges)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for prior in _scored_priors(scene_blur, grid):  # every task finds them made
+    for prior in scored_priors(scene_blur, grid.patch):  # every task finds them made
         cache.get_many(bank.psfs, grid.patch, method, prior)
     decompose_s = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -188,14 +187,6 @@ def _pixels(grid, block, shape, *, reach=0):
                                                                           strict=True)]
     return (tuple(slice(a, b) for a, b in outer),
             tuple(slice(a - o, b - o) for (a, b), (o, _) in zip(inner, outer, strict=True)))
-
-
-def _scored_priors(scene_blur, grid):
-    """The priors the patches of ``grid`` are scored under: a family's members on them
-    (:meth:`blurmap.engine.LocalSmoothness.scored_on`), or ``scene_blur`` itself."""
-    if isinstance(scene_blur, LocalSmoothness):
-        return [scene_blur.members[i] for i in scene_blur.scored_on(prior_axes(grid.patch))]
-    return [scene_blur]
 
 
 def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search, execution,

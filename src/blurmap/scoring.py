@@ -274,6 +274,22 @@ def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
     return out
 
 
+def scored_priors(scene_blur, patch_shape):
+    """The priors that patches of ``patch_shape`` are scored under: the members of a family
+    scored there (:meth:`blurmap.engine.LocalSmoothness.scored_on`), or ``scene_blur``
+    itself; their decompositions are those to make beforehand.
+
+    Examples
+    --------
+    >>> len(scored_priors(engine.LocalSmoothness(0.0), (15, 15))), scored_priors(0.5, (1, 9))
+    (5, [0.5])
+    """
+    if isinstance(scene_blur, engine.LocalSmoothness):
+        return [scene_blur.members[i]
+                for i in scene_blur.scored_on(engine.prior_axes(patch_shape))]
+    return [scene_blur]
+
+
 def cheapest_member(scores, family, *, members=None):
     """The scores of each PSF and patch under the member of ``family`` (a
     :class:`blurmap.engine.LocalSmoothness`) of least ``cost + price``, from ``scores`` (one
