@@ -272,7 +272,7 @@ def test_dither_is_seeded_and_checked():
             identify(image, bank, patch=15, dither=bad, cache=False)
     da = pytest.importorskip("dask.array")
     with pytest.raises(ValueError, match="dither"):
-        identify(da.from_array(image, chunks=32), bank, patch=15, dither=0.01, cache=False)
+        identify(da.from_array(image, chunks=32), bank, patch=15, dither=-0.01, cache=False)
 
 
 def test_cli_dither_is_recorded_and_checked(tmp_path):

@@ -113,16 +113,71 @@ def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path)
     with pytest.raises(ValueError, match="Zarr"):
         BlurMap.from_zarr(tmp_path / "nothing.zarr")
     lazy = da.from_array(BLURRED, chunks=50)
-    for options, named in (({"scene_blur": "auto"}, "scene_blur"), ({"scales": "auto"},
-                           "several scales")):
+    colour = da.from_array(np.stack([BLURRED] * 3, axis=-1), chunks=50)
+    for image, options, named in ((lazy, {"scene_blur": "auto"}, "scene_blur"),
+                                  (colour, {"channel_axis": -1, "channels": "joint"},
+                                   "channels='joint'")):
         with pytest.raises(ValueError, match=f"not on dask arrays yet: {named}"):
-            identify(lazy, BANK, cache=False, **GRID, **options)
+            identify(image, BANK, cache=False, **GRID, **options)
+    with pytest.raises(ValueError, match="scales=1"):
+        identify(lazy, BANK, cache=False, **GRID, scales=(1, 2), score_all=True)
     with pytest.raises(ValueError, match="constant"):
         identify(da.zeros((40, 40), chunks=10), BANK, patch=9, cache=False)
     with pytest.raises(ValueError, match="NaN"):
         identify(da.full((40, 40), np.nan, chunks=10), BANK, patch=9, cache=False)
     with pytest.raises(TypeError, match="dtype"):
         identify(da.zeros((40, 40), dtype=bool, chunks=10), BANK, patch=9, cache=False)
+
+
+DEFOCUS_SCENE = data.camera()[:150, :190] / 255.0
+
+
+@pytest.mark.parametrize("spec", ["gaussian:0.5-4:0.5", "disk:1-6:1"])
+def test_an_8_bit_dask_image_takes_the_defaults_for_photographs_as_in_memory(spec):
+    # several scales and the noise floor: on the full resolution only (Gaussians) or on the
+    # image before the block means (disks)
+    bank = PSFBank.from_spec(spec)
+    blurred, _ = simulate(DEFOCUS_SCENE, bank, layout="uniform:3", noise=0.003, seed=0)
+    photo = np.clip(np.round(blurred * 255), 0, 255).astype(np.uint8)
+    eager = identify(photo, bank, patch=21, step=10, cache=False)
+    assert len(eager.settings["scales"]) > 1 and eager.settings["dither"] > 0
+    assert set(np.unique(eager.scale)) >= {1, 2}
+    for chunks in ((64, 64), (37, 91)):
+        lazy = identify(da.from_array(photo, chunks=chunks), bank, patch=21, step=10,
+                        cache=False)
+        assert lazy.settings == eager.settings
+        np.testing.assert_array_equal(lazy.scale, eager.scale)
+        np.testing.assert_array_equal(lazy.label, eager.label)
+        np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-9, equal_nan=True)
+        np.testing.assert_allclose(lazy.noise_sigma, eager.noise_sigma, rtol=1e-9,
+                                   equal_nan=True)
+
+
+def test_a_dask_image_takes_a_given_floor_and_scales_as_in_memory():
+    lazy = da.from_array(BLURRED, chunks=(50, 37))
+    for options in ({"dither": 0.01}, {"scales": (1, 2), "dither": 0.0}):
+        eager = in_memory(**options)
+        assert eager != in_memory()  # the options change the map
+        found = identify(lazy, BANK, cache=False, **GRID, **options)
+        assert found.settings == eager.settings
+        assert_same_map(found, eager)
+
+
+def test_lazy_noise_and_block_means_are_those_of_the_image_in_memory():
+    from skimage.transform import downscale_local_mean
+
+    from blurmap.eight_bit import dithered
+    from blurmap.scale_out import block_means, dithered_lazily
+
+    for chunks in ((120, 100), (13, 41), (7, 7)):
+        lazy = da.from_array(BLURRED, chunks=chunks)
+        np.testing.assert_array_equal(dithered_lazily(lazy, 0.02).compute(),
+                                      dithered(BLURRED, 0.02))
+        for factor in (2, 3):
+            rows, cols = (n // factor * factor for n in BLURRED.shape)
+            np.testing.assert_allclose(
+                block_means(lazy, factor).compute(),
+                downscale_local_mean(BLURRED[:rows, :cols], (factor, factor)), atol=1e-15)
 
 
 @pytest.mark.parametrize("processes", [False, True])

@@ -13,6 +13,7 @@ images of dtype uint8, the command line to files stored with 8 bits.
 import numbers
 
 import numpy as np
+from scipy.special import ndtri
 
 SCALED_FAMILIES = ("gaussian", "disk")
 """The banks (``bank.families``) that read 8-bit images on several scales by default: the
@@ -32,6 +33,7 @@ Spearman against depth 0.527 -> 0.609 with the photograph defaults of
 83 / 66 without; sigma 2 at JPEG 75 84 -> 93 %, sigma 0.5 and 1 lose 3 to 6 points);
 reported on the other 60 photographs in ``benchmarks/results/real_options.md``."""
 DITHER_SEED = 0
+"""The seed of the noise of :func:`white_noise`."""
 COARSE_FLOOR_FAMILIES = ("disk",)
 """The banks whose floor is added to the full-resolution image before the block means, so
 that every scale of :mod:`blurmap.multiscale` reads it (averaged down: a block mean of white
@@ -115,8 +117,9 @@ def check_dither(dither):
 
 
 def dithered(image, dither):
-    """``image`` plus white Gaussian noise of standard deviation ``dither`` (seeded: the same
-    image gets the same noise).
+    """``image`` plus white Gaussian noise of standard deviation ``dither``: the noise of
+    :func:`white_noise` (seeded: the same image gets the same noise, and a tile of it the
+    tile's share).
 
     Examples
     --------
@@ -124,8 +127,54 @@ def dithered(image, dither):
     >>> out.shape, bool(np.array_equal(out, dithered(np.zeros((2, 3)), 0.1)))
     ((2, 3), True)
     """
-    noise = np.random.default_rng(DITHER_SEED).standard_normal(np.shape(image))
-    return image + dither * noise.astype(np.asarray(image).dtype, copy=False)
+    image = np.asarray(image)
+    return image + dither * white_noise(image.shape).astype(image.dtype, copy=False)
+
+
+def white_noise(shape, *, origin=(0, 0), width=None):
+    """Standard normal noise at the pixels of a window of an image, the same at a pixel
+    whichever window reads it.
+
+    Pixel ``(r, c)`` of an image ``width`` pixels wide takes draw ``r * width + c`` of one
+    stream (uniform draws of PCG64 seeded with :data:`DITHER_SEED`, one 64-bit output each,
+    through the normal quantile function), so that the tiles of an image read one by one
+    (a dask array's blocks) get the noise the whole image gets.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        Of the window; more than two axes are read as rows of the last one (stacked
+        channels: one image of ``prod(shape[:-1])`` rows).
+    origin : (int, int), optional
+        The window's first pixel in the image.
+    width : int, optional
+        The image's width; default the window's.
+
+    Examples
+    --------
+    >>> whole = white_noise((4, 6))
+    >>> bool(np.array_equal(white_noise((2, 3), origin=(1, 2), width=6), whole[1:3, 2:5]))
+    True
+    """
+    shape = tuple(int(n) for n in shape)
+    rows, cols = int(np.prod(shape[:-1])), shape[-1]
+    first_row, first_col = (int(o) for o in origin)
+    width = cols if width is None else int(width)
+    if first_row < 0 or first_col < 0 or first_col + cols > width:
+        raise ValueError(f"a window of {cols} columns from {first_col} does not fit an image "
+                         f"{width} wide")
+    bits = np.random.PCG64(DITHER_SEED)
+    draw = np.random.Generator(bits).random
+    bits.advance(first_row * width + first_col)
+    if cols == width:  # whole rows: one run of the stream
+        uniform = draw(rows * cols).reshape(rows, cols)
+    else:
+        uniform = np.empty((rows, cols))
+        for row in uniform:
+            row[:] = draw(cols)
+            bits.advance(width - cols)
+    # 0 is the only draw whose quantile is infinite (one in 2^53)
+    return ndtri(np.maximum(uniform, 2.0 ** -54)).reshape(shape)
 
 
 def regularize_defaults(bmap):

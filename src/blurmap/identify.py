@@ -38,7 +38,13 @@ from .execution import Execution
 from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
 from .prior import check_sharpest, fit_scene_blur, scene_spectrum
-from .scale_out import identify_dask, is_dask_array
+from .scale_out import (
+    dithered_lazily,
+    identify_dask,
+    is_dask_array,
+    lazy_float_grey,
+    texture_counts,
+)
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
     DEFAULT_ALPHA_RANGE,
@@ -48,7 +54,7 @@ from .scoring import (
     score_checked,
 )
 from .selection import select
-from .texture import check_texture_options, edge_mask
+from .texture import check_texture_options, default_min_edges, edge_mask
 
 SCENE_PRIOR_FITS = ("auto", "sharpest")
 """The scene priors ``identify`` fits to the image: a scene blur, or a whole spectrum."""
@@ -255,6 +261,11 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     score_all = legacy.pop("score_all", score_all)
     workers = legacy.pop("workers", workers)
     check_choice(channels, "channels", CHANNEL_MODES)
+    per_scale = {"method": method, "alpha_range": alpha_range,
+                 "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
+                 "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
+                 "workers": workers, "chunk_size": chunk_size, "progress": progress,
+                 "aperture": aperture}  # what every scale's identify takes, with the prior
     if is_dask_array(image):
         return _identify_dask(image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
                               score_all=score_all, method=method, scene_blur=scene_blur,
@@ -266,17 +277,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                                                   projection=projection,
                                                   chunk_size=chunk_size, progress=False),
                               cache=cache, min_edges=legacy.get("min_edges"),
-                              sigma=legacy.get("sigma", 1.0))
+                              sigma=legacy.get("sigma", 1.0), per_scale=per_scale,
+                              started=started)
     colour = (as_float_channels(image, channel_axis=channel_axis)
               if channels == "joint" and channel_axis is not None else None)
     eight_bit = getattr(image, "dtype", None) == np.uint8
     image = as_float_image(image, channel_axis=channel_axis)
     bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
-    if scales is None:
-        several_allowed = not (isinstance(score_all, (bool, np.bool_)) and score_all) \
-            and colour is None
-        scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
     check_choice(method, "method", METHODS)
     if isinstance(scene_blur, str):
         if scene_blur not in SCENE_PRIOR_FITS:
@@ -297,19 +305,14 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if mask is not None:
         mask = check_patch_mask(mask, grid)
     cache = resolve_cache(cache)
-    factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
-        scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
-        else check_factors(np.atleast_1d(scales)))
     _check_aperture(aperture, grid)
-    dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
-        else check_dither(dither)
-    fine_dither = 0.0  # the floor of the full-resolution reading only, when several scales
+    factors, dither, floor_first = _scales_and_floor(
+        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit,
+        several_allowed=not score_all and colour is None)
     if dither:
         if mask is None:  # the texture test reads the file's own pixels
             mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
-        if len(factors) > 1 and not floor_on_coarse_scales(bank):
-            fine_dither = dither
-        else:
+        if floor_first:
             image = dithered(image, dither)
         if colour is not None:  # a list of channels, each its own noise
             colour = list(dithered(np.stack(colour), dither))
@@ -318,15 +321,11 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     if len(factors) > 1:
         if score_all or colour is not None:
             raise ValueError("score_all and channels='joint' need scales=1")
-        options = {"method": method, "scene_blur": scene_blur,
-                   "local_smoothness": False if smoothness_price is None else smoothness_price,
-                   "alpha_range": alpha_range,
-                   "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
-                   "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
-                   "workers": workers, "cache": cache, "chunk_size": chunk_size,
-                   "progress": progress, "aperture": aperture}
+        options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
+                   "local_smoothness": False if smoothness_price is None else smoothness_price}
         bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
-                               mask=mask, identify_options=options, fine_dither=fine_dither)
+                               mask=mask, identify_options=options,
+                               fine_dither=0.0 if floor_first else dither)
         bmap.timings["total_s"] = time.perf_counter() - started
         bmap.settings = settings
         return bmap
@@ -387,22 +386,18 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
 def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method, scene_blur,
                    local_smoothness, scales, channel_axis, channels, aperture, dither, search,
-                   execution, cache, min_edges, sigma):
-    """The checks of :func:`identify` for a dask array, then :func:`identify_dask`."""
+                   execution, cache, min_edges, sigma, per_scale, started):
+    """The checks of :func:`identify` for a dask array, then :func:`identify_dask`, over
+    the scales and with the floor that the array in memory would get."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
     unsupported = {f"scene_blur={scene_blur!r}": isinstance(scene_blur, str),
-                   "several scales": not (scales is None or isinstance(scales, numbers.Integral)
-                                          and scales == 1),
-                   "channels='joint'": channels == "joint" and channel_axis is not None,
-                   "dither": dither is not None and check_dither(dither) > 0}
+                   "channels='joint'": channels == "joint" and channel_axis is not None}
     named = [name for name, used in unsupported.items() if used]
     if named:
         raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
     price = _smoothness_price(local_smoothness, scene_blur)
     scene_blur = check_prior(scene_blur)
-    if price is not None:
-        scene_blur = LocalSmoothness(scene_blur, price=price)
     shape = image.shape if channel_axis is None else tuple(
         n for axis, n in enumerate(image.shape) if axis != channel_axis % image.ndim)
     if len(shape) != 2 or min(shape) == 0:
@@ -415,14 +410,51 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     min_edges, sigma = check_texture_options(min_edges, sigma)
     if mask is not None:
         mask = check_patch_mask(mask, grid)
-    bmap = identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
-                         method=method, scene_blur=scene_blur, search=search,
-                         execution=execution, cache=resolve_cache(cache),
-                         score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
-                         aperture=aperture)
-    bmap.settings = {"eight_bit": bool(image.dtype == np.uint8), "scales": [1],
-                     "dither": 0.0}
+    cache = resolve_cache(cache)
+    eight_bit = image.dtype == np.uint8
+    factors, dither, floor_first = _scales_and_floor(
+        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit,
+        several_allowed=not score_all)
+    if len(factors) > 1 and score_all:
+        raise ValueError("score_all and channels='joint' need scales=1")
+    if len(factors) > 1 or dither:  # read as the float grey image in memory would be
+        image, channel_axis = lazy_float_grey(image, channel_axis), None
+        if dither and mask is None:  # the texture test reads the file's own pixels
+            mask = texture_counts(image, grid, sigma=sigma) >= (
+                default_min_edges(grid.patch) if min_edges is None else min_edges)
+        if dither and floor_first:
+            image = dithered_lazily(image, dither)
+    if len(factors) > 1:
+        options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
+                   "local_smoothness": False if price is None else price}
+        bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
+                               mask=mask, identify_options=options,
+                               fine_dither=0.0 if floor_first else dither)
+        bmap.timings["total_s"] = time.perf_counter() - started
+    else:
+        if price is not None:
+            scene_blur = LocalSmoothness(scene_blur, price=price)
+        bmap = identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
+                             method=method, scene_blur=scene_blur, search=search,
+                             execution=execution, cache=cache,
+                             score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
+                             aperture=aperture)
+    bmap.settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
+                     "dither": dither}
     return bmap
+
+
+def _scales_and_floor(bank, grid, *, scales, dither, eight_bit, several_allowed):
+    """The scale factors, the floor (``dither``, checked or by default) and whether it goes
+    to the image before the scales (else to the full-resolution reading only)."""
+    if scales is None:
+        scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
+    factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
+        scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
+        else check_factors(np.atleast_1d(scales)))
+    dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
+        else check_dither(dither)
+    return factors, dither, len(factors) == 1 or floor_on_coarse_scales(bank)
 
 
 def _smoothness_price(local_smoothness, scene_blur):

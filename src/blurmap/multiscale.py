@@ -32,6 +32,7 @@ from skimage.transform import downscale_local_mean
 from .bank import PSFBank, _overlap_matrix
 from .engine import LocalSmoothness, SceneSpectrum
 from .grid import PatchGrid, as_pair
+from .scale_out import block_means, is_dask_array, texture_mask
 from .scoring import GridScores
 from .selection import select
 from .texture import edge_mask
@@ -282,7 +283,9 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
 
 
 def _downscaled(image, factor):
-    """Block means of the image, cropped to whole blocks."""
+    """Block means of the image, cropped to whole blocks (lazily for a dask array)."""
+    if is_dask_array(image):
+        return block_means(image, factor)
     rows, cols = (n // factor * factor for n in image.shape)
     return downscale_local_mean(image[:rows, :cols], (factor, factor))
 
@@ -322,4 +325,6 @@ def _copy_scores(merged, scores, index, claim, factor):
 
 def _full_resolution_mask(image, grid, mask):
     """The texture test's patches, or ``mask``."""
+    if mask is None and is_dask_array(image):
+        return texture_mask(image, grid)
     return edge_mask(image, grid, min_edges=None, sigma=1.0) if mask is None else mask

@@ -44,6 +44,7 @@ from .aperture import (
 )
 from .aperture import applies as aperture_applies
 from .checks import _native_float, _to_luminance
+from .eight_bit import white_noise
 from .execution import blas_limit
 from .grid import PatchGrid
 from .scoring import GridScores, score_checked, scored_priors
@@ -235,6 +236,72 @@ def _counts_in_rows(grid, edges, top, bottom):
     left, right = grid.cols, grid.cols + grid.patch[1]
     start, stop = start[:, None], stop[:, None]
     return table[stop, right] - table[start, right] - table[stop, left] + table[start, left]
+
+
+def lazy_float_grey(image, channel_axis):
+    """The checked float grey image of a dask array, lazily: what
+    :func:`blurmap.checks.as_float_image` gives in memory (integers scaled to [0, 1],
+    colour to its luminance), block by block.
+
+    Raises
+    ------
+    TypeError, ValueError
+        As :func:`blurmap.identify` on the array in memory (read in one lazy pass).
+    """
+    grey = _lazy_grey(image, channel_axis)
+    _check_lazily(grey)
+    return grey.map_blocks(_native_float, dtype=_native_float(np.zeros(0, grey.dtype)).dtype)
+
+
+def dithered_lazily(image, dither):
+    """A dask image plus ``dither`` times :func:`blurmap.eight_bit.white_noise`, block by
+    block: the pixels of :func:`blurmap.eight_bit.dithered` on the image in memory.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from blurmap.eight_bit import dithered
+    >>> picture = np.random.default_rng(0).random((9, 7))
+    >>> lazy = dithered_lazily(da.from_array(picture, chunks=(4, 3)), 0.01).compute()
+    >>> bool(np.array_equal(lazy, dithered(picture, 0.01)))
+    True
+    """
+    return image.map_blocks(_dithered_block, dither=float(dither), width=image.shape[1],
+                            dtype=image.dtype, meta=np.empty((0, 0), dtype=image.dtype))
+
+
+def _dithered_block(block, *, dither, width, block_info=None):
+    (first_row, _), (first_col, _) = block_info[0]["array-location"]
+    noise = white_noise(block.shape, origin=(first_row, first_col), width=width)
+    return block + dither * noise.astype(block.dtype, copy=False)
+
+
+def block_means(image, factor):
+    """Block means of a dask image, cropped to whole blocks, lazily (``factor`` by
+    ``factor``): :func:`skimage.transform.downscale_local_mean` of the cropped image.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from skimage.transform import downscale_local_mean
+    >>> picture = np.random.default_rng(0).random((11, 9))
+    >>> lazy = block_means(da.from_array(picture, chunks=5), 2).compute()
+    >>> bool(np.allclose(lazy, downscale_local_mean(picture[:10, :8], (2, 2)), atol=1e-15))
+    True
+    """
+    import dask.array as da
+
+    rows, cols = (n // factor * factor for n in image.shape)
+    cropped = image[:rows, :cols]
+    chunks = tuple(max(factor, c // factor * factor) for c in cropped.chunksize)
+    return da.coarsen(np.mean, cropped.rechunk(chunks), {0: factor, 1: factor})
+
+
+def texture_mask(image, grid):
+    """The texture test's patches of a dask image at its defaults (:func:`texture_counts`
+    against :func:`blurmap.texture.default_min_edges`): ``edge_mask(image, grid)`` in
+    memory."""
+    return texture_counts(image, grid) >= default_min_edges(grid.patch)
 
 
 def _lazy_grey(image, channel_axis):
