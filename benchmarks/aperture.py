@@ -54,7 +54,7 @@ from fig4_objects import (
 from prior import FITTED_NO_BLUR
 
 SHAPE, PATCH, STEP, NOISE = (225, 210), (25, 25), 5, 0.01
-QUICK = {"shape": (90, 84), "patch": (15, 15), "step": 3}
+QUICK = {"shape": (90, 84), "patch": (15, 15), "step": 5}
 SUPERSAMPLE = 4  # of the oblique boards, for edges without staircases
 
 

@@ -114,11 +114,12 @@ def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path)
         BlurMap.from_zarr(tmp_path / "nothing.zarr")
     lazy = da.from_array(BLURRED, chunks=50)
     colour = da.from_array(np.stack([BLURRED] * 3, axis=-1), chunks=50)
-    for image, options, named in ((lazy, {"scene_blur": "auto"}, "scene_blur"),
-                                  (colour, {"channel_axis": -1, "channels": "joint"},
-                                   "channels='joint'")):
-        with pytest.raises(ValueError, match=f"not on dask arrays yet: {named}"):
-            identify(image, BANK, cache=False, **GRID, **options)
+    with pytest.raises(ValueError, match="not on dask arrays yet: channels='joint'"):
+        identify(colour, BANK, cache=False, **GRID, channel_axis=-1, channels="joint")
+    with pytest.raises(ValueError, match="scene_blur must be"):
+        identify(lazy, BANK, cache=False, **GRID, scene_blur="sharp")
+    with pytest.raises(ValueError, match="no-blur"):
+        identify(lazy, PSFBank.motion([2, 3]), cache=False, **GRID, scene_blur="sharpest")
     with pytest.raises(ValueError, match="scales=1"):
         identify(lazy, BANK, cache=False, **GRID, scales=(1, 2), score_all=True)
     with pytest.raises(ValueError, match="constant"):
@@ -161,6 +162,34 @@ def test_a_dask_image_takes_a_given_floor_and_scales_as_in_memory():
         found = identify(lazy, BANK, cache=False, **GRID, **options)
         assert found.settings == eager.settings
         assert_same_map(found, eager)
+
+
+@pytest.mark.parametrize("options", [{"scene_blur": "auto"},
+                                     {"scene_blur": "sharpest", "local_smoothness": True},
+                                     {"scene_blur": "sharpest", "scales": (1, 2)}])
+def test_the_fitted_scene_priors_are_those_of_the_image_in_memory(options):
+    # "auto" fitted on the windows of its patches, "sharpest" measured on a pilot's sharp
+    # windows, both read from the array without loading it
+    eager = in_memory(**options)
+    assert eager != in_memory()  # the fitted prior changes the map
+    found = identify(da.from_array(BLURRED, chunks=(50, 37)), BANK, cache=False, **GRID,
+                     **options)
+    assert found.scene_blur == eager.scene_blur
+    assert found.timings.get("sharp_patches") == eager.timings.get("sharp_patches")
+    assert_same_map(found, eager)
+
+
+def test_an_8_bit_dask_image_fits_its_scene_blur_at_every_scale_as_in_memory():
+    bank = PSFBank.from_spec("gaussian:1-4:1")
+    blurred, _ = simulate(DEFOCUS_SCENE[:100, :130], bank, layout="uniform:2", noise=0.003,
+                          seed=0)
+    photo = np.clip(np.round(blurred * 255), 0, 255).astype(np.uint8)
+    eager = identify(photo, bank, patch=21, step=10, scene_blur="auto", cache=False)
+    lazy = identify(da.from_array(photo, chunks=(64, 64)), bank, patch=21, step=10,
+                    scene_blur="auto", cache=False)
+    assert lazy.settings == eager.settings and len(eager.settings["scales"]) > 1
+    np.testing.assert_array_equal(lazy.label, eager.label)
+    np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-9, equal_nan=True)
 
 
 def test_lazy_noise_and_block_means_are_those_of_the_image_in_memory():

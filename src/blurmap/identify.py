@@ -80,10 +80,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     image : array_like or dask.array.Array
         2-D grey image, of any integer or float type (integers are scaled to [0, 1], floats
         kept with their precision); colour with ``channel_axis``. A dask array is read tile
-        by tile, never whole, and gives the same map as the array in memory with
-        ``scales=1, dither=0`` (:mod:`blurmap.scale_out`; not yet with
-        ``scene_blur="auto"``, several scales, a dither or ``channels="joint"``): for an
-        8-bit image and a bank of Gaussians or disks, not the defaults' map.
+        by tile, never whole, and gives the same map as the array in memory, the defaults
+        for 8-bit images (several scales, the noise floor) and the fitted scene priors
+        (``"auto"``, ``"sharpest"``: their few hundred windows read from it) included
+        (:mod:`blurmap.scale_out`; not yet with ``channels="joint"``).
     bank : PSFBank or str
         The candidate PSFs, or a bank spec for :meth:`PSFBank.from_spec`.
     patch : int or (int, int)
@@ -149,7 +149,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         ``score_all``. None (the default): ``"auto"`` for an 8-bit image (dtype uint8, as
         JPEG and most PNG files are read) with a bank of Gaussian or disk PSFs, 1 otherwise
         (:func:`blurmap.eight_bit.default_scales`), and 1 where several scales cannot be
-        used (``score_all``, ``channels="joint"``, dask arrays).
+        used (``score_all``, ``channels="joint"``).
     channel_axis : int, optional
         Axis of the colour channels.
     channels : {"luminance", "joint"}, optional
@@ -177,7 +177,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         restores the model's noise. None (the default): 0.015 for an 8-bit image (dtype
         uint8) with a bank of disks, 0.006 with a bank of Gaussians, 0 otherwise
         (:func:`blurmap.eight_bit.default_dither`; measured in
-        ``benchmarks/results/multiscale.md`` and ``real_options.md``); 0 on dask arrays.
+        ``benchmarks/results/multiscale.md`` and ``real_options.md``). The noise of a
+        pixel depends on its place only (:func:`blurmap.eight_bit.white_noise`), so that a
+        dask array gets the noise of the array in memory.
     alpha_range : (float, float), optional
         Range searched for alpha; default 1e-12 .. 1e4, wide enough for noise levels from
         1e-4 to 1e-1 on [0, 1] images. Optima on its ends are flagged in ``alpha_at_edge``.
@@ -286,14 +288,7 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
     check_choice(method, "method", METHODS)
-    if isinstance(scene_blur, str):
-        if scene_blur not in SCENE_PRIOR_FITS:
-            raise ValueError("scene_blur must be a number of px, 'auto' or 'sharpest', got "
-                             f"{scene_blur!r}")
-        if scene_blur == "sharpest":
-            check_sharpest(bank, patch)
-    else:
-        scene_blur = check_prior(scene_blur)
+    scene_blur = _checked_scene_prior(scene_blur, bank, patch)
     grid = PatchGrid.for_image(image.shape, patch, step=step, overlap=overlap)
     search = AlphaSearch(alpha_range, alpha_per_decade, refine_alpha, mode_tol)
     execution = Execution(workers=workers, dtype=dtype, projection=projection,
@@ -391,13 +386,10 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     the scales and with the floor that the array in memory would get."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
-    unsupported = {f"scene_blur={scene_blur!r}": isinstance(scene_blur, str),
-                   "channels='joint'": channels == "joint" and channel_axis is not None}
-    named = [name for name, used in unsupported.items() if used]
-    if named:
-        raise ValueError(f"not on dask arrays yet: {', '.join(named)}")
+    if channels == "joint" and channel_axis is not None:
+        raise ValueError("not on dask arrays yet: channels='joint'")
     price = _smoothness_price(local_smoothness, scene_blur)
-    scene_blur = check_prior(scene_blur)
+    scene_blur = _checked_scene_prior(scene_blur, bank, patch)
     shape = image.shape if channel_axis is None else tuple(
         n for axis, n in enumerate(image.shape) if axis != channel_axis % image.ndim)
     if len(shape) != 2 or min(shape) == 0:
@@ -432,16 +424,56 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
                                fine_dither=0.0 if floor_first else dither)
         bmap.timings["total_s"] = time.perf_counter() - started
     else:
-        if price is not None:
-            scene_blur = LocalSmoothness(scene_blur, price=price)
-        bmap = identify_dask(image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
-                             method=method, scene_blur=scene_blur, search=search,
-                             execution=execution, cache=cache,
-                             score_all=bool(score_all), min_edges=min_edges, sigma=sigma,
-                             aperture=aperture)
+        bmap = _identify_dask_under(
+            scene_blur, price, image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
+            method=method, search=search, execution=execution, cache=cache,
+            score_all=bool(score_all), min_edges=min_edges, sigma=sigma, aperture=aperture)
+        bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
                      "dither": dither}
     return bmap
+
+
+def _identify_dask_under(scene_blur, price, image, bank, *, channel_axis, cache, **options):
+    """:func:`identify_dask` under the prior as in memory: ``"auto"`` fitted first,
+    ``"sharpest"`` measured on a pilot under the fitted scene blur and identified again under
+    it, each with the family of ``price`` (None: none)."""
+    def smoothed(prior):
+        return prior if price is None else LocalSmoothness(prior, price=price)
+
+    if not isinstance(scene_blur, str):
+        return identify_dask(image, bank, channel_axis=channel_axis, cache=cache,
+                             scene_blur=smoothed(scene_blur), **options)
+    image = lazy_float_grey(image, channel_axis)  # the fits read windows of it
+    fitted_blur = fit_scene_blur(image, bank, patch=options["grid"].patch,
+                                 method=options["method"], cache=cache).scene_blur
+    if scene_blur == "auto":
+        return identify_dask(image, bank, channel_axis=None, cache=cache,
+                             scene_blur=smoothed(fitted_blur), **options)
+    bmap = identify_dask(image, bank, channel_axis=None, cache=cache, scene_blur=fitted_blur,
+                         **options)
+    fitted = scene_spectrum(image, bmap)
+    measured = isinstance(fitted.scene_blur, SceneSpectrum)
+    if measured or price is not None:  # as in memory: this image's prior stays in memory
+        bmap = identify_dask(image, bank, channel_axis=None,
+                             cache=DecompositionCache(disk=False) if measured and cache.disk
+                             else cache, scene_blur=smoothed(fitted.scene_blur),
+                             **{**options, "mask": bmap.mask})
+    bmap.timings["sharp_patches"] = fitted.patches
+    return bmap
+
+
+def _checked_scene_prior(scene_blur, bank, patch):
+    """A scene blur or spectrum checked, or one of :data:`SCENE_PRIOR_FITS` (for
+    ``"sharpest"``, with a bank and patches it can be measured with)."""
+    if not isinstance(scene_blur, str):
+        return check_prior(scene_blur)
+    if scene_blur not in SCENE_PRIOR_FITS:
+        raise ValueError("scene_blur must be a number of px, 'auto' or 'sharpest', got "
+                         f"{scene_blur!r}")
+    if scene_blur == "sharpest":
+        check_sharpest(bank, patch)
+    return scene_blur
 
 
 def _scales_and_floor(bank, grid, *, scales, dither, eight_bit, several_allowed):

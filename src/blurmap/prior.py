@@ -29,6 +29,7 @@ from .execution import Execution
 from .grid import PatchGrid, as_pair
 from .posterior import check_probability
 from .posterior import no_blur_prior as label_prior_of_no_blur
+from .scale_out import gathered_windows, is_dask_array, lazy_float_grey, texture_mask
 from .scoring import AlphaSearch, check_patch_mask, score_checked
 from .texture import edge_mask
 
@@ -113,7 +114,7 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
     >>> 0.5 <= fit.scene_blur <= 1.1
     True
     """
-    image = as_float_image(image)
+    image = _float_image(image)
     if not isinstance(bank, PSFBank):
         raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
     candidates = _checked_candidates(candidates)
@@ -124,10 +125,12 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
         raise ValueError("no textured patch to fit the scene blur on")
     cache = resolve_cache(cache)
     search, execution = AlphaSearch(), Execution()
+    strip, strip_grid = _side_by_side(_windows_of(image, grid, chosen))
 
     def log_likelihood(scene_blur):
-        scores = score_checked(image, bank, grid, chosen, method=method, search=search,
-                               execution=execution, cache=cache, scene_blur=scene_blur)
+        scores = score_checked(strip, bank, strip_grid, np.ones(strip_grid.shape, dtype=bool),
+                               method=method, search=search, execution=execution,
+                               cache=cache, scene_blur=scene_blur)
         best = np.nanmin(scores.cost[:, scores.scored], axis=0)
         return float(-0.5 * (grid.n_pixels - 1) * best.sum())
 
@@ -203,7 +206,7 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     (True, 'SceneSpectrum')
     """
     grid = pilot.grid
-    image = as_float_image(image)
+    image = _float_image(image)
     measured_on = [image] if channels is None else [as_float_image(c) for c in channels]
     if not measured_on:
         raise ValueError("channels must hold at least one channel")
@@ -230,7 +233,8 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
         return SceneSpectrumFit(scene_blur=pilot.scene_blur, pilot=pilot.scene_blur,
                                 patches=int(sharp.sum()))
     noise = engine.noise_sigma(residual[sharp], grid.n_pixels)
-    spectrum = measured_spectrum(np.concatenate([grid.windows(c)[sharp] for c in measured_on]),
+    spectrum = measured_spectrum(np.concatenate([_windows_of(c, grid, sharp)
+                                                 for c in measured_on]),
                                  noise_variance=float(np.median(noise)) ** 2)
     return SceneSpectrumFit(scene_blur=spectrum, pilot=pilot.scene_blur,
                             patches=int(sharp.sum()))
@@ -319,7 +323,29 @@ def _checked_candidates(candidates):
     return sorted(set(values))
 
 
+def _float_image(image):
+    """The checked float image, lazily for a dask array (whose windows are read where
+    needed, :func:`_windows_of`)."""
+    return lazy_float_grey(image, None) if is_dask_array(image) else as_float_image(image)
+
+
+def _windows_of(image, grid, where):
+    """The windows of the patches ``where``, (n, p1, p2) in raster order."""
+    return gathered_windows(image, grid, where) if is_dask_array(image) else \
+        grid.windows(image)[where]
+
+
+def _side_by_side(windows):
+    """Windows side by side in one image, with the grid of their patches: each scored
+    on its own pixels, as in the image they came from."""
+    count, n1, n2 = windows.shape
+    strip = np.ascontiguousarray(windows.transpose(1, 0, 2).reshape(n1, count * n2))
+    return strip, PatchGrid.for_image(strip.shape, (n1, n2), step=(n1, n2))
+
+
 def _fit_mask(image, grid, mask):
+    if mask is None and is_dask_array(image):
+        return texture_mask(image, grid)
     if mask is None:
         return edge_mask(image, grid, min_edges=None, sigma=1.0)
     mask = np.asarray(mask)

@@ -18,8 +18,13 @@ for the scores), equal to those of the in-memory ``identify`` on the same image:
 equal, costs to rounding (tested on chunkings not aligned with the step). The tasks run on
 dask's current scheduler: threads by default, a ``distributed.Client``'s workers when one
 is active. A family of priors (``local_smoothness``) has its members' decompositions made
-beforehand, like the prior's. Not on dask arrays yet: ``scene_blur="auto"`` or
-``"sharpest"`` (a given scene spectrum works), several scales and ``channels="joint"``.
+beforehand, like the prior's. An 8-bit array gets the defaults for photographs as in
+memory (:mod:`blurmap.eight_bit`): the noise floor block by block (:func:`dithered_lazily`,
+each pixel's noise fixed by its place), the coarse scales on lazy block means
+(:func:`block_means`) scored as dask arrays themselves. The fitted scene priors
+(``scene_blur="auto"``, ``"sharpest"``) read the windows they are fitted on, a few hundred
+to a few thousand, from the array (:func:`gathered_windows`), a pilot map first for
+``"sharpest"``. Not on dask arrays yet: ``channels="joint"``.
 
 :func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
 cluster of processes or a remote ``distributed`` cluster, with the decompositions computed
@@ -295,6 +300,32 @@ def block_means(image, factor):
     cropped = image[:rows, :cols]
     chunks = tuple(max(factor, c // factor * factor) for c in cropped.chunksize)
     return da.coarsen(np.mean, cropped.rechunk(chunks), {0: factor, 1: factor})
+
+
+def gathered_windows(image, grid, where):
+    """The windows of the patches ``where`` of a dask image, read in one pass: ``(n, p1,
+    p2)`` floats in raster order, ``grid.windows(image)[where]`` in memory. For the few
+    patches a prior is fitted on (at most a few thousand), never the whole image.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> picture = np.random.default_rng(0).random((20, 30))
+    >>> grid = PatchGrid.for_image(picture.shape, 5, step=3)
+    >>> where = np.random.default_rng(1).random(grid.shape) < 0.3
+    >>> lazy = gathered_windows(da.from_array(picture, chunks=7), grid, where)
+    >>> bool(np.array_equal(lazy, grid.windows(picture)[where]))
+    True
+    """
+    import dask
+
+    (n1, n2), (rows, cols) = grid.patch, np.nonzero(where)
+    pieces = [image[grid.rows[r]:grid.rows[r] + n1, grid.cols[c]:grid.cols[c] + n2]
+              for r, c in zip(rows, cols, strict=True)]
+    read = dask.compute(*pieces)
+    dtype = _native_float(np.zeros(0, image.dtype)).dtype
+    return np.stack([_native_float(np.asarray(w)) for w in read]) if read else np.empty(
+        (0, n1, n2), dtype=dtype)
 
 
 def texture_mask(image, grid):
