@@ -18,6 +18,11 @@ image's size.
 (c) Overhead: the same 2048 x 2048 image identified in memory and as a dask array of
 512 x 512 chunks, same settings as (b) but step 25; the ratio of the wall times.
 
+(d) The same for what a dask array gets beyond one scoring pass: the image rounded to 8 bits
+with a Gaussian bank (the defaults for photographs: several scales, the noise floor), and
+the float image under ``scene_blur="sharpest"`` (a fit, a pilot map, its sharp windows read
+from the array, the map again); the labels and costs against the in-memory map's.
+
 Writes ``scale.md`` under ``--out``. ``--quick``: 4 frames of 256 x 256 (else 24 of
 512 x 512), a 1000 x 1000 store, a 512 x 512 overhead image.
 
@@ -177,6 +182,44 @@ def run_overhead(side, scenes):
             + markdown_table(["input", "identify (s)", "ratio to in memory"], rows))
 
 
+DEFAULTS_SETTINGS = {
+    "8-bit, gaussian:0.5-4:0.5 (several scales, noise floor)":
+        ("gaussian:0.5-4:0.5", {"patch": 21, "step": 10}, True),
+    "float, box:1-10+box:2-10@90, scene_blur='sharpest'":
+        (LARGE_BANK, {"patch": LARGE_PATCH, "step": 25, "scene_blur": "sharpest"}, False),
+}
+"""The settings of (d): bank, options of ``identify``, whether the image is 8-bit."""
+
+
+def run_defaults_overhead(side, scenes):
+    """The 8-bit defaults and a fitted scene prior in memory and as a dask array."""
+    import dask.array as da
+
+    image = np.block([[scenes[(i + j) % len(scenes)] for j in range(4)] for i in range(4)])
+    image = image[:side, :side]
+    photo = np.clip(np.round(image * 255), 0, 255).astype(np.uint8)
+    cache = DecompositionCache(disk=False)
+    rows = []
+    for name, (spec, options, eight_bit) in DEFAULTS_SETTINGS.items():
+        bank, data = PSFBank.from_spec(spec), photo if eight_bit else image
+        identify(data[:200, :200], bank, cache=cache, **options)  # warm the cache
+        found = {}
+        for way, source in (("in memory", data), ("dask, 512 x 512 chunks",
+                                                  da.from_array(data, chunks=512))):
+            started = time.perf_counter()
+            found[way] = (identify(source, bank, cache=cache, **options),
+                          time.perf_counter() - started)
+        (memory, memory_s), (lazy, lazy_s) = found.values()
+        same = bool(np.array_equal(memory.label, lazy.label))
+        cost = float(np.nanmax(np.abs(memory.cost - lazy.cost)))
+        rows.append([name, f"{memory_s:.2f}", f"{lazy_s:.2f}", f"{lazy_s / memory_s:.2f}",
+                     str(same), f"{cost:.1e}", str(lazy.settings["scales"])])
+    return (f"{side} x {side} (the image of (c); as 8 bits where said), warm cache, one "
+            "run each.\n\n" + markdown_table(
+                ["setting", "in memory (s)", "dask (s)", "ratio", "labels identical",
+                 "largest cost difference", "scales"], rows))
+
+
 def main():
     parser = benchmark_parser(__doc__, "small sizes, seconds")
     parser.add_argument("--side", type=int, default=None,
@@ -193,7 +236,8 @@ def main():
                  "## (a) A batch of frames", "", run_throughput(count, side, folder), "",
                  "## (b) A large image read from Zarr", "", run_large(large, folder, scenes),
                  "", "## (c) The overhead of the dask path", "", run_overhead(overhead, scenes),
-                 ""]
+                 "", "## (d) The defaults for 8-bit images and a fitted prior on dask", "",
+                 run_defaults_overhead(overhead, scenes), ""]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     text = "\n".join(parts) + "\n"
