@@ -114,8 +114,9 @@ def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path)
         BlurMap.from_zarr(tmp_path / "nothing.zarr")
     lazy = da.from_array(BLURRED, chunks=50)
     colour = da.from_array(np.stack([BLURRED] * 3, axis=-1), chunks=50)
-    with pytest.raises(ValueError, match="not on dask arrays yet: channels='joint'"):
-        identify(colour, BANK, cache=False, **GRID, channel_axis=-1, channels="joint")
+    with pytest.raises(ValueError, match="need scales=1"):
+        identify(colour, BANK, cache=False, **GRID, channel_axis=-1, channels="joint",
+                 scales=(1, 2))
     with pytest.raises(ValueError, match="scene_blur must be"):
         identify(lazy, BANK, cache=False, **GRID, scene_blur="sharp")
     with pytest.raises(ValueError, match="no-blur"):
@@ -179,6 +180,22 @@ def test_the_fitted_scene_priors_are_those_of_the_image_in_memory(options):
     assert_same_map(found, eager)
 
 
+@pytest.mark.parametrize("options", [{"dither": 0.01}, {"scene_blur": "sharpest"}])
+def test_joint_colour_channels_are_those_of_the_image_in_memory(options):
+    # each channel its own noise (the stacked channels' in memory), the spectrum measured on
+    # every channel's sharp windows; chunks across the channels too
+    colour = np.stack([simulate(SCENE, BANK, layout="cols", noise=0.01, seed=c)[0]
+                       for c in range(3)], axis=-1)
+    joint = {"channel_axis": -1, "channels": "joint", **options}
+    eager = identify(colour, BANK, cache=False, **GRID, **joint)
+    assert eager != identify(colour, BANK, cache=False, **GRID, channel_axis=-1, **options)
+    for chunks in ((50, 37, 3), (120, 41, 1)):
+        found = identify(da.from_array(colour, chunks=chunks), BANK, cache=False, **GRID,
+                         **joint)
+        assert found.scene_blur == eager.scene_blur and found.settings == eager.settings
+        assert_same_map(found, eager)
+
+
 def test_an_8_bit_dask_image_fits_its_scene_blur_at_every_scale_as_in_memory():
     bank = PSFBank.from_spec("gaussian:1-4:1")
     blurred, _ = simulate(DEFOCUS_SCENE[:100, :130], bank, layout="uniform:2", noise=0.003,
@@ -212,7 +229,7 @@ def test_lazy_noise_and_block_means_are_those_of_the_image_in_memory():
 @pytest.mark.parametrize("processes", [False, True])
 def test_a_local_cluster_gives_the_same_map(processes):
     with distributed.LocalCluster(n_workers=2, processes=processes, threads_per_worker=1,
-                                  dashboard_address=None) as cluster, \
+                                  dashboard_address=":0") as cluster, \
             distributed.Client(cluster):
         lazy = identify(da.from_array(BLURRED, chunks=(50, 37)), BANK, cache=False, **GRID)
     assert_same_map(lazy, in_memory())

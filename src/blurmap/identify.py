@@ -42,6 +42,7 @@ from .scale_out import (
     dithered_lazily,
     identify_dask,
     is_dask_array,
+    lazy_float_channels,
     lazy_float_grey,
     texture_counts,
 )
@@ -81,9 +82,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         2-D grey image, of any integer or float type (integers are scaled to [0, 1], floats
         kept with their precision); colour with ``channel_axis``. A dask array is read tile
         by tile, never whole, and gives the same map as the array in memory, the defaults
-        for 8-bit images (several scales, the noise floor) and the fitted scene priors
-        (``"auto"``, ``"sharpest"``: their few hundred windows read from it) included
-        (:mod:`blurmap.scale_out`; not yet with ``channels="joint"``).
+        for 8-bit images (several scales, the noise floor), the fitted scene priors
+        (``"auto"``, ``"sharpest"``: their few hundred windows read from it) and joint
+        colour channels included (:mod:`blurmap.scale_out`).
     bank : PSFBank or str
         The candidate PSFs, or a bank spec for :meth:`PSFBank.from_spec`.
     patch : int or (int, int)
@@ -386,8 +387,7 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     the scales and with the floor that the array in memory would get."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
-    if channels == "joint" and channel_axis is not None:
-        raise ValueError("not on dask arrays yet: channels='joint'")
+    joint = channels == "joint" and channel_axis is not None
     price = _smoothness_price(local_smoothness, scene_blur)
     scene_blur = _checked_scene_prior(scene_blur, bank, patch)
     shape = image.shape if channel_axis is None else tuple(
@@ -406,16 +406,19 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     eight_bit = image.dtype == np.uint8
     factors, dither, floor_first = _scales_and_floor(
         bank, grid, scales=scales, dither=dither, eight_bit=eight_bit,
-        several_allowed=not score_all)
-    if len(factors) > 1 and score_all:
+        several_allowed=not score_all and not joint)
+    if len(factors) > 1 and (score_all or joint):
         raise ValueError("score_all and channels='joint' need scales=1")
-    if len(factors) > 1 or dither:  # read as the float grey image in memory would be
+    colour = lazy_float_channels(image, channel_axis) if joint else None
+    if len(factors) > 1 or dither or joint:  # read as the float grey image in memory is
         image, channel_axis = lazy_float_grey(image, channel_axis), None
         if dither and mask is None:  # the texture test reads the file's own pixels
             mask = texture_counts(image, grid, sigma=sigma) >= (
                 default_min_edges(grid.patch) if min_edges is None else min_edges)
         if dither and floor_first:
             image = dithered_lazily(image, dither)
+        if dither and joint:  # each channel its own noise, as the stacked channels in memory
+            colour = dithered_lazily(colour, dither)
     if len(factors) > 1:
         options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
                    "local_smoothness": False if price is None else price}
@@ -427,7 +430,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
         bmap = _identify_dask_under(
             scene_blur, price, image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
             method=method, search=search, execution=execution, cache=cache,
-            score_all=bool(score_all), min_edges=min_edges, sigma=sigma, aperture=aperture)
+            score_all=bool(score_all), min_edges=min_edges, sigma=sigma, aperture=aperture,
+            colour=colour)
         bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
                      "dither": dither}
@@ -437,7 +441,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
 def _identify_dask_under(scene_blur, price, image, bank, *, channel_axis, cache, **options):
     """:func:`identify_dask` under the prior as in memory: ``"auto"`` fitted first,
     ``"sharpest"`` measured on a pilot under the fitted scene blur and identified again under
-    it, each with the family of ``price`` (None: none)."""
+    it (on the colour channels too, when scored jointly), each with the family of
+    ``price`` (None: none)."""
     def smoothed(prior):
         return prior if price is None else LocalSmoothness(prior, price=price)
 
@@ -452,7 +457,7 @@ def _identify_dask_under(scene_blur, price, image, bank, *, channel_axis, cache,
                              scene_blur=smoothed(fitted_blur), **options)
     bmap = identify_dask(image, bank, channel_axis=None, cache=cache, scene_blur=fitted_blur,
                          **options)
-    fitted = scene_spectrum(image, bmap)
+    fitted = scene_spectrum(image, bmap, channels=options["colour"])
     measured = isinstance(fitted.scene_blur, SceneSpectrum)
     if measured or price is not None:  # as in memory: this image's prior stays in memory
         bmap = identify_dask(image, bank, channel_axis=None,

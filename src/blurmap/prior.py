@@ -207,7 +207,7 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     """
     grid = pilot.grid
     image = _float_image(image)
-    measured_on = [image] if channels is None else [as_float_image(c) for c in channels]
+    measured_on = [image] if channels is None else [_float_image(c) for c in channels]
     if not measured_on:
         raise ValueError("channels must hold at least one channel")
     for c in [image, *measured_on]:

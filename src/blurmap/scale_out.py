@@ -24,7 +24,9 @@ each pixel's noise fixed by its place), the coarse scales on lazy block means
 (:func:`block_means`) scored as dask arrays themselves. The fitted scene priors
 (``scene_blur="auto"``, ``"sharpest"``) read the windows they are fitted on, a few hundred
 to a few thousand, from the array (:func:`gathered_windows`), a pilot map first for
-``"sharpest"``. Not on dask arrays yet: ``channels="joint"``.
+``"sharpest"``. Joint colour channels (``channels="joint"``) go to each task with the
+luminance (:func:`lazy_float_channels`). Every option of :func:`blurmap.identify` gives the
+in-memory map on a dask array.
 
 :func:`run_batch` runs one task per image of a batch (``blurmap batch``) on threads, a local
 cluster of processes or a remote ``distributed`` cluster, with the decompositions computed
@@ -48,6 +50,7 @@ from .aperture import (
     orientation_of_sums,
 )
 from .aperture import applies as aperture_applies
+from .channels import score_joint
 from .checks import _native_float, _to_luminance
 from .eight_bit import white_noise
 from .execution import blas_limit
@@ -63,7 +66,8 @@ def is_dask_array(image):
 
 
 def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, search,
-                  execution, cache, score_all, min_edges, sigma, aperture="auto"):
+                  execution, cache, score_all, min_edges, sigma, aperture="auto",
+                  colour=None):
     """:func:`blurmap.identify` on a dask array, with its checked options.
 
     Parameters
@@ -79,6 +83,10 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
         As in :func:`blurmap.identify`: each task reads its block with a margin of
         :data:`blurmap.aperture.TENSOR_REACH` pixels, so that the structure tensor, and so
         the ambiguous patches and their profile scores, are those of the whole image.
+    colour : dask.array.Array, optional
+        The float colour channels, channel first (:func:`lazy_float_channels`), scored
+        jointly (``channels="joint"``, :func:`blurmap.channels.score_joint`); ``image``
+        then gives the texture test and the aperture evidence, as in memory.
 
     Returns
     -------
@@ -111,7 +119,8 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
                                reach=TENSOR_REACH if with_aperture else 0)
         tasks.append(dask.delayed(_score_block, pure=True)(
             image[outer], inner, bank, grid.patch, grid.step, wanted[block], mask[block],
-            method, search, execution, shared, scene_blur, with_aperture))
+            method, search, execution, shared, scene_blur, with_aperture,
+            None if colour is None else colour[(slice(None), *outer)]))
     scores = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
                               log_alpha_grid=search.log_grid)
     evidence = _empty_evidence(grid, len(bank)) if with_aperture else None
@@ -196,8 +205,9 @@ def _pixels(grid, block, shape, *, reach=0):
 
 
 def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search, execution,
-                 cache, scene_blur, with_aperture):
-    """The scores of a block's patches and, if asked, their aperture evidence."""
+                 cache, scene_blur, with_aperture, colour=None):
+    """The scores of a block's patches (of its colour channels jointly, if given) and, if
+    asked, their aperture evidence."""
     outer = _native_float(np.asarray(pixels))
     image = outer[inner]
     grid = PatchGrid.for_image(image.shape, patch, step=step)
@@ -209,7 +219,12 @@ def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search,
                              execution=execution, cache=cache, scene_blur=scene_blur)
 
     with blas_limit(1):
-        scores = score(image, bank, grid, wanted)
+        if colour is None:
+            scores = score(image, bank, grid, wanted)
+        else:
+            channels = [c[inner] for c in _native_float(np.asarray(colour))]
+            scores = score_joint(channels, bank, grid, wanted, method=method, search=search,
+                                 execution=execution, cache=cache, scene_blur=scene_blur)
         if not with_aperture:
             return scores, None
         tensor = [t[inner] for t in structure_tensor(outer, sigma=1.0, mode="nearest",
@@ -258,6 +273,17 @@ def lazy_float_grey(image, channel_axis):
     return grey.map_blocks(_native_float, dtype=_native_float(np.zeros(0, grey.dtype)).dtype)
 
 
+def lazy_float_channels(image, channel_axis):
+    """The float colour channels of a dask array, channel first, lazily: what
+    :func:`blurmap.checks.as_float_channels` gives in memory (alpha dropped)."""
+    import dask.array as da
+
+    channels = da.moveaxis(image, channel_axis, 0)
+    channels = channels[:3] if channels.shape[0] == 4 else channels
+    return channels.map_blocks(_native_float,
+                               dtype=_native_float(np.zeros(0, image.dtype)).dtype)
+
+
 def dithered_lazily(image, dither):
     """A dask image plus ``dither`` times :func:`blurmap.eight_bit.white_noise`, block by
     block: the pixels of :func:`blurmap.eight_bit.dithered` on the image in memory.
@@ -271,13 +297,22 @@ def dithered_lazily(image, dither):
     >>> bool(np.array_equal(lazy, dithered(picture, 0.01)))
     True
     """
-    return image.map_blocks(_dithered_block, dither=float(dither), width=image.shape[1],
-                            dtype=image.dtype, meta=np.empty((0, 0), dtype=image.dtype))
+    return image.map_blocks(_dithered_block, dither=float(dither), shape=image.shape,
+                            dtype=image.dtype, meta=np.empty((0,) * image.ndim,
+                                                             dtype=image.dtype))
 
 
-def _dithered_block(block, *, dither, width, block_info=None):
-    (first_row, _), (first_col, _) = block_info[0]["array-location"]
-    noise = white_noise(block.shape, origin=(first_row, first_col), width=width)
+def _dithered_block(block, *, dither, shape, block_info=None):
+    """A block plus its noise; channels first (``(C, H, W)``) take the noise of the
+    stacked channels in memory, channel ``c``'s rows after the ``c`` channels before it."""
+    location = [start for start, _ in block_info[0]["array-location"]]
+    *channel, first_row, first_col = location
+    height, width = shape[-2:]
+    planes = block.reshape(-1, *block.shape[-2:])
+    first_plane = channel[0] if channel else 0
+    noise = np.stack([white_noise(plane.shape, origin=((first_plane + k) * height + first_row,
+                                                       first_col), width=width)
+                      for k, plane in enumerate(planes)]).reshape(block.shape)
     return block + dither * noise.astype(block.dtype, copy=False)
 
 
@@ -455,12 +490,14 @@ def _client(client_class, cluster_class, scheduler, address, workers):
     if scheduler == "distributed":
         return client_class(address)
     count = workers or os.cpu_count() or 1
+    # ":0": the scheduler's HTTP server on a free port, so that two clusters on one machine
+    # (two batches) do not both ask for 8787 (None still serves it there)
     if scheduler == "processes":
         cluster = cluster_class(n_workers=count, processes=True, threads_per_worker=1,
-                                dashboard_address=None)
+                                dashboard_address=":0")
     elif scheduler == "threads":
         cluster = cluster_class(n_workers=1, processes=False, threads_per_worker=count,
-                                dashboard_address=None)
+                                dashboard_address=":0")
     else:
         raise ValueError(f"scheduler must be threads, processes or distributed, got "
                          f"{scheduler!r}")
