@@ -198,14 +198,16 @@ def run_defaults_overhead(side, scenes):
     image = np.block([[scenes[(i + j) % len(scenes)] for j in range(4)] for i in range(4)])
     image = image[:side, :side]
     photo = np.clip(np.round(image * 255), 0, 255).astype(np.uint8)
-    cache = DecompositionCache(disk=False)
     rows = []
     for name, (spec, options, eight_bit) in DEFAULTS_SETTINGS.items():
         bank, data = PSFBank.from_spec(spec), photo if eight_bit else image
-        identify(data[:200, :200], bank, cache=cache, **options)  # warm the cache
         found = {}
         for way, source in (("in memory", data), ("dask, 512 x 512 chunks",
                                                   da.from_array(data, chunks=512))):
+            # each way its own cache, warmed with the bank's decompositions: the measured
+            # spectrum's it makes itself, as a fresh image would
+            cache = DecompositionCache(disk=False)
+            identify(data[:200, :200], bank, cache=cache, **options)
             started = time.perf_counter()
             found[way] = (identify(source, bank, cache=cache, **options),
                           time.perf_counter() - started)
@@ -214,8 +216,8 @@ def run_defaults_overhead(side, scenes):
         cost = float(np.nanmax(np.abs(memory.cost - lazy.cost)))
         rows.append([name, f"{memory_s:.2f}", f"{lazy_s:.2f}", f"{lazy_s / memory_s:.2f}",
                      str(same), f"{cost:.1e}", str(lazy.settings["scales"])])
-    return (f"{side} x {side} (the image of (c); as 8 bits where said), warm cache, one "
-            "run each.\n\n" + markdown_table(
+    return (f"{side} x {side} (the image of (c); as 8 bits where said), a cache warmed on "
+            "a 200 x 200 crop for each, one run each.\n\n" + markdown_table(
                 ["setting", "in memory (s)", "dask (s)", "ratio", "labels identical",
                  "largest cost difference", "scales"], rows))
 

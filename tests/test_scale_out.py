@@ -13,7 +13,7 @@ from skimage import data  # noqa: E402
 
 from blurmap import BlurMap, PSFBank, identify, regularize, simulate  # noqa: E402
 from blurmap.grid import PatchGrid  # noqa: E402
-from blurmap.scale_out import grid_blocks, texture_counts  # noqa: E402
+from blurmap.scale_out import QUIET_CLUSTER, grid_blocks, texture_counts  # noqa: E402
 from blurmap.texture import edge_map  # noqa: E402
 
 BANK = PSFBank.from_spec("box:1-4+box:2-4@90")
@@ -109,7 +109,7 @@ def test_a_zarr_store_is_read_lazily_and_maps_are_written_to_zarr(tmp_path):
     assert BlurMap.from_zarr(tmp_path / "map.zarr") == smooth
 
 
-def test_unreadable_stores_and_unsupported_options_are_one_line_errors(tmp_path):
+def test_unreadable_stores_and_bad_options_are_one_line_errors(tmp_path):
     with pytest.raises(ValueError, match="Zarr"):
         BlurMap.from_zarr(tmp_path / "nothing.zarr")
     lazy = da.from_array(BLURRED, chunks=50)
@@ -196,6 +196,26 @@ def test_joint_colour_channels_are_those_of_the_image_in_memory(options):
         assert_same_map(found, eager)
 
 
+def test_the_deprecated_every_patch_and_a_constant_channel_as_in_memory():
+    half_flat = BLURRED.copy()
+    half_flat[:, 50:] = 0.5
+    with pytest.warns(DeprecationWarning):
+        eager = in_memory(half_flat, texture=None)
+    with pytest.warns(DeprecationWarning):
+        found = identify(da.from_array(half_flat, chunks=(50, 37)), BANK, cache=False, **GRID,
+                         texture=None)
+    assert eager.mask.all() and found.mask.all()  # every patch asked (flat ones unscored)
+    assert_same_map(found, eager)
+    # a constant channel is kept, in the spectrum's windows too
+    colour = np.stack([BLURRED, BLURRED[::-1], np.full_like(BLURRED, 0.3)], axis=-1)
+    joint = {"channel_axis": -1, "channels": "joint", "scene_blur": "sharpest"}
+    eager = identify(colour, BANK, cache=False, **GRID, **joint)
+    found = identify(da.from_array(colour, chunks=(50, 37, 3)), BANK, cache=False, **GRID,
+                     **joint)
+    assert found.scene_blur == eager.scene_blur
+    assert_same_map(found, eager)
+
+
 def test_an_8_bit_dask_image_fits_its_scene_blur_at_every_scale_as_in_memory():
     bank = PSFBank.from_spec("gaussian:1-4:1")
     blurred, _ = simulate(DEFOCUS_SCENE[:100, :130], bank, layout="uniform:2", noise=0.003,
@@ -229,7 +249,7 @@ def test_lazy_noise_and_block_means_are_those_of_the_image_in_memory():
 @pytest.mark.parametrize("processes", [False, True])
 def test_a_local_cluster_gives_the_same_map(processes):
     with distributed.LocalCluster(n_workers=2, processes=processes, threads_per_worker=1,
-                                  dashboard_address=":0") as cluster, \
+                                  **QUIET_CLUSTER) as cluster, \
             distributed.Client(cluster):
         lazy = identify(da.from_array(BLURRED, chunks=(50, 37)), BANK, cache=False, **GRID)
     assert_same_map(lazy, in_memory())

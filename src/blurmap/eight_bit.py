@@ -135,10 +135,10 @@ def white_noise(shape, *, origin=(0, 0), width=None):
     """Standard normal noise at the pixels of a window of an image, the same at a pixel
     whichever window reads it.
 
-    Pixel ``(r, c)`` of an image ``width`` pixels wide takes draw ``r * width + c`` of one
-    stream (uniform draws of PCG64 seeded with :data:`DITHER_SEED`, one 64-bit output each,
-    through the normal quantile function), so that the tiles of an image read one by one
-    (a dask array's blocks) get the noise the whole image gets.
+    Pixel ``(r, c)`` of an image ``width`` pixels wide takes output ``r * width + c`` of
+    one stream (PCG64 seeded with :data:`DITHER_SEED`: its top 53 bits as a uniform, through
+    the normal quantile function), so that the tiles of an image read one by one (a dask
+    array's blocks) get the noise the whole image gets.
 
     Parameters
     ----------
@@ -149,6 +149,10 @@ def white_noise(shape, *, origin=(0, 0), width=None):
         The window's first pixel in the image.
     width : int, optional
         The image's width; default the window's.
+
+    Returns
+    -------
+    ndarray of float64, ``shape``
 
     Examples
     --------
@@ -164,17 +168,19 @@ def white_noise(shape, *, origin=(0, 0), width=None):
         raise ValueError(f"a window of {cols} columns from {first_col} does not fit an image "
                          f"{width} wide")
     bits = np.random.PCG64(DITHER_SEED)
-    draw = np.random.Generator(bits).random
     bits.advance(first_row * width + first_col)
     if cols == width:  # whole rows: one run of the stream
-        uniform = draw(rows * cols).reshape(rows, cols)
+        raw = bits.random_raw(rows * cols).reshape(rows, cols)
     else:
-        uniform = np.empty((rows, cols))
-        for row in uniform:
-            row[:] = draw(cols)
+        raw = np.empty((rows, cols), dtype=np.uint64)
+        for row in raw:
+            row[:] = bits.random_raw(cols)
             bits.advance(width - cols)
+    uniform = (raw >> np.uint64(11)).astype(np.float64)
+    uniform *= 2.0 ** -53
     # 0 is the only draw whose quantile is infinite (one in 2^53)
-    return ndtri(np.maximum(uniform, 2.0 ** -54)).reshape(shape)
+    np.maximum(uniform, 2.0 ** -54, out=uniform)
+    return ndtri(uniform, out=uniform).reshape(shape)
 
 
 def regularize_defaults(bmap):

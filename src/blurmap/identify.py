@@ -39,12 +39,13 @@ from .grid import PatchGrid
 from .multiscale import check_factors, identify_scales, scale_factors
 from .prior import check_sharpest, fit_scene_blur, scene_spectrum
 from .scale_out import (
+    checks_once,
     dithered_lazily,
     identify_dask,
     is_dask_array,
+    lazy_edge_mask,
     lazy_float_channels,
     lazy_float_grey,
-    texture_counts,
 )
 from .scoring import (
     DEFAULT_ALPHA_PER_DECADE,
@@ -55,7 +56,7 @@ from .scoring import (
     score_checked,
 )
 from .selection import select
-from .texture import check_texture_options, default_min_edges, edge_mask
+from .texture import check_texture_options, edge_mask
 
 SCENE_PRIOR_FITS = ("auto", "sharpest")
 """The scene priors ``identify`` fits to the image: a scene blur, or a whole spectrum."""
@@ -270,18 +271,16 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                  "workers": workers, "chunk_size": chunk_size, "progress": progress,
                  "aperture": aperture}  # what every scale's identify takes, with the prior
     if is_dask_array(image):
-        return _identify_dask(image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
-                              score_all=score_all, method=method, scene_blur=scene_blur,
-                              local_smoothness=local_smoothness, scales=scales,
-                              channel_axis=channel_axis, channels=channels,
-                              aperture=aperture, dither=dither, search=AlphaSearch(
-                                  alpha_range, alpha_per_decade, refine_alpha, mode_tol),
-                              execution=Execution(workers=workers, dtype=dtype,
-                                                  projection=projection,
-                                                  chunk_size=chunk_size, progress=False),
-                              cache=cache, min_edges=legacy.get("min_edges"),
-                              sigma=legacy.get("sigma", 1.0), per_scale=per_scale,
-                              started=started)
+        with checks_once():  # the image and what is derived from it, checked once each
+            return _identify_dask(
+                image, bank, patch=patch, step=step, overlap=overlap, mask=mask,
+                score_all=score_all, method=method, scene_blur=scene_blur,
+                local_smoothness=local_smoothness, scales=scales, channel_axis=channel_axis,
+                channels=channels, aperture=aperture, dither=dither,
+                search=AlphaSearch(alpha_range, alpha_per_decade, refine_alpha, mode_tol),
+                execution=Execution(workers=workers, dtype=dtype, projection=projection,
+                                    chunk_size=chunk_size, progress=False),
+                cache=cache, legacy=legacy, per_scale=per_scale, started=started)
     colour = (as_float_channels(image, channel_axis=channel_axis)
               if channels == "joint" and channel_axis is not None else None)
     eight_bit = getattr(image, "dtype", None) == np.uint8
@@ -303,8 +302,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     cache = resolve_cache(cache)
     _check_aperture(aperture, grid)
     factors, dither, floor_first = _scales_and_floor(
-        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit,
-        several_allowed=not score_all and colour is None)
+        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit, score_all=score_all,
+        joint=colour is not None)
     if dither:
         if mask is None:  # the texture test reads the file's own pixels
             mask = _default_mask(image, grid, legacy, min_edges=min_edges, sigma=sigma)
@@ -315,13 +314,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
                 "dither": dither}
     if len(factors) > 1:
-        if score_all or colour is not None:
-            raise ValueError("score_all and channels='joint' need scales=1")
-        options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
-                   "local_smoothness": False if smoothness_price is None else smoothness_price}
-        bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
-                               mask=mask, identify_options=options,
-                               fine_dither=0.0 if floor_first else dither)
+        bmap = _identify_over_scales(image, bank, grid, factors=factors, mask=mask,
+                                     per_scale=per_scale, scene_blur=scene_blur, cache=cache,
+                                     price=smoothness_price,
+                                     fine_dither=0.0 if floor_first else dither)
         bmap.timings["total_s"] = time.perf_counter() - started
         bmap.settings = settings
         return bmap
@@ -359,22 +355,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         timings["aperture_s"] = time.perf_counter() - t0
         return select(scores, bank, mask=mask, timings=timings, aperture=evidence)
 
-    def smoothed(prior):
-        return prior if smoothness_price is None else LocalSmoothness(prior,
-                                                                      price=smoothness_price)
-
-    bmap = labelled(scene_blur if sharpest else smoothed(scene_blur), cache)
-    if sharpest:  # the map so far is the pilot: measure the spectrum on its sharp patches
-        fitted = scene_spectrum(image, bmap, channels=colour)
-        measured = isinstance(fitted.scene_blur, SceneSpectrum)
-        if measured or smoothness_price is not None:
-            fit_s = time.perf_counter() - started - texture_s
-            # this image's own prior: its decompositions serve no other image, so they
-            # stay in memory instead of filling the disk cache
-            bmap = labelled(smoothed(fitted.scene_blur),  # its timings count the pilot
-                            DecompositionCache(disk=False) if measured and cache.disk
-                            else cache)
-        bmap.timings["sharp_patches"] = fitted.patches
+    bmap = (_sharpest_map(labelled, image, scene_blur, channels=colour, price=smoothness_price,
+                          cache=cache) if sharpest
+            else labelled(_with_price(scene_blur, smoothness_price), cache))
     bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = settings
     return bmap
@@ -382,9 +365,9 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
 
 def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method, scene_blur,
                    local_smoothness, scales, channel_axis, channels, aperture, dither, search,
-                   execution, cache, min_edges, sigma, per_scale, started):
+                   execution, cache, legacy, per_scale, started):
     """The checks of :func:`identify` for a dask array, then :func:`identify_dask`, over
-    the scales and with the floor that the array in memory would get."""
+    the scales, with the floor and under the prior that the array in memory would get."""
     bank = _as_bank(bank)
     check_choice(method, "method", METHODS)
     joint = channels == "joint" and channel_axis is not None
@@ -399,73 +382,120 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
     check_route(execution.projection, grid)
     if not isinstance(score_all, (bool, np.bool_)):
         raise TypeError(f"score_all must be a bool, got {score_all!r}")
-    min_edges, sigma = check_texture_options(min_edges, sigma)
+    min_edges, sigma = check_texture_options(legacy.get("min_edges"), legacy.get("sigma", 1.0))
     if mask is not None:
         mask = check_patch_mask(mask, grid)
+    elif legacy.get("every_patch"):
+        mask = np.ones(grid.shape, dtype=bool)
     cache = resolve_cache(cache)
     eight_bit = image.dtype == np.uint8
     factors, dither, floor_first = _scales_and_floor(
-        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit,
-        several_allowed=not score_all and not joint)
-    if len(factors) > 1 and (score_all or joint):
-        raise ValueError("score_all and channels='joint' need scales=1")
+        bank, grid, scales=scales, dither=dither, eight_bit=eight_bit, score_all=score_all,
+        joint=joint)
     colour = lazy_float_channels(image, channel_axis) if joint else None
+    texture_s = None
     if len(factors) > 1 or dither or joint:  # read as the float grey image in memory is
         image, channel_axis = lazy_float_grey(image, channel_axis), None
         if dither and mask is None:  # the texture test reads the file's own pixels
-            mask = texture_counts(image, grid, sigma=sigma) >= (
-                default_min_edges(grid.patch) if min_edges is None else min_edges)
+            t0 = time.perf_counter()
+            mask = lazy_edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
+            texture_s = time.perf_counter() - t0
         if dither and floor_first:
             image = dithered_lazily(image, dither)
         if dither and joint:  # each channel its own noise, as the stacked channels in memory
             colour = dithered_lazily(colour, dither)
     if len(factors) > 1:
-        options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
-                   "local_smoothness": False if price is None else price}
-        bmap = identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
-                               mask=mask, identify_options=options,
-                               fine_dither=0.0 if floor_first else dither)
-        bmap.timings["total_s"] = time.perf_counter() - started
+        bmap = _identify_over_scales(image, bank, grid, factors=factors, mask=mask,
+                                     per_scale=per_scale, scene_blur=scene_blur, cache=cache,
+                                     price=price, fine_dither=0.0 if floor_first else dither)
     else:
         bmap = _identify_dask_under(
-            scene_blur, price, image, bank, grid=grid, mask=mask, channel_axis=channel_axis,
-            method=method, search=search, execution=execution, cache=cache,
-            score_all=bool(score_all), min_edges=min_edges, sigma=sigma, aperture=aperture,
-            colour=colour)
-        bmap.timings["total_s"] = time.perf_counter() - started
+            image, bank, scene_blur=scene_blur, price=price, grid=grid, mask=mask,
+            colour=colour, channel_axis=channel_axis, cache=cache, method=method,
+            search=search, execution=execution, score_all=bool(score_all),
+            min_edges=min_edges, sigma=sigma, aperture=aperture)
+    if texture_s is not None:
+        bmap.timings["texture_s"] = texture_s
+    bmap.timings["total_s"] = time.perf_counter() - started
     bmap.settings = {"eight_bit": bool(eight_bit), "scales": [int(f) for f in factors],
                      "dither": dither}
     return bmap
 
 
-def _identify_dask_under(scene_blur, price, image, bank, *, channel_axis, cache, **options):
+def _identify_dask_under(image, bank, *, scene_blur, price, grid, mask, colour, channel_axis,
+                         cache, method, min_edges, sigma, **options):
     """:func:`identify_dask` under the prior as in memory: ``"auto"`` fitted first,
-    ``"sharpest"`` measured on a pilot under the fitted scene blur and identified again under
-    it (on the colour channels too, when scored jointly), each with the family of
+    ``"sharpest"`` measured on a pilot (:func:`_sharpest_map`), each with the family of
     ``price`` (None: none)."""
-    def smoothed(prior):
-        return prior if price is None else LocalSmoothness(prior, price=price)
-
+    options = {"grid": grid, "colour": colour, "method": method, "min_edges": min_edges,
+               "sigma": sigma, **options}
     if not isinstance(scene_blur, str):
-        return identify_dask(image, bank, channel_axis=channel_axis, cache=cache,
-                             scene_blur=smoothed(scene_blur), **options)
+        return identify_dask(image, bank, mask=mask, channel_axis=channel_axis, cache=cache,
+                             scene_blur=_with_price(scene_blur, price), **options)
     image = lazy_float_grey(image, channel_axis)  # the fits read windows of it
-    fitted_blur = fit_scene_blur(image, bank, patch=options["grid"].patch,
-                                 method=options["method"], cache=cache).scene_blur
+    if mask is None:  # once, for the pilot and the map
+        mask = lazy_edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
+    fitted_blur = fit_scene_blur(image, bank, patch=grid.patch, method=method,
+                                 cache=cache).scene_blur
+
+    def map_under(prior, cache):
+        return identify_dask(image, bank, mask=mask, channel_axis=None, cache=cache,
+                             scene_blur=prior, **options)
+
     if scene_blur == "auto":
-        return identify_dask(image, bank, channel_axis=None, cache=cache,
-                             scene_blur=smoothed(fitted_blur), **options)
-    bmap = identify_dask(image, bank, channel_axis=None, cache=cache, scene_blur=fitted_blur,
-                         **options)
-    fitted = scene_spectrum(image, bmap, channels=options["colour"])
+        return map_under(_with_price(fitted_blur, price), cache)
+    return _sharpest_map(map_under, image, fitted_blur, channels=colour, price=price,
+                         cache=cache)
+
+
+def _sharpest_map(map_under, image, fitted_blur, *, channels, price, cache):
+    """``scene_blur="sharpest"``: a pilot map under the fitted scene blur, the spectrum of
+    its sharp patches (of the ``channels`` scored jointly, if given), and the map under it
+    (with the family of ``price``), or the pilot where too few patches read as sharp and no
+    family is asked; ``map_under(prior, cache)`` makes a map. The final map's
+    ``scene_blur_fit_s`` counts the pilot and the spectrum."""
+    started = time.perf_counter()
+    bmap = map_under(fitted_blur, cache)
+    fitted = scene_spectrum(image, bmap, channels=channels)
+    pilot_s = time.perf_counter() - started
     measured = isinstance(fitted.scene_blur, SceneSpectrum)
-    if measured or price is not None:  # as in memory: this image's prior stays in memory
-        bmap = identify_dask(image, bank, channel_axis=None,
-                             cache=DecompositionCache(disk=False) if measured and cache.disk
-                             else cache, scene_blur=smoothed(fitted.scene_blur),
-                             **{**options, "mask": bmap.mask})
+    if measured or price is not None:
+        # this image's own prior: its decompositions serve no other image, so they stay in
+        # memory instead of filling the disk cache
+        bmap = map_under(_with_price(fitted.scene_blur, price),
+                         DecompositionCache(disk=False) if measured and cache.disk else cache)
+        bmap.timings["scene_blur_fit_s"] = bmap.timings.get("scene_blur_fit_s", 0.0) + pilot_s
     bmap.timings["sharp_patches"] = fitted.patches
     return bmap
+
+
+def _identify_over_scales(image, bank, grid, *, factors, mask, per_scale, scene_blur, cache,
+                          price, fine_dither):
+    """:func:`blurmap.multiscale.identify_scales` with the options of every scale."""
+    options = {**per_scale, "scene_blur": scene_blur, "cache": cache,
+               "local_smoothness": False if price is None else price}
+    return identify_scales(image, bank, patch=grid.patch, step=grid.step, factors=factors,
+                           mask=mask, identify_options=options, fine_dither=fine_dither)
+
+
+def _with_price(prior, price):
+    """The prior, or the family of local smoothness around it at ``price`` (None: none)."""
+    return prior if price is None else LocalSmoothness(prior, price=price)
+
+
+def _scales_and_floor(bank, grid, *, scales, dither, eight_bit, score_all, joint):
+    """The scale factors, the floor (``dither``, checked or by default) and whether it goes
+    to the image before the scales (else to the full-resolution reading only)."""
+    if scales is None:
+        scales = 1 if score_all or joint else default_scales(bank, eight_bit=eight_bit)
+    factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
+        scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
+        else check_factors(np.atleast_1d(scales)))
+    if len(factors) > 1 and (score_all or joint):
+        raise ValueError("score_all and channels='joint' need scales=1")
+    dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
+        else check_dither(dither)
+    return factors, dither, len(factors) == 1 or floor_on_coarse_scales(bank)
 
 
 def _checked_scene_prior(scene_blur, bank, patch):
@@ -479,19 +509,6 @@ def _checked_scene_prior(scene_blur, bank, patch):
     if scene_blur == "sharpest":
         check_sharpest(bank, patch)
     return scene_blur
-
-
-def _scales_and_floor(bank, grid, *, scales, dither, eight_bit, several_allowed):
-    """The scale factors, the floor (``dither``, checked or by default) and whether it goes
-    to the image before the scales (else to the full-resolution reading only)."""
-    if scales is None:
-        scales = default_scales(bank, eight_bit=eight_bit) if several_allowed else 1
-    factors = (1,) if isinstance(scales, numbers.Integral) and scales == 1 else (
-        scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
-        else check_factors(np.atleast_1d(scales)))
-    dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
-        else check_dither(dither)
-    return factors, dither, len(factors) == 1 or floor_on_coarse_scales(bank)
 
 
 def _smoothness_price(local_smoothness, scene_blur):

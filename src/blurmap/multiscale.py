@@ -32,7 +32,7 @@ from skimage.transform import downscale_local_mean
 from .bank import PSFBank, _overlap_matrix
 from .engine import LocalSmoothness, SceneSpectrum
 from .grid import PatchGrid, as_pair
-from .scale_out import block_means, is_dask_array, texture_mask
+from .scale_out import block_means, is_dask_array, lazy_edge_mask
 from .scoring import GridScores
 from .selection import select
 from .texture import edge_mask
@@ -212,7 +212,9 @@ def identify_scales(image, bank, *, patch, step, factors, mask, identify_options
 
     Parameters
     ----------
-    image : ndarray, 2-D float (checked)
+    image : ndarray or dask.array.Array, 2-D float (checked)
+        A dask array's coarse scales are lazy block means (:func:`blurmap.scale_out.
+        block_means`), each identified as a dask array.
     bank : PSFBank
     patch, step : (int, int)
         Of every scale, in its own pixels: a coarse scale's patches and steps are its factor
@@ -326,5 +328,5 @@ def _copy_scores(merged, scores, index, claim, factor):
 def _full_resolution_mask(image, grid, mask):
     """The texture test's patches, or ``mask``."""
     if mask is None and is_dask_array(image):
-        return texture_mask(image, grid)
+        return lazy_edge_mask(image, grid)
     return edge_mask(image, grid, min_edges=None, sigma=1.0) if mask is None else mask

@@ -23,13 +23,13 @@ from scipy import fft, ndimage
 from . import engine
 from .bank import PSFBank
 from .cache import resolve_cache
-from .checks import as_float_image, check_count
+from .checks import _native_float, as_float_image, check_count
 from .engine import SceneSpectrum, check_scene_blur
 from .execution import Execution
 from .grid import PatchGrid, as_pair
 from .posterior import check_probability
 from .posterior import no_blur_prior as label_prior_of_no_blur
-from .scale_out import gathered_windows, is_dask_array, lazy_float_grey, texture_mask
+from .scale_out import gathered_windows, is_dask_array, lazy_edge_mask, lazy_float_grey
 from .scoring import AlphaSearch, check_patch_mask, score_checked
 from .texture import edge_mask
 
@@ -71,8 +71,9 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
 
     Parameters
     ----------
-    image : array_like, 2-D
-        See :func:`blurmap.checks.as_float_image`.
+    image : array_like or dask.array.Array, 2-D
+        See :func:`blurmap.checks.as_float_image`; of a dask array only the windows of the
+        chosen patches are read (after the texture test, band by band).
     bank : PSFBank
     patch : int or (int, int)
         The patch shape of the identification; 2-D patches of more than
@@ -155,14 +156,15 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
 
     Parameters
     ----------
-    image : array_like, 2-D
-        The image of the pilot map (see :func:`blurmap.checks.as_float_image`).
+    image : array_like or dask.array.Array, 2-D
+        The image of the pilot map (see :func:`blurmap.checks.as_float_image`); of a dask
+        array only the sharp patches' windows are read.
     pilot : BlurMap
         A raw map of ``image`` on 2-D patches, with a bank that has a no-blur PSF
         (:meth:`blurmap.PSFBank.no_blur`).
     no_blur_prior : float, optional
         In (0, 1): the prior of the no-blur PSF (0.5: as likely sharp as blurred).
-    channels : list of array_like, 2-D, optional
+    channels : list of array_like (or a channel-first dask array), 2-D each, optional
         The colour channels of a pilot identified on them jointly
         (``identify(..., channels="joint")``): the spectrum is measured on the sharp patches
         of every channel instead of ``image``'s (their noise is the pilot's, the channels'
@@ -207,7 +209,7 @@ def scene_spectrum(image, pilot, *, no_blur_prior=NO_BLUR_PRIOR, channels=None):
     """
     grid = pilot.grid
     image = _float_image(image)
-    measured_on = [image] if channels is None else [_float_image(c) for c in channels]
+    measured_on = [image] if channels is None else [_float_channel(c) for c in channels]
     if not measured_on:
         raise ValueError("channels must hold at least one channel")
     for c in [image, *measured_on]:
@@ -329,6 +331,18 @@ def _float_image(image):
     return lazy_float_grey(image, None) if is_dask_array(image) else as_float_image(image)
 
 
+def _float_channel(channel):
+    """A colour channel as floats, lazily for a dask array: a constant one is kept (its
+    windows measure no spectrum, as its patches carry no likelihood)."""
+    if is_dask_array(channel):
+        return channel.map_blocks(_native_float, dtype=_native_float(
+            np.zeros(0, channel.dtype)).dtype)
+    channel = _native_float(np.asarray(channel))
+    if not np.isfinite(channel).all():
+        raise ValueError("image has NaN or infinite pixels")
+    return channel
+
+
 def _windows_of(image, grid, where):
     """The windows of the patches ``where``, (n, p1, p2) in raster order."""
     return gathered_windows(image, grid, where) if is_dask_array(image) else \
@@ -345,7 +359,7 @@ def _side_by_side(windows):
 
 def _fit_mask(image, grid, mask):
     if mask is None and is_dask_array(image):
-        return texture_mask(image, grid)
+        return lazy_edge_mask(image, grid)
     if mask is None:
         return edge_mask(image, grid, min_edges=None, sigma=1.0)
     mask = np.asarray(mask)

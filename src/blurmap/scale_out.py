@@ -33,6 +33,8 @@ cluster of processes or a remote ``distributed`` cluster, with the decomposition
 once and scattered to the workers.
 """
 
+import contextlib
+import contextvars
 import dataclasses
 import os
 import time
@@ -101,8 +103,7 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
     _check_lazily(image)
     t0 = time.perf_counter()
     if mask is None:
-        mask = texture_counts(image, grid, sigma=sigma) >= (
-            default_min_edges(grid.patch) if min_edges is None else min_edges)
+        mask = lazy_edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     for prior in scored_priors(scene_blur, grid.patch):  # every task finds them made
@@ -270,7 +271,7 @@ def lazy_float_grey(image, channel_axis):
     """
     grey = _lazy_grey(image, channel_axis)
     _check_lazily(grey)
-    return grey.map_blocks(_native_float, dtype=_native_float(np.zeros(0, grey.dtype)).dtype)
+    return grey.map_blocks(_native_float, dtype=_float_dtype(grey.dtype))
 
 
 def lazy_float_channels(image, channel_axis):
@@ -281,7 +282,7 @@ def lazy_float_channels(image, channel_axis):
     channels = da.moveaxis(image, channel_axis, 0)
     channels = channels[:3] if channels.shape[0] == 4 else channels
     return channels.map_blocks(_native_float,
-                               dtype=_native_float(np.zeros(0, image.dtype)).dtype)
+                               dtype=_float_dtype(image.dtype))
 
 
 def dithered_lazily(image, dither):
@@ -358,16 +359,17 @@ def gathered_windows(image, grid, where):
     pieces = [image[grid.rows[r]:grid.rows[r] + n1, grid.cols[c]:grid.cols[c] + n2]
               for r, c in zip(rows, cols, strict=True)]
     read = dask.compute(*pieces)
-    dtype = _native_float(np.zeros(0, image.dtype)).dtype
+    dtype = _float_dtype(image.dtype)
     return np.stack([_native_float(np.asarray(w)) for w in read]) if read else np.empty(
         (0, n1, n2), dtype=dtype)
 
 
-def texture_mask(image, grid):
-    """The texture test's patches of a dask image at its defaults (:func:`texture_counts`
-    against :func:`blurmap.texture.default_min_edges`): ``edge_mask(image, grid)`` in
-    memory."""
-    return texture_counts(image, grid) >= default_min_edges(grid.patch)
+def lazy_edge_mask(image, grid, *, min_edges=None, sigma=1.0):
+    """The texture test's patches of a dask image (:func:`texture_counts` against
+    ``min_edges``, default :func:`blurmap.texture.default_min_edges`):
+    :func:`blurmap.texture.edge_mask` in memory, on checked options."""
+    needed = default_min_edges(grid.patch) if min_edges is None else min_edges
+    return texture_counts(image, grid, sigma=sigma) >= needed
 
 
 def _lazy_grey(image, channel_axis):
@@ -387,14 +389,44 @@ def _lazy_grey(image, channel_axis):
     return image
 
 
+_CHECKED = contextvars.ContextVar("blurmap_checked_arrays", default=None)
+"""The names of the dask arrays that passed :func:`_check_lazily` within one
+:func:`checks_once` (a dask array's name is the token of its graph)."""
+
+
+@contextlib.contextmanager
+def checks_once():
+    """Within it, each dask array is checked once (one identification reads its image, its
+    float conversion and its fits' windows without a check each); nested, the outer one's
+    record holds."""
+    token = _CHECKED.set(set()) if _CHECKED.get() is None else None
+    try:
+        yield
+    finally:
+        if token is not None:
+            _CHECKED.reset(token)
+
+
 def _check_lazily(image):
+    """No NaN, no infinity, not constant: one lazy pass, none for an array that passed
+    within the current :func:`checks_once`."""
     import dask
 
+    passed = _CHECKED.get()
+    if passed is not None and image.name in passed:
+        return
     low, high = dask.compute(image.min(), image.max())
     if not (np.isfinite(low) and np.isfinite(high)):
         raise ValueError("image has NaN or infinite pixels")
     if low == high:
         raise ValueError("image is constant: there is no texture to identify a blur from")
+    if passed is not None:
+        passed.add(image.name)
+
+
+def _float_dtype(dtype):
+    """The dtype :func:`blurmap.checks._native_float` gives an array of ``dtype``."""
+    return _native_float(np.zeros(0, dtype)).dtype
 
 
 class _Rows:
@@ -486,18 +518,22 @@ def run_batch(paths, job, options, *, out, cache, scheduler="threads", address=N
     return BatchReport(done, skipped, failed, "\n".join(lines))
 
 
+QUIET_CLUSTER = {"dashboard_address": ":0", "scheduler_kwargs": {"dashboard": False}}
+"""Options of a ``distributed.LocalCluster``: no dashboard, and the scheduler's HTTP server
+on a free port, so that two clusters on one machine (two batches) do not both ask for 8787
+(``dashboard_address=None`` still serves it there)."""
+
+
 def _client(client_class, cluster_class, scheduler, address, workers):
     if scheduler == "distributed":
         return client_class(address)
     count = workers or os.cpu_count() or 1
-    # ":0": the scheduler's HTTP server on a free port, so that two clusters on one machine
-    # (two batches) do not both ask for 8787 (None still serves it there)
     if scheduler == "processes":
         cluster = cluster_class(n_workers=count, processes=True, threads_per_worker=1,
-                                dashboard_address=":0")
+                                **QUIET_CLUSTER)
     elif scheduler == "threads":
         cluster = cluster_class(n_workers=1, processes=False, threads_per_worker=count,
-                                dashboard_address=":0")
+                                **QUIET_CLUSTER)
     else:
         raise ValueError(f"scheduler must be threads, processes or distributed, got "
                          f"{scheduler!r}")

@@ -153,7 +153,9 @@ def texture_mask(image, grid, *, min_edges=None, sigma=1.0):
 
     Parameters
     ----------
-    image : array_like, 2-D
+    image : array_like or dask.array.Array, 2-D
+        A dask array is read band by band, never whole
+        (:func:`blurmap.scale_out.texture_counts`).
     grid : PatchGrid
         The patches, e.g. ``PatchGrid.for_image(image.shape, 25, step=12)``.
     min_edges : int, optional
@@ -180,6 +182,11 @@ def texture_mask(image, grid, *, min_edges=None, sigma=1.0):
     if not isinstance(grid, PatchGrid):
         raise TypeError(f"grid must be a PatchGrid, got {type(grid).__name__}")
     min_edges, sigma = check_texture_options(min_edges, sigma)
+    from .scale_out import is_dask_array, lazy_edge_mask, lazy_float_grey  # imports this
+
+    if is_dask_array(image):
+        return lazy_edge_mask(lazy_float_grey(image, None), grid, min_edges=min_edges,
+                              sigma=sigma)
     image = as_float_image(image)
     return edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
 
