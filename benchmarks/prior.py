@@ -84,7 +84,7 @@ FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT, "shape": fig4_objects.
         "patch": fig4_objects.PATCH, "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5,
         "stripe": 63, "height": 189, "step2": 7, "photos_every": 4, "downsample": 1,
         "per_patch_every": 1}
-QUICK = {"backgrounds": ("gravel",), "held_out": ("camera",), "shape": (120, 112),
+QUICK = {"backgrounds": ("gravel",), "held_out": (), "shape": (120, 112),
          "patch": (15, 15), "step": 5, "seeds": 1, "fig1_scale": 0.25, "stripe": 30,
          "height": 63, "step2": 14, "photos_every": 40, "downsample": 2, "per_patch_every": 4}
 

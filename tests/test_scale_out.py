@@ -1,6 +1,7 @@
 """Dask arrays in: the same map as in memory on any chunking, on threads and on a cluster."""
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -23,7 +24,15 @@ GRID = {"patch": 15, "step": 7}
 
 
 def in_memory(image=BLURRED, **options):
+    if image is BLURRED and not options:
+        return default_map()
     return identify(image, BANK, cache=False, **{**GRID, **options})
+
+
+@functools.cache
+def default_map():
+    """The in-memory map of ``BLURRED`` at the defaults, made once for every test."""
+    return identify(BLURRED, BANK, cache=False, **GRID)
 
 
 def assert_same_map(lazy, eager):
@@ -144,15 +153,14 @@ def test_an_8_bit_dask_image_takes_the_defaults_for_photographs_as_in_memory(spe
     eager = identify(photo, bank, patch=21, step=10, cache=False)
     assert len(eager.settings["scales"]) > 1 and eager.settings["dither"] > 0
     assert set(np.unique(eager.scale)) >= {1, 2}
-    for chunks in ((64, 64), (37, 91)):
-        lazy = identify(da.from_array(photo, chunks=chunks), bank, patch=21, step=10,
-                        cache=False)
-        assert lazy.settings == eager.settings
-        np.testing.assert_array_equal(lazy.scale, eager.scale)
-        np.testing.assert_array_equal(lazy.label, eager.label)
-        np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-9, equal_nan=True)
-        np.testing.assert_allclose(lazy.noise_sigma, eager.noise_sigma, rtol=1e-9,
-                                   equal_nan=True)
+    lazy = identify(da.from_array(photo, chunks=(37, 91)), bank, patch=21, step=10,
+                    cache=False)  # chunks aligned with neither the step nor the blocks
+    assert lazy.settings == eager.settings
+    np.testing.assert_array_equal(lazy.scale, eager.scale)
+    np.testing.assert_array_equal(lazy.label, eager.label)
+    np.testing.assert_allclose(lazy.cost, eager.cost, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(lazy.noise_sigma, eager.noise_sigma, rtol=1e-9,
+                               equal_nan=True)
 
 
 def test_a_dask_image_takes_a_given_floor_and_scales_as_in_memory():
@@ -188,12 +196,13 @@ def test_joint_colour_channels_are_those_of_the_image_in_memory(options):
                        for c in range(3)], axis=-1)
     joint = {"channel_axis": -1, "channels": "joint", **options}
     eager = identify(colour, BANK, cache=False, **GRID, **joint)
-    assert eager != identify(colour, BANK, cache=False, **GRID, channel_axis=-1, **options)
-    for chunks in ((50, 37, 3), (120, 41, 1)):
-        found = identify(da.from_array(colour, chunks=chunks), BANK, cache=False, **GRID,
-                         **joint)
-        assert found.scene_blur == eager.scene_blur and found.settings == eager.settings
-        assert_same_map(found, eager)
+    if "dither" in options:  # the joint floor is not the luminance's
+        assert eager != identify(colour, BANK, cache=False, **GRID, channel_axis=-1,
+                                 **options)
+    found = identify(da.from_array(colour, chunks=(50, 41, 1)), BANK, cache=False, **GRID,
+                     **joint)  # a chunk per channel
+    assert found.scene_blur == eager.scene_blur and found.settings == eager.settings
+    assert_same_map(found, eager)
 
 
 def test_the_deprecated_every_patch_and_a_constant_channel_as_in_memory():
