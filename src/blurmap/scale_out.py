@@ -268,6 +268,15 @@ def lazy_float_grey(image, channel_axis):
     ------
     TypeError, ValueError
         As :func:`blurmap.identify` on the array in memory (read in one lazy pass).
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from blurmap.checks import as_float_image
+    >>> rgb = np.random.default_rng(0).integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    >>> lazy = lazy_float_grey(da.from_array(rgb, chunks=(3, 4, 3)), -1).compute()
+    >>> bool(np.allclose(lazy, as_float_image(rgb, channel_axis=-1), atol=1e-15))
+    True
     """
     grey = _lazy_grey(image, channel_axis)
     _check_lazily(grey)
@@ -276,7 +285,17 @@ def lazy_float_grey(image, channel_axis):
 
 def lazy_float_channels(image, channel_axis):
     """The float colour channels of a dask array, channel first, lazily: what
-    :func:`blurmap.checks.as_float_channels` gives in memory (alpha dropped)."""
+    :func:`blurmap.checks.as_float_channels` gives in memory (alpha dropped).
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from blurmap.checks import as_float_channels
+    >>> rgba = np.random.default_rng(0).integers(0, 256, (6, 8, 4), dtype=np.uint8)
+    >>> lazy = lazy_float_channels(da.from_array(rgba, chunks=(3, 4, 1)), -1).compute()
+    >>> bool(np.array_equal(lazy, np.stack(as_float_channels(rgba, channel_axis=-1))))
+    True
+    """
     import dask.array as da
 
     channels = da.moveaxis(image, channel_axis, 0)
@@ -367,7 +386,18 @@ def gathered_windows(image, grid, where):
 def lazy_edge_mask(image, grid, *, min_edges=None, sigma=1.0):
     """The texture test's patches of a dask image (:func:`texture_counts` against
     ``min_edges``, default :func:`blurmap.texture.default_min_edges`):
-    :func:`blurmap.texture.edge_mask` in memory, on checked options."""
+    :func:`blurmap.texture.edge_mask` in memory, on checked options.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> from blurmap.texture import edge_mask
+    >>> picture = np.random.default_rng(0).random((40, 30))
+    >>> grid = PatchGrid.for_image(picture.shape, 10, step=5)
+    >>> lazy = lazy_edge_mask(da.from_array(picture, chunks=9), grid, min_edges=20)
+    >>> bool(np.array_equal(lazy, edge_mask(picture, grid, min_edges=20, sigma=1.0)))
+    True
+    """
     needed = default_min_edges(grid.patch) if min_edges is None else min_edges
     return texture_counts(image, grid, sigma=sigma) >= needed
 
