@@ -189,9 +189,16 @@ DEFAULTS_SETTINGS = {
         (LARGE_BANK, {"patch": LARGE_PATCH, "step": 25, "scene_blur": "sharpest"}, False),
 }
 """The settings of (d): bank, options of ``identify``, whether the image is 8-bit."""
+QUICK_DEFAULTS_SETTINGS = {
+    "8-bit, gaussian:1-4:1 (several scales, noise floor)":
+        ("gaussian:1-4:1", {"patch": 21, "step": 10}, True),
+    "float, box:1-3+box:2-3@90, scene_blur='sharpest'":
+        ("box:1-3+box:2-3@90", {"patch": 15, "step": 15, "scene_blur": "sharpest"}, False),
+}
+"""Those of ``--quick``: small banks, whose decompositions take no time."""
 
 
-def run_defaults_overhead(side, scenes):
+def run_defaults_overhead(side, scenes, settings=DEFAULTS_SETTINGS):
     """The 8-bit defaults and a fitted scene prior in memory and as a dask array."""
     import dask.array as da
 
@@ -199,7 +206,7 @@ def run_defaults_overhead(side, scenes):
     image = image[:side, :side]
     photo = np.clip(np.round(image * 255), 0, 255).astype(np.uint8)
     rows = []
-    for name, (spec, options, eight_bit) in DEFAULTS_SETTINGS.items():
+    for name, (spec, options, eight_bit) in settings.items():
         bank, data = PSFBank.from_spec(spec), photo if eight_bit else image
         found = {}
         for way, source in (("in memory", data), ("dask, 512 x 512 chunks",
@@ -239,7 +246,8 @@ def main():
                  "## (b) A large image read from Zarr", "", run_large(large, folder, scenes),
                  "", "## (c) The overhead of the dask path", "", run_overhead(overhead, scenes),
                  "", "## (d) The defaults for 8-bit images and a fitted prior on dask", "",
-                 run_defaults_overhead(overhead, scenes), ""]
+                 run_defaults_overhead(overhead, scenes, QUICK_DEFAULTS_SETTINGS
+                                       if args.quick else DEFAULTS_SETTINGS), ""]
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     text = "\n".join(parts) + "\n"

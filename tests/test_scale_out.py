@@ -225,6 +225,22 @@ def test_the_deprecated_every_patch_and_a_constant_channel_as_in_memory():
     assert_same_map(found, eager)
 
 
+def test_the_flat_patch_test_reads_the_whole_image_scale_on_dask():
+    # a patch flat to 1e-13 is flat beside a pixel of 10 (which no patch covers), as in
+    # memory, though no block of the dask path holds that pixel
+    rng = np.random.default_rng(0)
+    image = rng.random((120, 120))
+    image[:40, :40] = 0.5 + 1e-13 * rng.random((40, 40))
+    image[-1, -1] = 10.0
+    options = {"patch": 9, "step": 4, "mask": np.ones((28, 28), dtype=bool),
+               "cache": False, "aperture": False}
+    eager = identify(image, PSFBank.motion([1, 2]), **options)
+    assert not eager.estimated[:6, :6].any() and eager.estimated.sum() > 600
+    found = identify(da.from_array(image, chunks=60), PSFBank.motion([1, 2]), **options)
+    np.testing.assert_array_equal(found.estimated, eager.estimated)
+    np.testing.assert_array_equal(found.label, eager.label)
+
+
 def test_an_8_bit_dask_image_fits_its_scene_blur_at_every_scale_as_in_memory():
     bank = PSFBank.from_spec("gaussian:1-4:1")
     blurred, _ = simulate(DEFOCUS_SCENE[:100, :130], bank, layout="uniform:2", noise=0.003,

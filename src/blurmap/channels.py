@@ -27,7 +27,7 @@ CHANNEL_MODES = ("luminance", "joint")
 
 
 def score_joint(channels, bank, grid, mask, *, method, search, execution, cache,
-                scene_blur=0.0):
+                scene_blur=0.0, flat_scales=None):
     """The joint scores of the channels of one image (:func:`joint_scores`), each scored by
     :func:`blurmap.scoring.score_checked`; under a :class:`blurmap.engine.LocalSmoothness`,
     the member of least joint ``cost + price`` per PSF and patch, shared by the channels.
@@ -50,10 +50,13 @@ def score_joint(channels, bank, grid, mask, *, method, search, execution, cache,
     >>> scores.cost.shape, scores.scene_blur == family
     ((2, 3, 3), True)
     """
+    scales = [None] * len(channels) if flat_scales is None else flat_scales
+
     def joint(prior):
         return joint_scores([score_checked(channel, bank, grid, mask, method=method,
                                            search=search, execution=execution, cache=cache,
-                                           scene_blur=prior) for channel in channels])
+                                           scene_blur=prior, flat_scale=scale)
+                             for channel, scale in zip(channels, scales, strict=True)])
 
     if isinstance(scene_blur, engine.LocalSmoothness):
         members = scene_blur.scored_on(engine.prior_axes(grid.patch))

@@ -29,7 +29,13 @@ from .execution import Execution
 from .grid import PatchGrid, as_pair
 from .posterior import check_probability
 from .posterior import no_blur_prior as label_prior_of_no_blur
-from .scale_out import gathered_windows, is_dask_array, lazy_edge_mask, lazy_float_grey
+from .scale_out import (
+    gathered_windows,
+    is_dask_array,
+    largest_magnitude,
+    lazy_edge_mask,
+    lazy_float_grey,
+)
 from .scoring import AlphaSearch, check_patch_mask, score_checked
 from .texture import edge_mask
 
@@ -127,11 +133,12 @@ def fit_scene_blur(image, bank, *, patch, mask=None, candidates=SCENE_BLURS,
     cache = resolve_cache(cache)
     search, execution = AlphaSearch(), Execution()
     strip, strip_grid = _side_by_side(_windows_of(image, grid, chosen))
+    scale = largest_magnitude(image)  # of the image, as where its windows lie
 
     def log_likelihood(scene_blur):
         scores = score_checked(strip, bank, strip_grid, np.ones(strip_grid.shape, dtype=bool),
                                method=method, search=search, execution=execution,
-                               cache=cache, scene_blur=scene_blur)
+                               cache=cache, scene_blur=scene_blur, flat_scale=scale)
         best = np.nanmin(scores.cost[:, scores.scored], axis=0)
         return float(-0.5 * (grid.n_pixels - 1) * best.sum())
 

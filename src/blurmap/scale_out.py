@@ -99,8 +99,10 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
     import dask
 
     started = time.perf_counter()
-    image = _lazy_grey(image, channel_axis)
-    _check_lazily(image)
+    image = lazy_float_grey(image, channel_axis)
+    scales = (largest_magnitude(image),  # of the whole image, for each block's flat test
+              None if colour is None else
+              [float(v) for v in dask.compute(abs(colour).max(axis=(1, 2)))[0]])
     t0 = time.perf_counter()
     if mask is None:
         mask = lazy_edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
@@ -120,7 +122,7 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
                                reach=TENSOR_REACH if with_aperture else 0)
         tasks.append(dask.delayed(_score_block, pure=True)(
             image[outer], inner, bank, grid.patch, grid.step, wanted[block], mask[block],
-            method, search, execution, shared, scene_blur, with_aperture,
+            method, search, execution, shared, scene_blur, with_aperture, scales,
             None if colour is None else colour[(slice(None), *outer)]))
     scores = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
                               log_alpha_grid=search.log_grid)
@@ -206,7 +208,7 @@ def _pixels(grid, block, shape, *, reach=0):
 
 
 def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search, execution,
-                 cache, scene_blur, with_aperture, colour=None):
+                 cache, scene_blur, with_aperture, scales, colour=None):
     """The scores of a block's patches (of its colour channels jointly, if given) and, if
     asked, their aperture evidence."""
     outer = _native_float(np.asarray(pixels))
@@ -221,11 +223,14 @@ def _score_block(pixels, inner, bank, patch, step, wanted, mask, method, search,
 
     with blas_limit(1):
         if colour is None:
-            scores = score(image, bank, grid, wanted)
+            scores = score_checked(image, bank, grid, wanted, method=method, search=search,
+                                   execution=execution, cache=cache, scene_blur=scene_blur,
+                                   flat_scale=scales[0])
         else:
             channels = [c[inner] for c in _native_float(np.asarray(colour))]
             scores = score_joint(channels, bank, grid, wanted, method=method, search=search,
-                                 execution=execution, cache=cache, scene_blur=scene_blur)
+                                 execution=execution, cache=cache, scene_blur=scene_blur,
+                                 flat_scales=scales[1])
         if not with_aperture:
             return scores, None
         tensor = [t[inner] for t in structure_tensor(outer, sigma=1.0, mode="nearest",
@@ -279,8 +284,9 @@ def lazy_float_grey(image, channel_axis):
     True
     """
     grey = _lazy_grey(image, channel_axis)
-    _check_lazily(grey)
-    return grey.map_blocks(_native_float, dtype=_float_dtype(grey.dtype))
+    grey = grey.map_blocks(_native_float, dtype=_float_dtype(grey.dtype))
+    checked_range(grey)
+    return grey
 
 
 def lazy_float_channels(image, channel_axis):
@@ -420,8 +426,8 @@ def _lazy_grey(image, channel_axis):
 
 
 _CHECKED = contextvars.ContextVar("blurmap_checked_arrays", default=None)
-"""The names of the dask arrays that passed :func:`_check_lazily` within one
-:func:`checks_once` (a dask array's name is the token of its graph)."""
+"""The ranges of the dask arrays that passed :func:`checked_range` within one
+:func:`checks_once`, by name (a dask array's name is the token of its graph)."""
 
 
 @contextlib.contextmanager
@@ -429,7 +435,7 @@ def checks_once():
     """Within it, each dask array is checked once (one identification reads its image, its
     float conversion and its fits' windows without a check each); nested, the outer one's
     record holds."""
-    token = _CHECKED.set(set()) if _CHECKED.get() is None else None
+    token = _CHECKED.set({}) if _CHECKED.get() is None else None
     try:
         yield
     finally:
@@ -437,21 +443,38 @@ def checks_once():
             _CHECKED.reset(token)
 
 
-def _check_lazily(image):
-    """No NaN, no infinity, not constant: one lazy pass, none for an array that passed
-    within the current :func:`checks_once`."""
+def checked_range(image):
+    """``(low, high)`` of a dask array, checked (no NaN, no infinity, not constant): one
+    lazy pass, none for an array that passed within the current :func:`checks_once`.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> checked_range(da.from_array(np.arange(6.0).reshape(2, 3), chunks=2))
+    (0.0, 5.0)
+    """
     import dask
 
     passed = _CHECKED.get()
     if passed is not None and image.name in passed:
-        return
-    low, high = dask.compute(image.min(), image.max())
+        return passed[image.name]
+    low, high = (float(v) for v in dask.compute(image.min(), image.max()))
     if not (np.isfinite(low) and np.isfinite(high)):
         raise ValueError("image has NaN or infinite pixels")
     if low == high:
         raise ValueError("image is constant: there is no texture to identify a blur from")
     if passed is not None:
-        passed.add(image.name)
+        passed[image.name] = (low, high)
+    return low, high
+
+
+def largest_magnitude(image):
+    """The largest absolute pixel of a checked image, of a dask array from its checks
+    (:func:`checked_range`): the scale of the flat-patch test of the image in memory
+    (``score_checked``'s ``flat_scale``)."""
+    if is_dask_array(image):
+        return max(abs(v) for v in checked_range(image))
+    return float(np.abs(image).max())
 
 
 def _float_dtype(dtype):

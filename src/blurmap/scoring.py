@@ -233,13 +233,18 @@ def check_route(projection, grid):
 
 
 def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
-                  scene_blur=0.0):
-    """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache)."""
+                  scene_blur=0.0, flat_scale=None):
+    """:func:`score_grid` on checked inputs (a float image, a patch mask, resolved cache).
+
+    ``flat_scale``: the largest absolute pixel of the image the patches come from (default
+    ``image``'s own), a tile's or a few windows' scored as the whole image's: a patch whose
+    pixels spread over no more than its rounding is flat and left out."""
     if isinstance(scene_blur, engine.LocalSmoothness):
         scored = scene_blur.scored_on(engine.prior_axes(grid.patch))
         return cheapest_member(
             [score_checked(image, bank, grid, mask, method=method, search=search,
-                           execution=execution, cache=cache, scene_blur=scene_blur.members[i])
+                           execution=execution, cache=cache, scene_blur=scene_blur.members[i],
+                           flat_scale=flat_scale)
              for i in scored], scene_blur, members=scored)
     started = time.perf_counter()
     decompositions = cache.get_many(bank.psfs, grid.patch, method, scene_blur)
@@ -249,7 +254,7 @@ def score_checked(image, bank, grid, mask, *, method, search, execution, cache,
     out = GridScores.empty(grid, len(bank), method=method, scene_blur=scene_blur,
                            log_alpha_grid=search.log_grid)
     context = _Context(image, grid, decompositions, scorers, mask, search.refine,
-                       execution.dtype)
+                       execution.dtype, flat_scale)
     tiles = [t for t in grid.tiles(max(1, execution.chunk_size // len(grid.cols)))
              if mask[t.grid].any()]
     route = execution.projection
@@ -427,7 +432,8 @@ def _window_energy(region, patch):
 class _Context:
     """What every tile needs; one method per projection route."""
 
-    def __init__(self, image, grid, decompositions, scorers, selected, refine, dtype):
+    def __init__(self, image, grid, decompositions, scorers, selected, refine, dtype,
+                 flat_scale=None):
         self.image, self.grid = image, grid
         self.bases = [np.ascontiguousarray(d.basis[:, s.dropped:], dtype=dtype)
                       for d, s in zip(decompositions, scorers, strict=True)]
@@ -435,7 +441,8 @@ class _Context:
         self.windows = grid.windows(image)
         # a patch whose pixels spread over no more than rounding is flat: S = 0 for every
         # PSF, no likelihood at all; it is left out before the search
-        self.flat_spread = 100 * np.finfo(dtype).eps * float(np.abs(image).max())
+        scale = float(np.abs(image).max()) if flat_scale is None else flat_scale
+        self.flat_spread = 100 * np.finfo(dtype).eps * scale
         self.seconds = {"projection": [], "search": []}  # per call; lists are thread-safe
 
     def modes(self):
