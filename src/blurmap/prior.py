@@ -30,6 +30,7 @@ from .grid import PatchGrid, as_pair
 from .posterior import check_probability
 from .posterior import no_blur_prior as label_prior_of_no_blur
 from .scale_out import (
+    float_dtype,
     gathered_windows,
     is_dask_array,
     largest_magnitude,
@@ -342,8 +343,7 @@ def _float_channel(channel):
     """A colour channel as floats, lazily for a dask array: a constant one is kept (its
     windows measure no spectrum, as its patches carry no likelihood)."""
     if is_dask_array(channel):
-        return channel.map_blocks(_native_float, dtype=_native_float(
-            np.zeros(0, channel.dtype)).dtype)
+        return channel.map_blocks(_native_float, dtype=float_dtype(channel.dtype))
     channel = _native_float(np.asarray(channel))
     if not np.isfinite(channel).all():
         raise ValueError("image has NaN or infinite pixels")

@@ -284,7 +284,8 @@ def lazy_float_grey(image, channel_axis):
     True
     """
     grey = _lazy_grey(image, channel_axis)
-    grey = grey.map_blocks(_native_float, dtype=_float_dtype(grey.dtype))
+    if grey.dtype != float_dtype(grey.dtype):  # a float grey image already: itself, so
+        grey = grey.map_blocks(_native_float, dtype=float_dtype(grey.dtype))  # checked once
     checked_range(grey)
     return grey
 
@@ -307,7 +308,7 @@ def lazy_float_channels(image, channel_axis):
     channels = da.moveaxis(image, channel_axis, 0)
     channels = channels[:3] if channels.shape[0] == 4 else channels
     return channels.map_blocks(_native_float,
-                               dtype=_float_dtype(image.dtype))
+                               dtype=float_dtype(image.dtype))
 
 
 def dithered_lazily(image, dither):
@@ -384,7 +385,7 @@ def gathered_windows(image, grid, where):
     pieces = [image[grid.rows[r]:grid.rows[r] + n1, grid.cols[c]:grid.cols[c] + n2]
               for r, c in zip(rows, cols, strict=True)]
     read = dask.compute(*pieces)
-    dtype = _float_dtype(image.dtype)
+    dtype = float_dtype(image.dtype)
     return np.stack([_native_float(np.asarray(w)) for w in read]) if read else np.empty(
         (0, n1, n2), dtype=dtype)
 
@@ -477,7 +478,7 @@ def largest_magnitude(image):
     return float(np.abs(image).max())
 
 
-def _float_dtype(dtype):
+def float_dtype(dtype):
     """The dtype :func:`blurmap.checks._native_float` gives an array of ``dtype``."""
     return _native_float(np.zeros(0, dtype)).dtype
 
