@@ -14,8 +14,11 @@ for each row of ``OPTIONS``: the paper's settings (one scale, no floor, regulari
 defaults for float images: 4 nats, 4 neighbours), scales auto alone (requirements 1 and 4),
 the defaults on these 8-bit photographs (scales auto, a white floor of 0.006, regularize at
 8 nats on 8 neighbours: ``blurmap.eight_bit``), and those with ``channels="joint"``
-(requirement 3), ``scene_blur="auto"`` (requirement 2) or a fixed scene blur of 0.3 px
-(about a camera pixel's own box, seen through the paper's prior); beside HiFST and the edge-based
+(requirement 3), ``scene_blur="auto"`` (requirement 2), a fixed scene blur of 0.3 px
+(about a camera pixel's own box, seen through the paper's prior) or
+``local_smoothness=True`` (the scene allowed smoother along the rows or the columns, made
+for motion scenes; ``scene_blur="sharpest"`` needs a no-blur PSF, which this bank lacks);
+beside HiFST and the edge-based
 peer of ``edge_peer.py`` (after Zhuo and Sim 2011 and Karaali and Jung 2018, simplified: see
 there) on the same patches (those the first map estimated) and on every patch with a depth.
 
@@ -53,7 +56,8 @@ OPTIONS = {PAPER: ({"scales": 1, "dither": 0}, {"smoothness": 4.0, "connectivity
            DEFAULTS: ({}, {}),
            "defaults, channels joint": ({"channels": "joint"}, {}),
            "defaults, scene blur auto": ({"scene_blur": "auto", "scales": 1}, {}),
-           "defaults, scene blur 0.3 px (a camera pixel's box)": ({"scene_blur": 0.3}, {})}
+           "defaults, scene blur 0.3 px (a camera pixel's box)": ({"scene_blur": 0.3}, {}),
+           "defaults, local smoothness": ({"local_smoothness": True}, {})}
 """(identify's options, regularize's) of each row; the defaults on these 8-bit photographs:
 scales auto and a floor of ``eight_bit.GAUSSIAN_DITHER`` in identify, 8 nats on 8 neighbours
 in regularize (``eight_bit.PHOTO_SMOOTHNESS``, ``PHOTO_CONNECTIVITY``)."""
