@@ -44,7 +44,20 @@ class Decomposition:
     basis: np.ndarray
 
 
-class SceneSpectrum:
+class ByToken:
+    """Equality and hash by ``token``, the digest of what a prior scores: two priors that
+    score alike are one key of the decomposition cache."""
+
+    def __eq__(self, other):
+        if not isinstance(other, type(self)):
+            return NotImplemented
+        return self.token == other.token
+
+    def __hash__(self):
+        return hash(self.token)
+
+
+class SceneSpectrum(ByToken):
     """A stationary scene prior: its spectrum relative to the paper's ``1 / lambda``.
 
     Parameters
@@ -134,14 +147,6 @@ class SceneSpectrum:
         omega = np.pi * np.arange(n) / n
         line = self.at(omega * cos / step, omega * sin / step)
         return SceneSpectrum(np.vstack([line, line]))
-
-    def __eq__(self, other):
-        if not isinstance(other, SceneSpectrum):
-            return NotImplemented
-        return self.token == other.token
-
-    def __hash__(self):
-        return hash(self.token)
 
     def __repr__(self):
         return f"SceneSpectrum({self.ratio.shape[0]} x {self.ratio.shape[1]}, {self.token})"

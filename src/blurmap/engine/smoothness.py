@@ -15,7 +15,7 @@ import numbers
 
 import numpy as np
 
-from .decomposition import SceneSpectrum, check_scene_blur
+from .decomposition import ByToken, SceneSpectrum, check_scene_blur
 
 SMOOTHNESS_EXPONENTS = (0.5, 1.0)
 """Exponents ``q`` of the power law of the smoother members, each along each axis."""
@@ -35,7 +35,7 @@ TABLE_NODES = 32
 """Nodes along each axis of the table of a scene blur's smoother members."""
 
 
-class LocalSmoothness:
+class LocalSmoothness(ByToken):
     """A scene prior each patch may make smoother along its rows or its columns, at a price.
 
     The members are ``base`` and, for each axis and each exponent ``q`` of ``exponents``, the
@@ -135,14 +135,6 @@ class LocalSmoothness:
     def prices(self):
         """The price of each member in units of ``log GL`` (the same on every patch)."""
         return 2.0 * self.price * np.array(self.member_exponents)
-
-    def __eq__(self, other):
-        if not isinstance(other, LocalSmoothness):
-            return NotImplemented
-        return self.token == other.token
-
-    def __hash__(self):
-        return hash(self.token)
 
     def __repr__(self):
         return (f"LocalSmoothness({self.base!r}, exponents={self.exponents}, "
