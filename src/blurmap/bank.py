@@ -48,6 +48,53 @@ def _as_psf(psf, index=None):
 BLUR_BOUNDS = {"motion lengths": (1e-3, 1000.0), "Gaussian sigmas": (1e-3, 100.0),
                "disk radii": (0.01, 100.0), "blur diameters": (1e-3, 1000.0)}
 # PSFs one bank spec may make
+LUMINANCE_WEIGHTS = (0.2125, 0.7154, 0.0721)
+"""The weights of red, green and blue in the luminance (:func:`skimage.color.rgb2gray`, as
+:func:`blurmap.checks.as_float_image` reads a colour image)."""
+
+
+def _channel_psfs(channel_psfs, count):
+    """C tuples of ``count`` checked, normalised, read-only PSFs."""
+    if isinstance(channel_psfs, (str, bytes)):
+        raise TypeError("channel_psfs must be a sequence of sequences of PSFs")
+    out = []
+    for c, psfs in enumerate(channel_psfs):
+        psfs = list(psfs)
+        if len(psfs) != count:
+            raise ValueError(f"channel {c} has {len(psfs)} PSFs for a bank of {count}")
+        checked = tuple(_as_psf(p, f"{k} of channel {c}") for k, p in enumerate(psfs))
+        for p in checked:
+            p.flags.writeable = False
+        out.append(checked)
+    if not out:
+        raise ValueError("channel_psfs must hold at least one channel")
+    return tuple(out)
+
+
+def _channel_weights(weights, count):
+    if weights is None:
+        weights = LUMINANCE_WEIGHTS if count == 3 else np.ones(count)
+    weights = np.asarray(weights, dtype=np.float64).ravel()
+    if weights.shape != (count,) or not np.all(np.isfinite(weights)) or np.any(weights <= 0):
+        raise ValueError(f"weights must be {count} positive finite numbers, one per channel")
+    return weights / weights.sum()
+
+
+def _mixture(psfs, weights):
+    """The PSFs weighed and summed, each centred in the largest shape."""
+    shape = np.max([p.shape for p in psfs], axis=0)
+    out = np.zeros(shape)
+    for psf, weight in zip(psfs, weights, strict=True):
+        top, left = (shape - psf.shape) // 2
+        out[top:top + psf.shape[0], left:left + psf.shape[1]] += weight * psf
+    return out
+
+
+def _same_psfs(a, b):
+    return len(a) == len(b) and all(p.shape == q.shape and np.array_equal(p, q)
+                                    for p, q in zip(a, b, strict=True))
+
+
 MOST_PSFS = 2000
 
 
@@ -251,6 +298,11 @@ class PSFBank:
     families : sequence of str, optional
         The family of each PSF (e.g. ``"motion @ 90 deg"``): PSFs of one family differ by
         their value only, so their values order them. Default: one family, the bank's name.
+    channel_psfs : sequence of C sequences of K 2-D array_like, optional
+        A PSF per colour channel for each entry (a chromatic bank, see :meth:`chromatic`):
+        the joint evidence of a colour image's channels (``identify(...,
+        channels="joint")``) scores channel ``c`` with ``channel_psfs[c]``; ``psfs`` is what
+        every grey reading uses (the luminance).
 
     Examples
     --------
@@ -264,7 +316,7 @@ class PSFBank:
     """
 
     def __init__(self, psfs, values=None, *, unit="", name="", descriptions=None,
-                 families=None):
+                 families=None, channel_psfs=None):
         if isinstance(psfs, np.ndarray) and psfs.dtype != object and psfs.ndim == 2:
             psfs = [psfs]
         psfs = list(psfs)
@@ -298,11 +350,35 @@ class PSFBank:
         if len(families) != len(psfs):
             raise ValueError("families must have one entry per PSF")
         self.families = tuple(str(f) for f in families)
+        self._channel_psfs = None if channel_psfs is None else _channel_psfs(channel_psfs,
+                                                                            len(psfs))
 
     @property
     def psfs(self):
         """Tuple of the K normalised PSFs (read-only arrays)."""
         return self._psfs
+
+    @property
+    def channel_psfs(self):
+        """The PSFs of each colour channel, C tuples of K (read-only), or None: a bank of
+        one PSF for every channel."""
+        return self._channel_psfs
+
+    def channel_bank(self, channel):
+        """The bank of one colour channel's PSFs (values, unit, names and families kept);
+        the bank itself if it is not chromatic.
+
+        Examples
+        --------
+        >>> bank = PSFBank.chromatic([PSFBank.gaussian([1, 2]), PSFBank.gaussian([2, 1])],
+        ...                          values=[0.8, 1.6], unit="m")
+        >>> bank.channel_bank(1)[0].shape, bank.channel_bank(1).values.tolist()
+        ((17, 17), [0.8, 1.6])
+        """
+        if self._channel_psfs is None:
+            return self
+        return PSFBank(self._channel_psfs[channel], self.values, unit=self.unit,
+                       name=self.name, descriptions=self.descriptions, families=self.families)
 
     def family_ranks(self):
         """Family index and rank by value within the family, of each PSF.
@@ -355,27 +431,39 @@ class PSFBank:
 
     def __repr__(self):
         shapes = sorted({p.shape for p in self._psfs})
+        channels = "" if self._channel_psfs is None else f", channels={len(self._channel_psfs)}"
         return (f"PSFBank(name={self.name!r}, K={len(self)}, unit={self.unit!r}, "
-                f"values={self.values.min():g}..{self.values.max():g}, shapes={shapes})")
+                f"values={self.values.min():g}..{self.values.max():g}, shapes={shapes}"
+                f"{channels})")
 
     def __add__(self, other):
         if not isinstance(other, PSFBank):
             return NotImplemented
         if self.unit != other.unit:
             raise ValueError(f"cannot join banks in {self.unit!r} and {other.unit!r}")
+        mine, theirs = self._channel_psfs, other.channel_psfs
+        if (mine is None) != (theirs is None) or (mine is not None
+                                                  and len(mine) != len(theirs)):
+            raise ValueError("cannot join banks of different colour channels (a chromatic "
+                             "bank joins only one with as many channels)")
         name = " + ".join(n for n in (self.name, other.name) if n)
         return PSFBank(self.psfs + other.psfs, np.concatenate([self.values, other.values]),
                        unit=self.unit, name=name,
                        descriptions=self.descriptions + other.descriptions,
-                       families=self.families + other.families)
+                       families=self.families + other.families,
+                       channel_psfs=None if mine is None else [
+                           a + b for a, b in zip(mine, theirs, strict=True)])
 
     def __eq__(self, other):
         if not isinstance(other, PSFBank):
             return NotImplemented
+        mine, theirs = self._channel_psfs, other.channel_psfs
         return (len(self) == len(other) and self.unit == other.unit
                 and np.array_equal(self.values, other.values)
-                and all(a.shape == b.shape and np.array_equal(a, b)
-                        for a, b in zip(self.psfs, other.psfs, strict=True)))
+                and _same_psfs(self.psfs, other.psfs)
+                and (mine is None) == (theirs is None)
+                and (mine is None or (len(mine) == len(theirs) and all(
+                    _same_psfs(a, b) for a, b in zip(mine, theirs, strict=True)))))
 
     __hash__ = None
 
@@ -476,6 +564,79 @@ class PSFBank:
             values, unit = diameters, unit or "px"
         psfs = [rescale_aperture(mask, d, size=size) for d in diameters]
         return cls(psfs, values, unit=unit, name="coded aperture")
+
+    @classmethod
+    def chromatic(cls, banks, *, values=None, unit="", name=None, weights=None):
+        """A bank with one PSF per colour channel for each entry: lenses whose channels
+        focus at different distances (chromatic aberration, which some depth-from-defocus
+        cameras use on purpose), or any PSFs calibrated per channel.
+
+        Parameters
+        ----------
+        banks : sequence of C PSFBank
+            Channel ``c``'s K PSFs, in the order of the image's channels (red, green,
+            blue).
+        values : array_like of float, shape (K,), optional
+            The physical meaning of each entry (a depth, say), with ``unit``. Default: the
+            banks' own, which must then agree (values, unit and families; the names and
+            descriptions are the first's).
+        unit, name : str, optional
+            Of ``values``; the bank's name (default: the first bank's, with "chromatic").
+        weights : sequence of C float, optional
+            The luminance's weights of the channels, for the bank's own ``psfs``: the
+            channels' PSFs mixed by them, centred, the PSF a neutral (grey) scene's
+            luminance sees, which every grey reading uses (the texture test, the aperture
+            evidence, the fitted scene blur, the luminance's map). Default: those of
+            :func:`skimage.color.rgb2gray` for three channels, else equal.
+
+        Returns
+        -------
+        PSFBank
+            With ``channel_psfs``: a colour image identified with ``channels="joint"``
+            scores each channel with its own PSFs (:mod:`blurmap.channels`).
+
+        Raises
+        ------
+        ValueError
+            Fewer than two banks, banks of different lengths, banks whose values, units or
+            families differ with no ``values`` given, or weights that are not C positive
+            finite numbers.
+
+        Examples
+        --------
+        A lens whose red focuses farther than its blue, at two depths on either side of its
+        focus: the green is blurred alike, the red and the blue not.
+
+        >>> bank = PSFBank.chromatic([PSFBank.gaussian([2.0, 1.0]),
+        ...                           PSFBank.gaussian([1.5, 1.5]),
+        ...                           PSFBank.gaussian([1.0, 2.0])],
+        ...                          values=[1.2, 2.5], unit="m")
+        >>> len(bank.channel_psfs), bank.values.tolist(), bank[0].shape
+        (3, [1.2, 2.5], (17, 17))
+        """
+        banks = list(banks)
+        if len(banks) < 2 or not all(isinstance(b, PSFBank) for b in banks):
+            raise ValueError("a chromatic bank needs a PSFBank per colour channel (two or "
+                             "more)")
+        first = banks[0]
+        if any(len(b) != len(first) for b in banks):
+            raise ValueError("the channels' banks must hold as many PSFs each")
+        if any(b.channel_psfs is not None for b in banks):
+            raise ValueError("a channel's bank must not itself be chromatic")
+        name = f"{first.name} chromatic".strip() if name is None else str(name)
+        if values is None:
+            if any(b.unit != first.unit or not np.array_equal(b.values, first.values)
+                   or b.families != first.families for b in banks[1:]):
+                raise ValueError("the channels' banks differ in values, unit or families: "
+                                 "give the entries' values")
+            labels = {"unit": first.unit, "descriptions": first.descriptions,
+                      "families": first.families}
+            values = first.values
+        else:
+            labels = {"unit": unit, "families": [name] * len(first)}
+        weights = _channel_weights(weights, len(banks))
+        mixed = [_mixture([b[k] for b in banks], weights) for k in range(len(first))]
+        return cls(mixed, values, name=name, channel_psfs=[b.psfs for b in banks], **labels)
 
     @classmethod
     def from_spec(cls, spec):

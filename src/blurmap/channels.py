@@ -1,5 +1,10 @@
 """Colour: the channels of an image as joint evidence for one PSF per patch.
 
+A chromatic bank (:meth:`blurmap.PSFBank.chromatic`) holds a PSF per channel for each
+entry; each channel is then scored with its own, and the entry of least joint cost is
+chosen, which tells apart entries whose luminance is blurred alike (two depths on either
+side of the focus, through a lens whose channels focus at different distances).
+
 Given the PSF, the channels of a patch are modelled as independent (each with its own scene,
 alpha and noise level), so their log-likelihoods add: the PSF of least total cost is the
 joint choice. The channels of a photograph share most of their structure, so they are not
@@ -21,6 +26,7 @@ import dataclasses
 import numpy as np
 
 from . import engine
+from .checks import check_choice
 from .scoring import cheapest_member, score_checked
 
 CHANNEL_MODES = ("luminance", "joint")
@@ -51,18 +57,64 @@ def score_joint(channels, bank, grid, mask, *, method, search, execution, cache,
     ((2, 3, 3), True)
     """
     scales = [None] * len(channels) if flat_scales is None else flat_scales
+    banks = channel_banks(bank, len(channels))
 
     def joint(prior):
-        return joint_scores([score_checked(channel, bank, grid, mask, method=method,
+        return joint_scores([score_checked(channel, own, grid, mask, method=method,
                                            search=search, execution=execution, cache=cache,
                                            scene_blur=prior, flat_scale=scale)
-                             for channel, scale in zip(channels, scales, strict=True)])
+                             for channel, own, scale in zip(channels, banks, scales,
+                                                            strict=True)])
 
     if isinstance(scene_blur, engine.LocalSmoothness):
         members = scene_blur.scored_on(engine.prior_axes(grid.patch))
         return cheapest_member([joint(scene_blur.members[i]) for i in members], scene_blur,
                                members=members)
     return joint(scene_blur)
+
+
+def channel_mode(channels, bank, channel_axis):
+    """The channel mode of :func:`blurmap.identify`: ``channels`` checked, or for None,
+    "joint" for a chromatic bank and a colour image, else "luminance".
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> bank = PSFBank.chromatic([PSFBank.gaussian([1.0]), PSFBank.gaussian([2.0])],
+    ...                          values=[1.0])
+    >>> channel_mode(None, bank, -1), channel_mode(None, bank, None)
+    ('joint', 'luminance')
+    """
+    if channels is None:
+        chromatic = bank.channel_psfs is not None and channel_axis is not None
+        return "joint" if chromatic else "luminance"
+    check_choice(channels, "channels", CHANNEL_MODES)
+    return channels
+
+
+def channel_banks(bank, count):
+    """The bank of each of ``count`` channels: its own PSFs in a chromatic bank
+    (:meth:`blurmap.PSFBank.chromatic`), else the bank itself.
+
+    Raises
+    ------
+    ValueError
+        A chromatic bank of another number of channels.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> bank = PSFBank.chromatic([PSFBank.gaussian([1.0]), PSFBank.gaussian([2.0])],
+    ...                          values=[1.0])
+    >>> [b[0].shape for b in channel_banks(bank, 2)]
+    [(9, 9), (17, 17)]
+    """
+    if bank.channel_psfs is None:
+        return [bank] * count
+    if len(bank.channel_psfs) != count:
+        raise ValueError(f"the bank has PSFs for {len(bank.channel_psfs)} colour channels, "
+                         f"the image {count}")
+    return [bank.channel_bank(c) for c in range(count)]
 
 
 def joint_scores(per_channel):

@@ -16,6 +16,7 @@ import numpy as np
 from . import __version__, io, plot
 from .bank import PSFBank
 from .cache import DecompositionCache
+from .channels import channel_mode
 from .checks import as_float_image
 from .eight_bit import check_dither
 from .engine import LocalSmoothness, SceneSpectrum
@@ -103,9 +104,10 @@ def _identify_options(p):
                    help="read wide blurs (and JPEG) on images of block means: 'auto' as the "
                         "bank needs, the factors, or 1 (full resolution only); default "
                         "'auto' for an 8-bit image with a Gaussian or disk bank, else 1")
-    p.add_argument("--channels", choices=("luminance", "joint"), default="luminance",
+    p.add_argument("--channels", choices=("luminance", "joint"), default=None,
                    help="colour images: score the luminance, or every channel with a shared "
-                        "PSF (joint evidence, three times the scoring)")
+                        "PSF, or its own in a chromatic bank (joint evidence, three times "
+                        "the scoring); default joint for a chromatic bank, else luminance")
     p.add_argument("--aperture", choices=("auto", "on", "off"), default="auto",
                    help="score the patches with one dominant orientation on their profile "
                         "across it, where the bank has PSFs it cannot tell apart (motion); "
@@ -465,8 +467,9 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     else:
         mask = texture_mask(image, grid, min_edges=args.min_edges)
     scales = 1 if args.outlines else _scales(args.scales)  # the outlines need one scale
+    channels = channel_mode(args.channels, bank, stored_axis)
     bmap = identify(stored, bank, patch=grid.patch, step=grid.step, mask=mask,
-                    channel_axis=stored_axis, channels=args.channels,
+                    channel_axis=stored_axis, channels=channels,
                     method=args.method, scene_blur=_scene_blur(args.scene_blur),
                     local_smoothness=args.local_smoothness, scales=scales,
                     aperture={"auto": "auto", "on": True, "off": False}[args.aperture],
@@ -477,7 +480,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
                 "sharp_patches": bmap.timings.get("sharp_patches"),
                 "scene_blur_option": args.scene_blur,
                 "scales": bmap.settings["scales"], "scales_option": args.scales,
-                "channels": args.channels, "aperture": args.aperture,
+                "channels": channels, "aperture": args.aperture,
                 "dither": bmap.settings["dither"],
                 "texture": args.texture,
                 "min_edges": (args.min_edges if args.min_edges is not None

@@ -17,7 +17,7 @@ from .aperture import aperture_evidence
 from .aperture import applies as aperture_applies
 from .bank import PSFBank
 from .cache import DecompositionCache, resolve_cache
-from .channels import CHANNEL_MODES, score_joint
+from .channels import channel_banks, channel_mode, score_joint
 from .checks import as_float_channels, as_float_image, check_choice
 from .eight_bit import (
     check_dither,
@@ -65,7 +65,7 @@ _UNSET = object()  # the deprecated arguments: told apart from an explicit None
 
 def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_all=False,
              method="exact", scene_blur=0.0, local_smoothness=False, scales=None,
-             channel_axis=None, channels="luminance", aperture="auto", dither=None,
+             channel_axis=None, channels=None, aperture="auto", dither=None,
              alpha_range=DEFAULT_ALPHA_RANGE, alpha_per_decade=DEFAULT_ALPHA_PER_DECADE,
              refine_alpha=True, mode_tol=1e-7, dtype="float64", projection="auto",
              workers=None, cache=True, chunk_size=4096,
@@ -155,10 +155,12 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     channel_axis : int, optional
         Axis of the colour channels.
     channels : {"luminance", "joint"}, optional
-        With ``channel_axis``: "luminance" (the default) scores the luminance; "joint"
-        scores every channel with a shared PSF and adds their evidence
-        (:mod:`blurmap.channels`; three times the scoring). The texture test reads the
-        luminance either way. No effect on a grey image.
+        With ``channel_axis``: "luminance" scores the luminance; "joint" scores every
+        channel with a shared PSF, or with its own where the bank is chromatic
+        (:meth:`PSFBank.chromatic`), and adds their evidence (:mod:`blurmap.channels`;
+        three times the scoring). Default: "joint" for a chromatic bank, else
+        "luminance". The texture test reads the luminance either way. No effect on a grey
+        image, which a chromatic bank reads through its luminance PSFs (``bank.psfs``).
     aperture : {"auto", True, False}, optional
         The aperture problem (:mod:`blurmap.aperture`): a patch with one dominant
         orientation cannot tell apart the PSFs whose projections across it are alike (a
@@ -264,7 +266,8 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
     legacy = _deprecated_options(mask, texture, min_edges, canny_sigma, score_rejected, n_jobs)
     score_all = legacy.pop("score_all", score_all)
     workers = legacy.pop("workers", workers)
-    check_choice(channels, "channels", CHANNEL_MODES)
+    bank = _as_bank(bank)
+    channels = channel_mode(channels, bank, channel_axis)
     per_scale = {"method": method, "alpha_range": alpha_range,
                  "alpha_per_decade": alpha_per_decade, "refine_alpha": refine_alpha,
                  "mode_tol": mode_tol, "dtype": dtype, "projection": projection,
@@ -283,9 +286,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
                 cache=cache, legacy=legacy, per_scale=per_scale, started=started)
     colour = (as_float_channels(image, channel_axis=channel_axis)
               if channels == "joint" and channel_axis is not None else None)
+    if colour is not None:
+        channel_banks(bank, len(colour))  # a chromatic bank of as many channels
     eight_bit = getattr(image, "dtype", None) == np.uint8
     image = as_float_image(image, channel_axis=channel_axis)
-    bank = _as_bank(bank)
     smoothness_price = _smoothness_price(local_smoothness, scene_blur)
     check_choice(method, "method", METHODS)
     scene_blur = _checked_scene_prior(scene_blur, bank, patch)
@@ -393,6 +397,8 @@ def _identify_dask(image, bank, *, patch, step, overlap, mask, score_all, method
         bank, grid, scales=scales, dither=dither, eight_bit=eight_bit, score_all=score_all,
         joint=joint)
     colour = lazy_float_channels(image, channel_axis) if joint else None
+    if colour is not None:
+        channel_banks(bank, colour.shape[0])  # a chromatic bank of as many channels
     texture_s = None
     if len(factors) > 1 or dither or joint:  # read as the float grey image in memory is
         image, channel_axis = lazy_float_grey(image, channel_axis), None

@@ -213,15 +213,37 @@ def bank_arrays(bank, prefix=""):
 
     No object arrays, so the file is read back without unpickling anything.
     """
-    shapes = np.array([p.shape for p in bank.psfs], dtype=np.int64)
-    padded = np.zeros((len(bank), *shapes.max(axis=0)))
-    for k, psf in enumerate(bank.psfs):
-        padded[k, :psf.shape[0], :psf.shape[1]] = psf
+    padded, shapes = _padded(bank.psfs)
     arrays = {"psfs": padded, "shapes": shapes, "values": np.asarray(bank.values),
               "unit": np.str_(bank.unit), "name": np.str_(bank.name),
               "descriptions": np.array(bank.descriptions, dtype=str),
               "families": np.array(bank.families, dtype=str)}
+    if bank.channel_psfs is not None:  # (C, K, h, w) and (C, K, 2)
+        per_channel = [_padded(psfs) for psfs in bank.channel_psfs]
+        largest = np.max([p.shape[1:] for p, _ in per_channel], axis=0)
+        arrays["channel_psfs"] = np.stack([
+            np.pad(p, ((0, 0), (0, largest[0] - p.shape[1]), (0, largest[1] - p.shape[2])))
+            for p, _ in per_channel])
+        arrays["channel_shapes"] = np.stack([s for _, s in per_channel])
     return {prefix + key: value for key, value in arrays.items()}
+
+
+def _padded(psfs):
+    """PSFs zero-padded to (K, h, w), and their (K, 2) shapes."""
+    shapes = np.array([p.shape for p in psfs], dtype=np.int64)
+    padded = np.zeros((len(psfs), *shapes.max(axis=0)))
+    for k, psf in enumerate(psfs):
+        padded[k, :psf.shape[0], :psf.shape[1]] = psf
+    return padded, shapes
+
+
+def _unpadded(psfs, shapes, what):
+    """The PSFs of :func:`_padded`, checked against their shapes."""
+    shapes = np.asarray(shapes)
+    if (shapes.ndim != 2 or shapes.shape != (len(psfs), 2) or psfs.ndim != 3
+            or np.any(shapes < 1) or np.any(shapes > psfs.shape[1:])):
+        raise ValueError(f"{what} shapes {shapes.shape} do not fit its PSFs {psfs.shape}")
+    return [psfs[k, :h, :w] for k, (h, w) in enumerate(shapes)]
 
 
 def bank_fields(data, prefix="", *, default_name=""):
@@ -237,12 +259,7 @@ def bank_fields(data, prefix="", *, default_name=""):
     if psfs is None:
         raise KeyError(prefix + "psfs")
     if shapes is not None:
-        shapes = np.asarray(shapes)
-        if (shapes.ndim != 2 or shapes.shape != (len(psfs), 2) or psfs.ndim != 3
-                or np.any(shapes < 1) or np.any(shapes > psfs.shape[1:])):
-            raise ValueError(f"{prefix}shapes {shapes.shape} do not fit {prefix}psfs "
-                             f"{psfs.shape}")
-        psfs = [psfs[k, :h, :w] for k, (h, w) in enumerate(shapes)]
+        psfs = _unpadded(np.asarray(psfs), shapes, f"{prefix}psfs'")
     elif psfs.dtype == object or psfs.ndim == 3:
         psfs = list(psfs)
     else:
@@ -250,7 +267,22 @@ def bank_fields(data, prefix="", *, default_name=""):
     listed = {name: (None if get(name) is None else [str(v) for v in np.atleast_1d(get(name))])
               for name in ("descriptions", "families")}
     return {"psfs": psfs, "values": get("values"), "unit": str(get("unit", "")),
-            "name": str(get("name", default_name)), **listed}
+            "name": str(get("name", default_name)), **listed,
+            "channel_psfs": _channel_fields(get("channel_psfs"), get("channel_shapes"),
+                                            prefix)}
+
+
+def _channel_fields(psfs, shapes, prefix):
+    """A chromatic bank's PSFs per channel from ``channel_psfs`` (C, K, h, w) and
+    ``channel_shapes`` (C, K, 2), or None where the file has none."""
+    if psfs is None and shapes is None:
+        return None
+    psfs, shapes = np.asarray(psfs), np.asarray(shapes)
+    if psfs.ndim != 4 or shapes.ndim != 3 or len(psfs) != len(shapes) or psfs.dtype == object:
+        raise ValueError(f"{prefix}channel_psfs {psfs.shape} and {prefix}channel_shapes "
+                         f"{shapes.shape} are not one chromatic bank")
+    return [_unpadded(p, s, f"{prefix}channel_psfs'") for p, s in zip(psfs, shapes,
+                                                                      strict=True)]
 
 
 def read_bank(path, *, key=None, allow_pickle=False):

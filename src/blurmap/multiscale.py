@@ -166,9 +166,13 @@ def downscale_psf(psf, factor):
 
 
 def downscale_bank(bank, factor):
-    """The bank with every PSF downscaled by ``factor``; values, units and families kept."""
+    """The bank with every PSF downscaled by ``factor`` (each channel's too); values, units
+    and families kept."""
+    channels = None if bank.channel_psfs is None else [
+        [downscale_psf(p, factor) for p in psfs] for psfs in bank.channel_psfs]
     return PSFBank([downscale_psf(p, factor) for p in bank], bank.values, unit=bank.unit,
-                   name=bank.name, descriptions=bank.descriptions, families=bank.families)
+                   name=bank.name, descriptions=bank.descriptions, families=bank.families,
+                   channel_psfs=channels)
 
 
 def widest_trusted(patch):

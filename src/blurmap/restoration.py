@@ -39,6 +39,7 @@ import numpy as np
 from scipy import ndimage, signal
 from scipy.sparse.linalg import LinearOperator, cg
 
+from .channels import channel_banks
 from .checks import as_float_channels, as_float_image, check_choice, check_count, check_real
 from .grid import PatchGrid
 
@@ -77,7 +78,8 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
         wide defocus at low noise, the Gaussian prior's alpha that fits the noise leaves
         ringing that costs it up to 6 dB.
     channel_axis : int, optional
-        Axis of the colour channels: each is restored with the map's PSFs.
+        Axis of the colour channels: each is restored with the map's PSFs (each with its
+        own where the bank is chromatic, :meth:`blurmap.PSFBank.chromatic`).
     alpha : "gcv", "fitted" or float, optional
         The weight of the prior per label: ``"gcv"`` (the default) the discrepancy
         principle at the noise level that generalized cross-validation finds on windows
@@ -96,7 +98,8 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
         ``bmap`` is not a BlurMap.
     ValueError
         An image of another shape than the map's, a map with no estimated patch, an unknown
-        method, an alpha that is not "gcv", "fitted" or a positive number.
+        method, an alpha that is not "gcv", "fitted" or a positive number, a colour image
+        of another number of channels than the map's chromatic bank.
 
     Notes
     -----
@@ -140,10 +143,11 @@ def deblur(image, bmap, *, method="sparse", channel_axis=None, alpha="gcv"):
     floor = noise_floor(bmap) if alpha == "gcv" else None
     weights = label_weights(bmap.grid, labels)
     restored = [np.zeros(bmap.image_shape) for _ in channels]
+    banks = channel_banks(bmap.bank, len(channels)) if channel_axis is not None else [bmap.bank]
     for k, weight in weights.items():
-        psf = bmap.bank[k]
-        box = _box(weight > 0, psf.shape, bmap.image_shape)
-        for out, channel in zip(restored, channels, strict=True):
+        for out, channel, bank in zip(restored, channels, banks, strict=True):
+            psf = bank[k]
+            box = _box(weight > 0, psf.shape, bmap.image_shape)
             if psf.size == 1:  # no blur: nothing to restore, the pixels are kept
                 out += weight * channel
                 continue
