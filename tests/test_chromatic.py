@@ -1,0 +1,188 @@
+"""Chromatic banks: a PSF per colour channel for each entry, scored jointly."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy import optimize
+from scipy.ndimage import gaussian_filter
+from scipy.signal import fftconvolve
+
+from blurmap import BlurMap, PSFBank, deblur, identify
+from blurmap.bank import gaussian_psf, motion_psf
+from blurmap.cache import DecompositionCache
+from blurmap.channels import score_joint
+from blurmap.execution import Execution
+from blurmap.grid import PatchGrid
+from blurmap.multiscale import downscale_bank
+from blurmap.scoring import AlphaSearch
+from test_engine import LOG_ALPHA, dense_log_gl
+
+IMPULSE = np.ones((1, 1))
+SIDES = np.array([-0.5, -0.25, 0.0, 0.25, 0.5])
+"""Dioptres from the green's focus (1 / d - 1 / d_focus) of the lens below."""
+CHANNEL_FOCUS = (-0.25, 0.0, 0.25)
+"""Red, green and blue: the dioptres at which each is sharpest."""
+
+
+def lens_bank():
+    """A lens whose red and blue focus on either side of the green: its Gaussian PSFs at
+    depths on both sides of the green's focus (1.6 m)."""
+    banks = [PSFBank.gaussian(0.4 + 4.0 * np.abs(SIDES - focus)) for focus in CHANNEL_FOCUS]
+    return PSFBank.chromatic(banks, values=1 / (1 / 1.6 + SIDES), unit="m")
+
+
+def brownian_scene(shape, seed):
+    """A scene with the first-order prior's spectrum (integrated white noise), in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    scene = np.cumsum(np.cumsum(rng.normal(size=shape), axis=0), axis=1)
+    scene = scene - gaussian_filter(scene, 20)
+    return (scene - scene.min()) / np.ptp(scene)
+
+
+def through_lens(bank, entry, seed, size=130):
+    """A grey scene at one depth seen through the lens: each channel blurred by its PSF."""
+    scene = brownian_scene((size + 30, size + 30), seed)
+    rng = np.random.default_rng(seed + 100)
+    return np.stack([fftconvolve(scene, bank.channel_psfs[c][entry], mode="valid")[:size, :size]
+                     + 0.002 * rng.normal(size=(size, size)) for c in range(3)], axis=-1)
+
+
+def dense_minimum(y, psf, patch_shape):
+    """min over alpha of the dense eq. (3): a scan of 129 alphas over the search's range,
+    refined around its least (a coarser scan can start in another basin)."""
+    grid = np.linspace(LOG_ALPHA[0], LOG_ALPHA[-1], 129)
+    best = int(np.argmin(dense_log_gl(y, psf, patch_shape, grid)))
+    bounds = (grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)])
+    return optimize.minimize_scalar(lambda t: dense_log_gl(y, psf, patch_shape, t)[0],
+                                    bounds=bounds, method="bounded",
+                                    options={"xatol": 1e-10}).fun
+
+
+def test_the_joint_cost_is_the_mean_of_each_channels_dense_eq3_with_its_own_psf():
+    channel_psfs = [[motion_psf(2), gaussian_psf(0.5)], [motion_psf(3), motion_psf(3, 90)],
+                    [gaussian_psf(0.7), motion_psf(2, 90)]]
+    bank = PSFBank.chromatic([PSFBank(psfs) for psfs in channel_psfs], values=[1.0, 2.0])
+    rng = np.random.default_rng(4)
+    scene = brownian_scene((24, 24), seed=4)
+    channels = [fftconvolve(scene, psfs[1], mode="same")[4:20, 4:20]
+                + 0.03 * rng.normal(size=(16, 16)) for psfs in channel_psfs]
+    grid = PatchGrid.for_image((16, 16), 8, step=8)
+    scores = score_joint(channels, bank, grid, np.ones(grid.shape, dtype=bool),
+                         method="exact", search=AlphaSearch(per_decade=8), execution=Execution(),
+                         cache=DecompositionCache(disk=False))
+    compared = 0
+    for k in range(len(bank)):
+        for r, c in np.ndindex(grid.shape):
+            if scores.at_edge[k, r, c]:  # on an edge the dense formula is ill-conditioned
+                continue
+            window = (slice(8 * r, 8 * r + 8), slice(8 * c, 8 * c + 8))
+            dense = np.mean([dense_minimum(channel[window].ravel(), psfs[k], (8, 8))
+                             for channel, psfs in zip(channels, channel_psfs, strict=True)])
+            assert abs(scores.cost[k, r, c] - dense) < 1e-6
+            compared += 1
+    assert compared >= 4
+    image = np.stack(channels, axis=-1)
+    bmap = identify(image, bank, patch=8, step=8, channel_axis=-1, score_all=True,
+                    aperture=False, cache=False)  # joint by default for a chromatic bank
+    assert np.allclose(bmap.cost, scores.cost)
+
+
+def test_the_channels_tell_the_two_sides_of_the_focus_apart():
+    bank = lens_bank()
+    cache = DecompositionCache(disk=False)
+    right = {"joint": [], "luminance": []}
+    for entry in (0, 1, 3, 4):  # 0 and 4, 1 and 3: one blur of the green, either side
+        image = through_lens(bank, entry, seed=entry)
+        for channels in right:
+            bmap = identify(image, bank, patch=21, step=10, channel_axis=-1,
+                            channels=channels, cache=cache)
+            right[channels].append(np.mean(bmap.label[bmap.estimated] == entry))
+    assert np.mean(right["joint"]) > 0.9 and min(right["joint"]) > 0.8
+    assert np.mean(right["luminance"]) < np.mean(right["joint"]) - 0.2
+    assert right["luminance"][0] < 0.5  # the far side read as the near one
+
+
+def test_a_chromatic_bank_is_saved_and_read_back_with_its_map(tmp_path):
+    bank = PSFBank.chromatic([PSFBank.motion([1, 3]), PSFBank.gaussian([0.6, 1.2]),
+                              PSFBank.motion([2, 3], angle=90)],
+                             values=[0.5, 1.5], unit="m", weights=[1, 3, 4])
+    assert np.allclose(bank[1], (_centred(motion_psf(3), (11, 11)) + 3 * gaussian_psf(1.2)
+                                 + 4 * _centred(motion_psf(3, 90), (11, 11))) / 8)
+    bank.save(tmp_path / "bank.npz")
+    read = PSFBank.load(tmp_path / "bank.npz")
+    assert read == bank and read.channel_psfs[0][0].shape == (1, 1)
+    assert read != bank.channel_bank(0) and read != PSFBank(bank.psfs, bank.values, unit="m")
+    image = np.stack([brownian_scene((40, 40), s) for s in (0, 1, 2)], axis=-1)
+    bmap = identify(image, bank, patch=10, channel_axis=-1, cache=False)
+    bmap.save(tmp_path / "map.npz")
+    assert BlurMap.load(tmp_path / "map.npz").bank == bank
+    smaller = downscale_bank(bank, 2)
+    assert len(smaller.channel_psfs) == 3
+    assert all(a.sum() == pytest.approx(1.0) for a in smaller.channel_psfs[1])
+
+
+def _centred(psf, shape):
+    out = np.zeros(shape)
+    top, left = (np.array(shape) - psf.shape) // 2
+    out[top:top + psf.shape[0], left:left + psf.shape[1]] = psf
+    return out
+
+
+def test_chromatic_bank_checks():
+    two = [PSFBank.gaussian([1.0, 2.0]), PSFBank.gaussian([2.0, 1.0])]
+    with pytest.raises(ValueError, match="give the entries' values"):
+        PSFBank.chromatic(two)
+    with pytest.raises(ValueError, match="per colour channel"):
+        PSFBank.chromatic(two[:1], values=[1, 2])
+    with pytest.raises(ValueError, match="as many PSFs"):
+        PSFBank.chromatic([two[0], PSFBank.gaussian([1.0])], values=[1, 2])
+    with pytest.raises(ValueError, match="positive"):
+        PSFBank.chromatic(two, values=[1, 2], weights=[1, -1])
+    bank = PSFBank.chromatic(two, values=[1, 2], unit="px")
+    with pytest.raises(ValueError, match="itself be chromatic"):
+        PSFBank.chromatic([bank, bank])
+    with pytest.raises(ValueError, match="colour channels"):
+        bank + PSFBank.gaussian([3.0])
+    assert len((bank + bank).channel_psfs[1]) == 4
+    with pytest.raises(ValueError, match="2 colour channels, the image 3"):
+        identify(np.random.default_rng(0).random((30, 30, 3)), bank, patch=10,
+                 channel_axis=-1, cache=False)
+    with pytest.raises(ValueError, match="channel 1 has 1 PSFs"):
+        PSFBank([IMPULSE, IMPULSE], channel_psfs=[[IMPULSE, IMPULSE], [IMPULSE]])
+
+
+def test_deblur_restores_each_channel_with_its_own_psfs():
+    bank = lens_bank()
+    image = through_lens(bank, 4, seed=3, size=80)
+    bmap = identify(image, bank, patch=21, step=10, channel_axis=-1, cache=False)
+    restored = deblur(image, bmap, channel_axis=-1, method="gaussian")
+    for c in range(3):
+        alone = dataclasses.replace(bmap, bank=bank.channel_bank(c))
+        assert np.allclose(restored[..., c], deblur(image[..., c], alone, method="gaussian"))
+    luminance = deblur(image, dataclasses.replace(bmap, bank=PSFBank(bank.psfs, bank.values)),
+                       channel_axis=-1, method="gaussian")
+    assert not np.allclose(restored[..., 2], luminance[..., 2])
+
+
+def test_cli_reads_a_chromatic_bank_jointly_by_default(tmp_path):
+    import imageio.v3 as iio
+
+    from blurmap.cli import main
+
+    bank = lens_bank()
+    bank.save(tmp_path / "lens.npz")
+    rgb = np.clip(through_lens(bank, 0, seed=5, size=90) * 255, 0, 255).astype(np.uint8)
+    iio.imwrite(tmp_path / "scene.png", rgb)
+    out = tmp_path / "out"
+    assert main(["identify", str(tmp_path / "scene.png"), "--bank", str(tmp_path / "lens.npz"),
+                 "--patch", "21", "--step", "10", "--no-cache", "--quiet", "--out",
+                 str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["channels"] == "joint"
+    written = BlurMap.load(out / "blurmap.npz")
+    expected = identify(rgb, bank, patch=21, step=10, channel_axis=-1, mask=written.mask,
+                        cache=False)
+    assert np.array_equal(written.label, expected.label)
+    assert np.mean(written.label[written.estimated] == 0) > 0.8
