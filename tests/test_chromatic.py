@@ -186,3 +186,16 @@ def test_cli_reads_a_chromatic_bank_jointly_by_default(tmp_path):
                         cache=False)
     assert np.array_equal(written.label, expected.label)
     assert np.mean(written.label[written.estimated] == 0) > 0.8
+
+
+def test_a_dask_array_gives_the_map_in_memory():
+    import dask.array as da
+
+    bank = lens_bank()
+    image = through_lens(bank, 1, seed=6, size=100)
+    cache = DecompositionCache(disk=False)
+    in_memory = identify(image, bank, patch=21, step=10, channel_axis=-1, cache=cache)
+    lazy = identify(da.from_array(image, chunks=(50, 60, 3)), bank, patch=21, step=10,
+                    channel_axis=-1, cache=cache)
+    assert np.array_equal(lazy.label, in_memory.label)
+    assert np.allclose(lazy.cost, in_memory.cost, equal_nan=True, atol=1e-9)
