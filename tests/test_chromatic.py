@@ -15,7 +15,7 @@ from blurmap.cache import DecompositionCache
 from blurmap.channels import score_joint
 from blurmap.execution import Execution
 from blurmap.grid import PatchGrid
-from blurmap.multiscale import downscale_bank
+from blurmap.multiscale import downscale_bank, downscale_psf
 from blurmap.scoring import AlphaSearch
 from test_engine import LOG_ALPHA, dense_log_gl
 
@@ -119,8 +119,9 @@ def test_a_chromatic_bank_is_saved_and_read_back_with_its_map(tmp_path):
     bmap.save(tmp_path / "map.npz")
     assert BlurMap.load(tmp_path / "map.npz").bank == bank
     smaller = downscale_bank(bank, 2)
-    assert len(smaller.channel_psfs) == 3
-    assert all(a.sum() == pytest.approx(1.0) for a in smaller.channel_psfs[1])
+    assert all(np.array_equal(smaller.channel_psfs[c][k],
+                              downscale_psf(bank.channel_psfs[c][k], 2))
+               for c in range(3) for k in range(2))
 
 
 def _centred(psf, shape):
@@ -146,11 +147,39 @@ def test_chromatic_bank_checks():
     with pytest.raises(ValueError, match="colour channels"):
         bank + PSFBank.gaussian([3.0])
     assert len((bank + bank).channel_psfs[1]) == 4
+    disks = PSFBank.chromatic([PSFBank.disk([1.0, 2.0]), PSFBank.disk([2.0, 1.0])] * 2,
+                              values=[1.0, 2.0], unit="m")
+    assert disks.families == ("disk", "disk")  # the defaults for 8-bit disk banks apply
+    assert PSFBank.chromatic([*two, PSFBank.disk([1.0, 2.0])], values=[1, 2],
+                             name="lens").families == ("lens", "lens")
     with pytest.raises(ValueError, match="2 colour channels, the image 3"):
         identify(np.random.default_rng(0).random((30, 30, 3)), bank, patch=10,
                  channel_axis=-1, cache=False)
     with pytest.raises(ValueError, match="channel 1 has 1 PSFs"):
         PSFBank([IMPULSE, IMPULSE], channel_psfs=[[IMPULSE, IMPULSE], [IMPULSE]])
+
+
+def test_a_bad_chromatic_bank_file_is_one_value_error(tmp_path):
+    bank = PSFBank.chromatic([PSFBank.gaussian([1.0, 2.0])] * 3, unit="px")
+    arrays = dict(np.load(_saved(bank, tmp_path / "good.npz")))
+    bad = {"float shapes": {"channel_shapes": arrays["channel_shapes"].astype(float)},
+           "string PSFs": {"channel_psfs": arrays["channel_psfs"].astype(str)},
+           "shapes too large": {"channel_shapes": arrays["channel_shapes"] + 50},
+           "one channel": {"channel_psfs": arrays["channel_psfs"][:1],
+                           "channel_shapes": arrays["channel_shapes"][:1]},
+           "another K": {"channel_psfs": arrays["channel_psfs"][:, :1],
+                         "channel_shapes": arrays["channel_shapes"][:, :1]},
+           "no shapes": {"channel_shapes": None}}
+    for name, change in bad.items():
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, **{k: v for k, v in {**arrays, **change}.items() if v is not None})
+        with pytest.raises(ValueError):
+            PSFBank.load(path)
+
+
+def _saved(bank, path):
+    bank.save(path)
+    return path
 
 
 def test_deblur_restores_each_channel_with_its_own_psfs():

@@ -66,8 +66,8 @@ def _channel_psfs(channel_psfs, count):
         for p in checked:
             p.flags.writeable = False
         out.append(checked)
-    if not out:
-        raise ValueError("channel_psfs must hold at least one channel")
+    if len(out) < 2:
+        raise ValueError("channel_psfs must hold two or more colour channels")
     return tuple(out)
 
 
@@ -578,10 +578,12 @@ class PSFBank:
             blue).
         values : array_like of float, shape (K,), optional
             The physical meaning of each entry (a depth, say), with ``unit``. Default: the
-            banks' own, which must then agree (values, unit and families; the names and
-            descriptions are the first's).
+            banks' own, which must then agree, with their units (the names and descriptions
+            are the first's; ``unit`` is then not read).
         unit, name : str, optional
             Of ``values``; the bank's name (default: the first bank's, with "chromatic").
+            The families are the banks' where they agree (so that a bank of disks or
+            Gaussians keeps the defaults of :mod:`blurmap.eight_bit`), else one, ``name``.
         weights : sequence of C float, optional
             The luminance's weights of the channels, for the bank's own ``psfs``: the
             channels' PSFs mixed by them, centred, the PSF a neutral (grey) scene's
@@ -624,16 +626,18 @@ class PSFBank:
         if any(b.channel_psfs is not None for b in banks):
             raise ValueError("a channel's bank must not itself be chromatic")
         name = f"{first.name} chromatic".strip() if name is None else str(name)
+        same_families = all(b.families == first.families for b in banks[1:])
         if values is None:
             if any(b.unit != first.unit or not np.array_equal(b.values, first.values)
-                   or b.families != first.families for b in banks[1:]):
+                   for b in banks[1:]) or not same_families:
                 raise ValueError("the channels' banks differ in values, unit or families: "
                                  "give the entries' values")
             labels = {"unit": first.unit, "descriptions": first.descriptions,
                       "families": first.families}
             values = first.values
         else:
-            labels = {"unit": unit, "families": [name] * len(first)}
+            labels = {"unit": unit,
+                      "families": first.families if same_families else [name] * len(first)}
         weights = _channel_weights(weights, len(banks))
         mixed = [_mixture([b[k] for b in banks], weights) for k in range(len(first))]
         return cls(mixed, values, name=name, channel_psfs=[b.psfs for b in banks], **labels)

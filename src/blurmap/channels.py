@@ -117,6 +117,26 @@ def channel_banks(bank, count):
     return [bank.channel_bank(c) for c in range(count)]
 
 
+def scored_psfs(bank, *, joint):
+    """The PSFs whose decompositions scoring with ``bank`` reads, each once: its own, or,
+    with the channels scored jointly, each channel's (a chromatic bank's); to warm a cache.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank
+    >>> bank = PSFBank.chromatic([PSFBank.gaussian([1.0]), PSFBank.gaussian([1.0]),
+    ...                           PSFBank.gaussian([2.0])], values=[1.0])
+    >>> len(scored_psfs(bank, joint=False)), len(scored_psfs(bank, joint=True))
+    (1, 2)
+    """
+    if not joint or bank.channel_psfs is None:
+        return list(bank.psfs)
+    unique = {}
+    for psf in (p for psfs in bank.channel_psfs for p in psfs):
+        unique.setdefault((psf.shape, psf.tobytes()), psf)
+    return list(unique.values())
+
+
 def joint_scores(per_channel):
     """One :class:`GridScores` from those of each channel of one image on one grid.
 

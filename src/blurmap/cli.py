@@ -16,7 +16,7 @@ import numpy as np
 from . import __version__, io, plot
 from .bank import PSFBank
 from .cache import DecompositionCache
-from .channels import channel_mode
+from .channels import channel_mode, scored_psfs
 from .checks import as_float_image
 from .eight_bit import check_dither
 from .engine import LocalSmoothness, SceneSpectrum
@@ -529,8 +529,11 @@ def _cmd_batch(args):
     if args.local_smoothness and not fitted:
         prior = LocalSmoothness(prior)
     patch = as_pair(args.patch, "--patch")
+    psfs = scored_psfs(bank, joint=False)  # the luminance's, and a chromatic bank's channels'
+    if bank.channel_psfs is not None and args.channels != "luminance":
+        psfs += scored_psfs(bank, joint=True)
     for member in scored_priors(prior, patch):
-        cache.get_many(bank.psfs, patch, args.method, member)
+        cache.get_many(psfs, patch, args.method, member)
     report = run_batch(paths, _batch_one, args, out=args.out, cache=cache,
                        scheduler=args.scheduler, address=args.address, workers=args.workers,
                        force=args.force, progress=not args.quiet)

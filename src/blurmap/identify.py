@@ -498,7 +498,8 @@ def _scales_and_floor(bank, grid, *, scales, dither, eight_bit, score_all, joint
         scale_factors(bank, grid.patch) if isinstance(scales, str) and scales == "auto"
         else check_factors(np.atleast_1d(scales)))
     if len(factors) > 1 and (score_all or joint):
-        raise ValueError("score_all and channels='joint' need scales=1")
+        raise ValueError("score_all and channels='joint' need scales=1 (a chromatic bank "
+                         "reads a colour image jointly unless channels='luminance')")
     dither = default_dither(bank, eight_bit=eight_bit) if dither is None \
         else check_dither(dither)
     return factors, dither, len(factors) == 1 or floor_on_coarse_scales(bank)

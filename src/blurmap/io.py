@@ -240,6 +240,9 @@ def _padded(psfs):
 def _unpadded(psfs, shapes, what):
     """The PSFs of :func:`_padded`, checked against their shapes."""
     shapes = np.asarray(shapes)
+    if shapes.dtype.kind not in "iu" or psfs.dtype.kind not in "iuf":
+        raise ValueError(f"{what} shapes must be integers and its PSFs real numbers, got "
+                         f"{shapes.dtype} and {psfs.dtype}")
     if (shapes.ndim != 2 or shapes.shape != (len(psfs), 2) or psfs.ndim != 3
             or np.any(shapes < 1) or np.any(shapes > psfs.shape[1:])):
         raise ValueError(f"{what} shapes {shapes.shape} do not fit its PSFs {psfs.shape}")

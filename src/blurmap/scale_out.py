@@ -52,7 +52,7 @@ from .aperture import (
     orientation_of_sums,
 )
 from .aperture import applies as aperture_applies
-from .channels import score_joint
+from .channels import score_joint, scored_psfs
 from .checks import _native_float, _to_luminance
 from .eight_bit import white_noise
 from .execution import blas_limit
@@ -108,8 +108,9 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
         mask = lazy_edge_mask(image, grid, min_edges=min_edges, sigma=sigma)
     texture_s = time.perf_counter() - t0
     t0 = time.perf_counter()
+    psfs = scored_psfs(bank, joint=colour is not None)
     for prior in scored_priors(scene_blur, grid.patch):  # every task finds them made
-        cache.get_many(bank.psfs, grid.patch, method, prior)
+        cache.get_many(psfs, grid.patch, method, prior)
     decompose_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     wanted = np.ones(grid.shape, dtype=bool) if score_all else mask

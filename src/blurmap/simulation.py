@@ -73,6 +73,8 @@ def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None):
     scene : ndarray, 2-D float
         The sharp scene, grey levels in [0, 1].
     bank : PSFBank
+        A chromatic bank blurs with its luminance PSFs (``bank.psfs``); a colour scene
+        through it is each channel's through ``bank.channel_bank(c)``.
     layout : str, optional
         See :func:`layout_labels`; ignored when ``labels`` is given.
     labels : ndarray of int, optional
