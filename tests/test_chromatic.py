@@ -228,3 +228,56 @@ def test_a_dask_array_gives_the_map_in_memory():
                     channel_axis=-1, cache=cache)
     assert np.array_equal(lazy.label, in_memory.label)
     assert np.allclose(lazy.cost, in_memory.cost, equal_nan=True, atol=1e-9)
+
+
+def test_calibrate_each_channel_gives_the_lens_psfs_of_each():
+    from blurmap.calibrate import calibrate
+    from blurmap.simulation import blur
+
+    rng = np.random.default_rng(7)
+    sharp = rng.random((120, 120, 3))
+    truth = [[gaussian_psf(s, truncate=2.5) for s in sigmas] for sigmas in ((0.6, 1.4), (1.0, 1.0),
+                                                              (1.4, 0.6))]
+    near = np.arange(120) < 60
+    blurred = np.stack([np.where(near[None, :], blur(sharp[..., c], _centred(truth[c][0], (9, 9))),
+                                 blur(sharp[..., c], _centred(truth[c][1], (9, 9))))
+                        for c in range(3)], axis=-1)
+    depth = np.where(near[None, :], 1.0, 3.0) * np.ones((120, 1))
+    bank = calibrate(sharp, blurred, depth=depth, bins=[0.5, 2.0, 4.0], size=9,
+                     register=False, channel_axis=-1, channels="each")
+    assert bank.values.tolist() == [1.25, 3.0] and len(bank.channel_psfs) == 3
+    for c in range(3):
+        for k in range(2):
+            error = np.abs(bank.channel_psfs[c][k] - _centred(truth[c][k], (9, 9))).max()
+            assert error < 0.02  # the sharpest, 0.6 px, loses 2 % of its peak to smoothness
+            others = [np.abs(bank.channel_psfs[c][k] - _centred(truth[o][k], (9, 9))).max()
+                      for o in range(3) if truth[o][k] is not truth[c][k]]
+            assert error < min(others, default=np.inf)
+    luminance = calibrate(sharp, blurred, depth=depth, bins=[0.5, 2.0, 4.0], size=9,
+                          register=False, channel_axis=-1)
+    assert luminance.channel_psfs is None
+
+
+def test_cli_calibrates_each_channel(tmp_path):
+    import imageio.v3 as iio
+
+    from blurmap.cli import main
+    from blurmap.simulation import blur
+
+    rng = np.random.default_rng(8)
+    sharp = rng.random((90, 90, 3))
+    blurred = np.stack([blur(sharp[..., c], _centred(gaussian_psf(s, truncate=2.5), (9, 9)))
+                        for c, s in enumerate((0.7, 1.0, 1.3))], axis=-1)
+    for name, image in (("sharp", sharp), ("blurred", blurred)):
+        iio.imwrite(tmp_path / f"{name}.png", np.clip(image * 255, 0, 255).astype(np.uint8))
+    out = tmp_path / "lens.npz"
+    assert main(["calibrate", str(tmp_path / "sharp.png"), str(tmp_path / "blurred.png"),
+                 "--size", "9", "--channels", "each", "--out", str(out)]) == 0
+    bank = PSFBank.load(out)
+    spreads = [float((p * np.add.outer(*(np.arange(9.0) - 4,) * 2) ** 2).sum())
+               for p in (bank.channel_psfs[c][0] for c in range(3))]
+    assert spreads[0] < spreads[1] < spreads[2]
+    iio.imwrite(tmp_path / "grey.png", np.zeros((20, 20), dtype=np.uint8))
+    assert main(["calibrate", str(tmp_path / "grey.png"), str(tmp_path / "grey.png"),
+                 "--channels", "each", "--out", str(tmp_path / "bad.npz")]) == 2
+    assert not (tmp_path / "bad.npz").exists()

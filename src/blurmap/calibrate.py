@@ -18,8 +18,9 @@ from scipy import linalg, ndimage, optimize
 from skimage.registration import phase_cross_correlation
 
 from .bank import PSFBank
-from .checks import as_float_image, check_count, check_real
+from .checks import as_float_channels, as_float_image, check_choice, check_count, check_real
 
+CALIBRATED_CHANNELS = ("luminance", "each")
 DEFAULT_SIZE = 21
 DEFAULT_SMOOTHNESS = 1e-2
 """Weight of the squared first differences of the PSF, relative to the mean diagonal of the
@@ -31,14 +32,15 @@ MIN_PIXELS_PER_UNKNOWN = 4
 
 
 def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
-              smoothness=DEFAULT_SMOOTHNESS, register=True, channel_axis=None):
+              smoothness=DEFAULT_SMOOTHNESS, register=True, channel_axis=None,
+              channels="luminance"):
     """A PSF bank estimated from sharp and blurred images of the same scenes.
 
     Parameters
     ----------
     sharp, blurred : array_like or sequence of array_like
         2-D images (or lists of them, pair by pair), the same shape within a pair; colour
-        with ``channel_axis`` (read as luminance).
+        with ``channel_axis``.
     depth : array_like or sequence of array_like, optional
         Depth maps in metres, of the images' shapes (0 or NaN: no measurement). With
         ``bins``, one PSF per depth bin; without ``depth``, one PSF from every pixel.
@@ -51,12 +53,17 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
     register : bool, optional
         Register each sharp image to its blurred one (sub-pixel shift) first.
     channel_axis : int, optional
+    channels : {"luminance", "each"}, optional
+        With ``channel_axis``: one PSF per bin from the luminance, or one per bin and
+        colour channel, each from its channel (registered on its own): a chromatic bank
+        (:meth:`PSFBank.chromatic`) for a lens whose channels blur apart.
 
     Returns
     -------
     PSFBank
         Values the bin centres (m, unit "m") with ``depth``; a single PSF (value 0)
-        without. Bins with too few pixels (fewer than 4 per unknown) are left out.
+        without. Bins with too few pixels (fewer than 4 per unknown) are left out (with
+        ``channels="each"``, those that any channel leaves out).
 
     Raises
     ------
@@ -74,6 +81,10 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
     >>> bool(np.abs(bank[0] - psf).max() < 0.005)
     True
     """
+    check_choice(channels, "channels", CALIBRATED_CHANNELS)
+    if channels == "each" and channel_axis is not None:
+        return _chromatic(sharp, blurred, depth=depth, bins=bins, size=size,
+                          smoothness=smoothness, register=register, channel_axis=channel_axis)
     pairs = _checked_pairs(sharp, blurred, depth, channel_axis)
     size = check_count(size, "size", minimum=1)
     if size % 2 == 0:
@@ -100,6 +111,26 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
     return PSFBank(psfs, values, unit="m", name="calibrated",
                    descriptions=[f"{v:.3g} m" for v in values],
                    families=["calibrated"] * len(psfs))
+
+
+def _chromatic(sharp, blurred, *, depth, bins, channel_axis, **options):
+    """:func:`calibrate` of each colour channel, as one chromatic bank over the bins every
+    channel kept."""
+    def channel_of(images, c):
+        return [as_float_channels(image, channel_axis=channel_axis)[c]
+                for image in _as_list(images)]
+
+    count = len(as_float_channels(_as_list(sharp)[0], channel_axis=channel_axis))
+    banks = [calibrate(channel_of(sharp, c), channel_of(blurred, c), depth=depth, bins=bins,
+                       **options) for c in range(count)]
+    kept = set.intersection(*(set(b.values.tolist()) for b in banks))
+    banks = [PSFBank([p for p, v in zip(b.psfs, b.values, strict=True) if v in kept],
+                     [v for v in b.values if v in kept], unit=b.unit, name=b.name,
+                     families=[f for f, v in zip(b.families, b.values, strict=True)
+                               if v in kept]) for b in banks]
+    if not banks[0].values.size:
+        raise ValueError("no depth bin has enough pixels in every channel")
+    return PSFBank.chromatic(banks, name="calibrated")
 
 
 def _as_list(value):

@@ -229,6 +229,9 @@ def _parser():
     p.add_argument("--bins", help="depth bin edges in metres, START-STOP:STEP (e.g. "
                                   "0.5-5:0.25) or a comma-separated list")
     p.add_argument("--size", type=int, default=21, help="PSF side, odd (default 21)")
+    p.add_argument("--channels", choices=("luminance", "each"), default="luminance",
+                   help="colour photos: one PSF per bin from the luminance, or one per bin "
+                        "and channel (a chromatic bank)")
     p.add_argument("--out", required=True, type=Path, help="bank file to write (.npz)")
     p = sub.add_parser("demo", help="simulate, identify and score on a built-in scene")
     p.add_argument("--out", type=Path, default=Path("blurmap_demo"), help="output directory")
@@ -245,6 +248,13 @@ def _load_image(path_or_name):
     else:
         image = io.read_image(path_or_name)
     return image, (-1 if image.ndim == 3 and image.shape[-1] in (3, 4) else None)
+
+
+def _load_colour(path):
+    image, channel_axis = _load_image(path)
+    if channel_axis is None:
+        raise CommandError(f"{path}: --channels each needs colour images")
+    return image
 
 
 def _load_grey(path_or_name):
@@ -666,8 +676,13 @@ def _cmd_calibrate(args):
     sharp, blurred = _files(args.sharp), _files(args.blurred)
     depth = [_depth_metres(p) for p in _files(args.depth)] if args.depth else None
     bins = _bins(args.bins) if args.bins else None
-    images = [[_load_grey(p) for p in paths] for paths in (sharp, blurred)]
-    bank = calibrate(*images, depth=depth, bins=bins, size=args.size)
+    if args.channels == "each":
+        images = [[_load_colour(p) for p in paths] for paths in (sharp, blurred)]
+        bank = calibrate(*images, depth=depth, bins=bins, size=args.size, channel_axis=-1,
+                         channels="each")
+    else:
+        images = [[_load_grey(p) for p in paths] for paths in (sharp, blurred)]
+        bank = calibrate(*images, depth=depth, bins=bins, size=args.size)
     bank.save(args.out)
     print(f"{len(bank)} PSFs from {len(sharp)} pairs written to {args.out}")
 
