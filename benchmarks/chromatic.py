@@ -28,6 +28,9 @@ Settings:
   channels' PSFs mixed by the luminance's weights), what a grey reading sees;
 - *chromatic lens, channels joint*: each channel scored with its own PSFs, the default of
   ``identify`` for a chromatic bank and a colour image;
+- *the same, calibrated bank*: the bank ``calibrate(..., channels="each")`` finds from one
+  128 x 128 photograph of a colour noise chart at each depth (its sharp image known), 13 x
+  13 PSFs;
 - *lens without chromatic aberration, channels joint*: the usual camera, its channels as
   joint evidence for one PSF.
 
@@ -51,6 +54,7 @@ from skimage import color, data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.bank import thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
+from blurmap.calibrate import calibrate
 from blurmap.plot import save_figure
 from common import benchmark_parser, machine, markdown_table
 
@@ -64,11 +68,15 @@ green about alike (1.2 and 2.4 m exactly: 1 / d - 1 / 1.6 = -+ 0.21 dioptres).""
 SCENES = ("astronaut", "coffee", "chelsea", "rocket")
 NOISE = 0.01
 PATCH, STEP = 25, 8
-FULL = {"scenes": SCENES, "shape": (288, 384), "layout": LAYOUT, "depths": DEPTHS}
+FULL = {"scenes": SCENES, "shape": (288, 384), "layout": LAYOUT, "depths": DEPTHS,
+        "target": 128}
 QUICK = {"scenes": SCENES[:1], "shape": (96, 128), "layout": ((1.2, 1.4), (2.4, 1.8)),
-         "depths": np.round(np.arange(1.0, 2.81, 0.2), 2)}
+         "depths": np.round(np.arange(1.0, 2.81, 0.2), 2), "target": 48}
 SETTINGS = ("chromatic lens, luminance", "chromatic lens, channels joint",
+            "chromatic lens, channels joint, calibrated bank",
             "lens without chromatic aberration, channels joint")
+CALIBRATED_SIZE = 13
+"""Side of the calibrated PSFs (the lens's widest disk is 11 px across)."""
 
 
 def channel_bank(depths, focus):
@@ -83,6 +91,25 @@ def lens_banks(depths):
         return PSFBank.chromatic([channel_bank(depths, focus[c]) for c in FOCUS],
                                  values=depths, unit="m")
     return bank(FOCUS), bank(dict.fromkeys(FOCUS, FOCUS["green"]))
+
+
+def calibrated_bank(lens, depths, size):
+    """The chromatic lens's bank as ``calibrate(..., channels="each")`` finds it from one
+    photograph of a colour noise chart at each depth (its sharp image known), noise as the
+    scenes'; bins between the depths, so that their centres are the depths."""
+    rng = np.random.default_rng(99)
+    sharp, blurred, depth = [], [], []
+    for k, d in enumerate(depths):
+        chart = rng.random((size, size, 3))
+        labels = np.full((size, size), k)
+        sharp.append(chart)
+        blurred.append(through(chart, lens, labels, seed=50 + k))
+        depth.append(np.full((size, size), d))
+    edges = np.concatenate([[1.5 * depths[0] - 0.5 * depths[1]],
+                            (depths[1:] + depths[:-1]) / 2,
+                            [1.5 * depths[-1] - 0.5 * depths[-2]]])
+    return calibrate(sharp, blurred, depth=depth, bins=edges, size=CALIBRATED_SIZE,
+                     channel_axis=-1, channels="each")
 
 
 def depth_labels(shape, layout, depths):
@@ -129,7 +156,7 @@ def scores(label, truth, depths, where):
 
 
 def run_scene(name, settings, banks, cache, seed):
-    chromatic, plain = banks
+    chromatic, calibrated, plain = banks
     scene = colour_scene(name, settings["shape"])
     labels = depth_labels(settings["shape"], settings["layout"], settings["depths"])
     images = {"chromatic": through(scene, chromatic, labels, seed),
@@ -137,7 +164,7 @@ def run_scene(name, settings, banks, cache, seed):
     out, maps = {}, {}
     for setting, (lens, bank, channels) in zip(SETTINGS, (
             ("chromatic", chromatic, "luminance"), ("chromatic", chromatic, "joint"),
-            ("plain", plain, "joint")), strict=True):
+            ("chromatic", calibrated, "joint"), ("plain", plain, "joint")), strict=True):
         image = images[lens]
         options = {"patch": PATCH, "step": STEP, "channel_axis": -1, "channels": channels}
         identify(image, bank, cache=cache, **options)  # the decompositions, once
@@ -172,6 +199,24 @@ def per_scene_table(names, results):
                                    for name, r in zip(names, results, strict=True)])
 
 
+def _psf_error(calibrated, lens):
+    """The largest pixel difference between a calibrated channel PSF and the lens's, over
+    the lens PSF's peak."""
+    worst = 0.0
+    for mine, true in zip(calibrated.channel_psfs, lens.channel_psfs, strict=True):
+        for a, b in zip(mine, true, strict=True):
+            shape = np.maximum(a.shape, b.shape)
+            worst = max(worst, np.abs(_centred(a, shape) - _centred(b, shape)).max() / b.max())
+    return worst
+
+
+def _centred(psf, shape):
+    out = np.zeros(shape)
+    top, left = (np.array(shape) - psf.shape) // 2
+    out[top:top + psf.shape[0], left:left + psf.shape[1]] = psf
+    return out
+
+
 def figure(shown, depths):
     images, labels, maps = shown
     fig = Figure(figsize=(3.2 * (2 + len(maps)), 3.4), layout="constrained")
@@ -193,9 +238,14 @@ def main():
     parser = benchmark_parser(__doc__, "one small scene, seconds")
     args = parser.parse_args()
     settings = QUICK if args.quick else FULL
-    banks = lens_banks(settings["depths"])
-    cache = DecompositionCache()
+    chromatic, plain = lens_banks(settings["depths"])
     started = time.perf_counter()
+    calibrated = calibrated_bank(chromatic, settings["depths"], settings["target"])
+    calibration_s = time.perf_counter() - started
+    if not np.allclose(calibrated.values, settings["depths"]):
+        raise RuntimeError("the calibration left out a depth")
+    banks = (chromatic, calibrated, plain)
+    cache = DecompositionCache()
     results, shown = [], None
     for seed, name in enumerate(settings["scenes"]):
         found, maps = run_scene(name, settings, banks, cache, seed)
@@ -217,7 +267,12 @@ def main():
         f"{settings['shape'][1]}), in blocks at depths {settings['layout']} m, noise "
         f"{NOISE} per channel; {PATCH} x {PATCH} patches, step {STEP}; mean over the scenes. "
         "Wrong side: the estimate on the other side of the green's focus (1.6 m), or at it, "
-        "where the truth is not. identify s: with the decompositions made (cached).", "",
+        "where the truth is not. identify s: with the decompositions made (cached). "
+        f"Calibrated bank: `calibrate(..., channels=\"each\")` on one {settings['target']} x "
+        f"{settings['target']} photograph of a colour noise chart at each depth (noise "
+        f"{NOISE}), {CALIBRATED_SIZE} x {CALIBRATED_SIZE} PSFs, in {calibration_s:.0f} s; "
+        f"its PSFs differ from the lens's by {100 * _psf_error(calibrated, chromatic):.0f} % "
+        "of their peak at most (largest pixel difference over the peak).", "",
         table(results), "",
         "Per scene:", "",
         per_scene_table(settings["scenes"], results), "",
