@@ -18,9 +18,12 @@ The two sides of the focus plane are told apart only by the shapes of the calibr
 estimated depth is on the true side of the focus depth (the bin of the least spread PSF).
 
 Two smoothness weights of the PSFs: blurmap's default and ten times it (no other setting
-was tried on these photographs). Writes ``calibrated_dfd.md`` and ``calibrated_dfd.png``
-(the bank of the even half at the default) to ``--out``.
-``--quick``: 4 photographs at half size.
+was tried on these photographs); and at the default, one PSF per bin and colour channel
+(``calibrate(..., channels="each")``: a chromatic bank, its channels read jointly, which
+tells the two sides of the focus apart where the lens's channels focus apart). Writes
+``calibrated_dfd.md`` and ``calibrated_dfd.png`` (the bank of the even half at the default)
+to ``--out``.
+``--quick``: 4 photographs at half size, the default weight only.
 
 Usage: python calibrated_dfd.py [--quick] [--out DIR] [--data DIR]
 """
@@ -42,23 +45,34 @@ from common import benchmark_parser, machine, markdown_table
 BINS = np.r_[np.arange(1.0, 4.01, 0.25), 4.5, 5.0, 6.0, 7.0, 8.5]
 SIZE = 11
 SMOOTHNESS = (0.01, 0.1)  # blurmap's default, and ten times it: how much the choice matters
+RUNS = [(s, "luminance") for s in SMOOTHNESS] + [(SMOOTHNESS[0], "each")]
+"""(smoothness, channels) of each calibration: the luminance at both weights, and each colour
+channel at the default (a chromatic bank, the channels read jointly)."""
 
 
-def read_pair(folder, index, downsample):
-    sharp = color.rgb2gray(io.imread(folder / f"{index:03d}_f8.jpg"))
-    blurred = color.rgb2gray(io.imread(folder / f"{index:03d}_f2.8.jpg"))
+def read_pair(folder, index, downsample, *, colour=False):
+    """The f/8 and f/2.8 photographs (grey, or float colour) and the depth (m)."""
+    def read(name):
+        image = io.imread(folder / name) / 255.0
+        return image if colour else color.rgb2gray(image)
+
+    sharp, blurred = read(f"{index:03d}_f8.jpg"), read(f"{index:03d}_f2.8.jpg")
     depth = io.imread(folder / f"{index:03d}_depth_mm.png") / 1000.0
     step = slice(None, None, downsample)
     return sharp[step, step], blurred[step, step], depth[step, step]
 
 
 def evaluate(bank, photos, gaussian, cache):
+    """Per photograph of ``photos``, the scores of the map under ``bank`` (a chromatic one
+    reads the colour photographs' channels jointly, the others their luminance)."""
     spread = np.array([psf_spread(p) for p in bank])
     focus_depth = bank.values[np.argmin(spread)]
     rows = []
-    for index, (_, blurred, depth_m) in photos.items():
-        bmap = identify(blurred, bank, patch=real_data.DFD_PATCH, step=real_data.DFD_STEP,
-                        cache=cache)
+    for index, (_, photo, depth_m) in photos.items():
+        colour = photo.ndim == 3
+        blurred = color.rgb2gray(photo) if colour else photo
+        bmap = identify(photo, bank, patch=real_data.DFD_PATCH, step=real_data.DFD_STEP,
+                        channel_axis=-1 if colour else None, cache=cache)
         smooth = regularize(bmap, image=blurred)
         depth = real_data.patch_depths(depth_m * 1000.0, bmap.rows, bmap.cols,
                                        real_data.DFD_PATCH)
@@ -120,29 +134,34 @@ def main():
     indices = sorted(int(p.name[:3]) for p in folder.glob("*_f8.jpg"))
     indices = indices[:4] if args.quick else indices
     downsample = 2 if args.quick else 1
-    photos = {i: read_pair(folder, i, downsample) for i in indices}
+    photos = {i: read_pair(folder, i, downsample, colour=True) for i in indices}
+    grey = {i: (color.rgb2gray(x), color.rgb2gray(y), d) for i, (x, y, d) in photos.items()}
     gaussian = PSFBank.from_spec(real_data.DFD_BANKS["blurmap Gaussian"])
     cache = DecompositionCache(disk=False)
     started = time.perf_counter()
     table, banks = [], {}
-    for smoothness in SMOOTHNESS:
+    for smoothness, channels in RUNS[::2] if args.quick else RUNS:  # quick: the default
         for name, parity in (("even photographs", 0), ("odd photographs", 1)):
-            train = {i: p for i, p in photos.items() if i % 2 == parity}
-            test = {i: p for i, p in photos.items() if i % 2 != parity}
+            pairs = photos if channels == "each" else grey
+            train = {i: p for i, p in pairs.items() if i % 2 == parity}
+            test = {i: p for i, p in pairs.items() if i % 2 != parity}
             t0 = time.perf_counter()
             bank = calibrate([p[0] for p in train.values()], [p[1] for p in train.values()],
                              depth=[p[2] for p in train.values()], bins=BINS, size=SIZE,
-                             smoothness=smoothness)
+                             smoothness=smoothness, channels=channels,
+                             channel_axis=-1 if channels == "each" else None)
             calibrate_s = time.perf_counter() - t0
             banks.setdefault(name, bank)
             rows, focus = evaluate(bank, test, gaussian, cache)
-            table.append(summary_row(f"{name}, smoothness {smoothness:g}", rows, focus, bank))
-            print(f"{name}, smoothness {smoothness:g}: {len(bank)} PSFs in "
-                  f"{calibrate_s:.1f} s", flush=True)
+            title = f"{name}, smoothness {smoothness:g}" + (
+                ", each channel (joint)" if channels == "each" else "")
+            table.append(summary_row(title, rows, focus, bank))
+            print(f"{title}: {len(bank)} PSFs in {calibrate_s:.1f} s", flush=True)
     text = "\n".join([
         "# A PSF bank calibrated on real photographs, identified on others", "",
         f"Machine: {machine()}", "",
-        f"Photographs {indices[0]:03d}..{indices[-1]:03d} ({len(indices)}), grey, "
+        f"Photographs {indices[0]:03d}..{indices[-1]:03d} ({len(indices)}), grey (or each "
+        "colour channel), "
         f"{'half size' if downsample > 1 else 'stored size'}; f/8 -> f/2.8 PSFs of "
         f"{SIZE} x {SIZE} per depth bin (edges {', '.join(f'{b:g}' for b in BINS)} m) "
         "calibrated on one half, identified on the other (21 x 21 patches, step 10). "
