@@ -18,9 +18,9 @@ channel in focus at 1.6 m (the green's PSFs in every channel).
 Scenes: scikit-image's colour photographs (astronaut, coffee, chelsea, rocket), cropped to
 288 x 384, each cut into 2 x 4 blocks at the depths ``LAYOUT`` (both sides of the focus);
 each channel blurred by its PSF at its block's depth, with white noise of sigma 0.01 per
-channel (``blurmap.simulate``). 25 x 25 patches, step 8; the patches whose window lies in
-one block are scored against its depth (each block and the one below it blur the green
-about alike: 1.2 and 2.4 m, 1.3 and 2.1 m, 1.4 and 1.9 m).
+channel (``blurmap.simulate(..., channel_axis=-1)``). 25 x 25 patches, step 8; the patches
+whose window lies in one block are scored against its depth (each block and the one below
+it blur the green about alike: 1.2 and 2.4 m, 1.3 and 2.1 m, 1.4 and 1.9 m).
 
 Settings:
 
@@ -122,8 +122,7 @@ def depth_labels(shape, layout, depths):
 
 def through(scene, bank, labels, seed):
     """The colour scene through the lens: each channel blurred by its PSFs."""
-    return np.stack([simulate(scene[..., c], bank.channel_bank(c), labels=labels, noise=NOISE,
-                              seed=3 * seed + c)[0] for c in range(3)], axis=-1)
+    return simulate(scene, bank, labels=labels, noise=NOISE, seed=seed, channel_axis=-1)[0]
 
 
 def colour_scene(name, shape):

@@ -281,3 +281,23 @@ def test_cli_calibrates_each_channel(tmp_path):
     assert main(["calibrate", str(tmp_path / "grey.png"), str(tmp_path / "grey.png"),
                  "--channels", "each", "--out", str(tmp_path / "bad.npz")]) == 2
     assert not (tmp_path / "bad.npz").exists()
+
+
+def test_simulate_blurs_each_channel_of_a_colour_scene_with_its_own_psfs():
+    from blurmap import simulate
+
+    bank = lens_bank()
+    scene = np.random.default_rng(9).random((3, 30, 40))
+    labels = np.repeat([0, 4], 20)[None, :] * np.ones((30, 1), dtype=int)
+    image, truth = simulate(scene, bank, labels=labels, noise=0.0, channel_axis=0)
+    assert image.shape == scene.shape and np.array_equal(truth, labels)
+    for c in range(3):
+        alone, _ = simulate(scene[c], bank.channel_bank(c), labels=labels, noise=0.0)
+        assert np.allclose(image[c], alone)
+    assert not np.allclose(image[0], simulate(scene[0], bank, labels=labels, noise=0.0)[0])
+    noisy, _ = simulate(scene, bank, labels=labels, noise=0.01, seed=1, channel_axis=0)
+    assert 0.008 < np.std(noisy - image) < 0.012
+    with pytest.raises(ValueError, match="3 colour channels, the image 2"):
+        simulate(scene[:2], bank, labels=labels, channel_axis=0)
+    with pytest.raises(ValueError, match="3-D"):
+        simulate(scene[0], bank, labels=labels, channel_axis=0)

@@ -9,6 +9,7 @@ import numpy as np
 from scipy import signal
 
 from .bank import PSFBank
+from .channels import channel_banks
 
 LAYOUTS = ("rows", "cols", "blocks", "uniform:K")
 
@@ -65,29 +66,40 @@ def blur(scene, psf):
     return signal.fftconvolve(padded, psf, mode="valid")
 
 
-def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None):
+def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None,
+             channel_axis=None):
     """A spatially varying blurred image of ``scene`` and its true label map.
 
     Parameters
     ----------
     scene : ndarray, 2-D float
-        The sharp scene, grey levels in [0, 1].
+        The sharp scene, grey levels in [0, 1]; colour with ``channel_axis``.
     bank : PSFBank
-        A chromatic bank blurs with its luminance PSFs (``bank.psfs``); a colour scene
-        through it is each channel's through ``bank.channel_bank(c)``.
+        A chromatic bank (:meth:`PSFBank.chromatic`) blurs each channel of a colour scene
+        with its own PSFs, and a grey scene with its luminance PSFs (``bank.psfs``).
     layout : str, optional
         See :func:`layout_labels`; ignored when ``labels`` is given.
     labels : ndarray of int, optional
         An explicit pixel map of labels.
     noise : float, optional
-        Standard deviation of the white Gaussian noise added (no clipping).
+        Standard deviation of the white Gaussian noise added (no clipping), each channel
+        its own.
     seed : int, optional
+    channel_axis : int, optional
+        The axis of a colour scene's channels.
 
     Returns
     -------
     image : ndarray
+        Of the scene's shape.
     truth : ndarray of int
         The label of the PSF that made each pixel.
+
+    Raises
+    ------
+    ValueError
+        A scene that is not 2-D (3-D with ``channel_axis``), a negative noise, labels of
+        another shape, a chromatic bank of another number of channels.
 
     Examples
     --------
@@ -95,25 +107,50 @@ def simulate(scene, bank, *, layout="rows", labels=None, noise=0.01, seed=None):
     ...                       PSFBank.motion([1, 2, 3]), layout="cols", noise=0.0)
     >>> img.shape, np.unique(truth).tolist()
     ((20, 30), [0, 1, 2])
+    >>> lens = PSFBank.chromatic([PSFBank.gaussian([0.5, 2.0]), PSFBank.gaussian([2.0, 0.5]),
+    ...                           PSFBank.gaussian([1.0, 1.0])], values=[1.2, 2.4], unit="m")
+    >>> colour, _ = simulate(np.random.default_rng(0).random((20, 30, 3)), lens,
+    ...                      layout="cols", channel_axis=-1)
+    >>> colour.shape
+    (20, 30, 3)
     """
     if not isinstance(bank, PSFBank):
         raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
     scene = np.asarray(scene, dtype=np.float64)
-    if scene.ndim != 2:
+    if channel_axis is not None:
+        if scene.ndim != 3:
+            raise ValueError(f"a colour scene must be 3-D, got shape {scene.shape}")
+        scene = np.moveaxis(scene, channel_axis, -1)
+    elif scene.ndim != 2:
         raise ValueError(f"scene must be 2-D, got shape {scene.shape}")
     if not np.isfinite(noise) or noise < 0:
         raise ValueError(f"noise must be a non-negative number, got {noise!r}")
     if labels is None:
-        labels = layout_labels(scene.shape, len(bank), layout)
+        labels = layout_labels(scene.shape[:2], len(bank), layout)
     labels = np.asarray(labels)
-    if labels.shape != scene.shape:
-        raise ValueError(f"labels shape {labels.shape} differs from the scene {scene.shape}")
+    if labels.shape != scene.shape[:2]:
+        raise ValueError(f"labels shape {labels.shape} differs from the scene "
+                         f"{scene.shape[:2]}")
+    if channel_axis is None:
+        image = _blurred(scene, bank, labels)
+    else:
+        banks = channel_banks(bank, scene.shape[-1])
+        image = np.stack([_blurred(scene[..., c], banks[c], labels)
+                          for c in range(scene.shape[-1])], axis=-1)
+    rng = np.random.default_rng(seed)
+    image = image + noise * rng.normal(size=image.shape)
+    if channel_axis is not None:
+        image = np.moveaxis(image, -1, channel_axis)
+    return image, labels.astype(np.int64)
+
+
+def _blurred(scene, bank, labels):
+    """Each region of ``labels`` of the grey ``scene`` blurred by its PSF."""
     image = np.zeros_like(scene)
     for k in np.unique(labels):
         region = labels == k
         image[region] = blur(scene, bank[int(k)])[region]
-    rng = np.random.default_rng(seed)
-    return image + noise * rng.normal(size=image.shape), labels.astype(np.int64)
+    return image
 
 
 def patch_truth(truth, grid):
