@@ -258,7 +258,39 @@ def test_calibrate_each_channel_gives_the_lens_psfs_of_each():
     assert luminance.channel_psfs is None
 
 
-def test_cli_calibrates_each_channel(tmp_path):
+def test_calibrate_each_channel_keeps_the_bins_every_channel_kept(monkeypatch):
+    import importlib
+
+    from blurmap.simulation import blur
+
+    module = importlib.import_module("blurmap.calibrate")  # the package's name is the function
+    rng = np.random.default_rng(3)
+    sharp = [rng.random((60, 60, 3)) for _ in range(2)]
+    blurred = [np.stack([blur(x[..., c], gaussian_psf(0.8, truncate=2.5)) for c in range(3)],
+                        axis=-1) for x in sharp]
+    depth = [np.full((60, 60), 1.0), np.full((60, 60), 3.0)]
+    options = {"depth": depth, "bins": [0.5, 2.0, 4.0], "size": 5, "register": False}
+    original, calls = module.calibrate, []
+
+    def blue_loses_the_far_bin(*args, **kwargs):  # as a channel with too few pixels would
+        bank = original(*args, **kwargs)
+        calls.append(bank)
+        return module._bins_of(bank, {1.25}) if len(calls) == 3 else bank
+
+    monkeypatch.setattr(module, "calibrate", blue_loses_the_far_bin)
+    bank = original(sharp, blurred, channel_axis=-1, channels="each", **options)
+    assert len(calls) == 3 and bank.values.tolist() == [1.25]
+    assert bank.descriptions == ("1.25 m",)
+    assert all(len(psfs) == 1 for psfs in bank.channel_psfs)
+    assert np.array_equal(bank.channel_psfs[0][0], calls[0][0])
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="channel_axis"):
+        original(sharp[0], blurred[0], channels="each")
+    with pytest.raises(ValueError, match="one number of channels"):
+        original(sharp[0], blurred[0][..., :1], channel_axis=-1, channels="each")
+
+
+def test_cli_calibrates_each_channel(tmp_path, capsys):
     import imageio.v3 as iio
 
     from blurmap.cli import main
@@ -277,9 +309,11 @@ def test_cli_calibrates_each_channel(tmp_path):
     spreads = [float((p * np.add.outer(*(np.arange(9.0) - 4,) * 2) ** 2).sum())
                for p in (bank.channel_psfs[c][0] for c in range(3))]
     assert spreads[0] < spreads[1] < spreads[2]
-    iio.imwrite(tmp_path / "grey.png", np.zeros((20, 20), dtype=np.uint8))
+    iio.imwrite(tmp_path / "grey.png", np.clip(sharp[..., 0] * 255, 0, 255).astype(np.uint8))
+    capsys.readouterr()
     assert main(["calibrate", str(tmp_path / "grey.png"), str(tmp_path / "grey.png"),
                  "--channels", "each", "--out", str(tmp_path / "bad.npz")]) == 2
+    assert "needs colour images" in capsys.readouterr().err
     assert not (tmp_path / "bad.npz").exists()
 
 

@@ -69,7 +69,8 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
     ------
     ValueError
         Shapes that differ, a bad ``size``, ``bins`` without ``depth`` or the reverse, bins
-        not increasing, no bin with enough pixels.
+        not increasing, no bin with enough pixels; with ``channels="each"``, no
+        ``channel_axis``, or images of different numbers of channels or of one.
 
     Examples
     --------
@@ -82,7 +83,9 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
     True
     """
     check_choice(channels, "channels", CALIBRATED_CHANNELS)
-    if channels == "each" and channel_axis is not None:
+    if channels == "each" and channel_axis is None:
+        raise ValueError("channels='each' needs the channel_axis of colour images")
+    if channels == "each":
         return _chromatic(sharp, blurred, depth=depth, bins=bins, size=size,
                           smoothness=smoothness, register=register, channel_axis=channel_axis)
     pairs = _checked_pairs(sharp, blurred, depth, channel_axis)
@@ -116,21 +119,27 @@ def calibrate(sharp, blurred, *, depth=None, bins=None, size=DEFAULT_SIZE,
 def _chromatic(sharp, blurred, *, depth, bins, channel_axis, **options):
     """:func:`calibrate` of each colour channel, as one chromatic bank over the bins every
     channel kept."""
-    def channel_of(images, c):
-        return [as_float_channels(image, channel_axis=channel_axis)[c]
-                for image in _as_list(images)]
-
-    count = len(as_float_channels(_as_list(sharp)[0], channel_axis=channel_axis))
-    banks = [calibrate(channel_of(sharp, c), channel_of(blurred, c), depth=depth, bins=bins,
-                       **options) for c in range(count)]
+    split = [[as_float_channels(image, channel_axis=channel_axis) for image in _as_list(images)]
+             for images in (sharp, blurred)]
+    counts = {len(channels) for images in split for channels in images}
+    if len(counts) != 1 or counts.pop() < 2:
+        raise ValueError("channels='each' needs colour images of one number of channels "
+                         f"(two or more), got {sorted(len(c) for i in split for c in i)}")
+    count = len(split[0][0])
+    banks = [calibrate(*([channels[c] for channels in images] for images in split),
+                       depth=depth, bins=bins, **options) for c in range(count)]
     kept = set.intersection(*(set(b.values.tolist()) for b in banks))
-    banks = [PSFBank([p for p, v in zip(b.psfs, b.values, strict=True) if v in kept],
-                     [v for v in b.values if v in kept], unit=b.unit, name=b.name,
-                     families=[f for f, v in zip(b.families, b.values, strict=True)
-                               if v in kept]) for b in banks]
-    if not banks[0].values.size:
+    if not kept:
         raise ValueError("no depth bin has enough pixels in every channel")
-    return PSFBank.chromatic(banks, name="calibrated")
+    return PSFBank.chromatic([_bins_of(b, kept) for b in banks], name="calibrated")
+
+
+def _bins_of(bank, values):
+    """The bank's PSFs whose value is in ``values``."""
+    keep = [k for k, v in enumerate(bank.values) if v in values]
+    return PSFBank([bank[k] for k in keep], bank.values[keep], unit=bank.unit, name=bank.name,
+                   descriptions=[bank.descriptions[k] for k in keep],
+                   families=[bank.families[k] for k in keep])
 
 
 def _as_list(value):
