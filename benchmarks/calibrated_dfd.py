@@ -106,6 +106,17 @@ def summary_row(name, rows, focus_depth, bank):
             stat("blur rho"), stat("gaussian rho"), stat("right side")]
 
 
+def channel_foci(bank):
+    """Per colour channel of a chromatic bank: the depth of its least spread PSF, and that
+    spread."""
+    parts = []
+    for name, psfs in zip(("red", "green", "blue"), bank.channel_psfs, strict=True):
+        spread = np.array([psf_spread(p) for p in psfs])
+        best = int(np.argmin(spread))
+        parts.append(f"{name} {bank.values[best]:.3g} m ({spread[best]:.2f})")
+    return ", ".join(parts)
+
+
 def bank_figure(bank):
     fig = Figure(figsize=(1.2 * len(bank), 1.8), layout="constrained")
     axes = fig.subplots(1, len(bank))
@@ -139,7 +150,7 @@ def main():
     gaussian = PSFBank.from_spec(real_data.DFD_BANKS["blurmap Gaussian"])
     cache = DecompositionCache(disk=False)
     started = time.perf_counter()
-    table, banks = [], {}
+    table, banks, foci = [], {}, []
     for smoothness, channels in RUNS[::2] if args.quick else RUNS:  # quick: the default
         for name, parity in (("even photographs", 0), ("odd photographs", 1)):
             pairs = photos if channels == "each" else grey
@@ -156,6 +167,8 @@ def main():
             title = f"{name}, smoothness {smoothness:g}" + (
                 ", each channel (joint)" if channels == "each" else "")
             table.append(summary_row(title, rows, focus, bank))
+            if bank.channel_psfs is not None:
+                foci.append(f"{name}: " + channel_foci(bank))
             print(f"{title}: {len(bank)} PSFs in {calibrate_s:.1f} s", flush=True)
     text = "\n".join([
         "# A PSF bank calibrated on real photographs, identified on others", "",
@@ -169,6 +182,8 @@ def main():
         "the calibrated PSF of least spread; 'right side' the share of patches whose "
         "estimated depth is on the side of it where the true depth is.", "",
         markdown_table(header, table), "",
+        "Where each colour channel's calibrated PSFs are least spread (the depth, and the "
+        "spread there, px):", "", *(f"- {line}" for line in foci), "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     print(text)
