@@ -228,6 +228,7 @@ def test_a_dask_array_gives_the_map_in_memory():
                     channel_axis=-1, cache=cache)
     assert np.array_equal(lazy.label, in_memory.label)
     assert np.allclose(lazy.cost, in_memory.cost, equal_nan=True, atol=1e-9)
+    assert lazy.timings["channels"] == in_memory.timings["channels"] == 3
 
 
 def test_calibrate_each_channel_gives_the_lens_psfs_of_each():

@@ -93,8 +93,9 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
     Returns
     -------
     BlurMap
-        ``timings`` has ``texture_s``, ``decompose_s`` and ``score_s`` (wall seconds) and
-        ``blocks``, the count of scoring tasks.
+        ``timings`` has ``texture_s``, ``decompose_s`` and ``score_s`` (wall seconds),
+        ``blocks``, the count of scoring tasks, and with ``colour`` ``channels``, their
+        count.
     """
     import dask
 
@@ -139,7 +140,8 @@ def identify_dask(image, bank, *, grid, mask, channel_axis, method, scene_blur, 
                 getattr(evidence, name)[(Ellipsis, *block)] = values
     score_s = time.perf_counter() - t0
     timings = {"texture_s": texture_s, "decompose_s": decompose_s, "score_s": score_s,
-               "blocks": len(blocks)}
+               "blocks": len(blocks),
+               **({} if colour is None else {"channels": int(colour.shape[0])})}
     bmap = select(scores, bank, mask=mask, timings=timings, aperture=evidence)
     bmap.timings["total_s"] = time.perf_counter() - started
     return bmap
