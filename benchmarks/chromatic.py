@@ -52,10 +52,11 @@ from matplotlib.figure import Figure
 from skimage import color, data
 
 from blurmap import PSFBank, identify, regularize, simulate
-from blurmap.bank import thin_lens_blur_diameter
+from blurmap.bank import centred, thin_lens_blur_diameter
 from blurmap.cache import DecompositionCache
 from blurmap.calibrate import calibrate
 from blurmap.plot import save_figure
+from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 
 LENS = {"focal_length": 0.025, "f_number": 4.0, "pixel_pitch": 8e-6}
@@ -131,17 +132,6 @@ def colour_scene(name, shape):
     return image[top:top + shape[0], left:left + shape[1]]
 
 
-def block_truth(labels, bmap):
-    """Per patch, its block's label where its window lies in one block, else -1."""
-    out = np.full(bmap.grid.shape, -1)
-    for (r, c), window in zip(np.ndindex(bmap.grid.shape),
-                              bmap.grid.windows(labels).reshape(-1, *bmap.grid.patch),
-                              strict=True):
-        if (window == window.flat[0]).all():
-            out[r, c] = window.flat[0]
-    return out
-
-
 def scores(label, truth, depths, where):
     """Shares at the depth, within one step, on the wrong side, and the mean |error| (m)."""
     where = where & (truth >= 0) & (label >= 0)
@@ -171,7 +161,7 @@ def run_scene(name, settings, banks, cache, seed):
         raw = identify(image, bank, cache=cache, **options)
         seconds = time.perf_counter() - started
         smooth = regularize(raw, image=color.rgb2gray(image))
-        truth = block_truth(labels, raw)
+        truth = patch_truth(labels, raw.grid)
         out[setting] = [*scores(raw.label, truth, settings["depths"], raw.estimated),
                         *scores(smooth.label, truth, settings["depths"],
                                 np.ones(truth.shape, bool)), seconds]
@@ -205,15 +195,8 @@ def _psf_error(calibrated, lens):
     for mine, true in zip(calibrated.channel_psfs, lens.channel_psfs, strict=True):
         for a, b in zip(mine, true, strict=True):
             shape = np.maximum(a.shape, b.shape)
-            worst = max(worst, np.abs(_centred(a, shape) - _centred(b, shape)).max() / b.max())
+            worst = max(worst, np.abs(centred(a, shape) - centred(b, shape)).max() / b.max())
     return worst
-
-
-def _centred(psf, shape):
-    out = np.zeros(shape)
-    top, left = (np.array(shape) - psf.shape) // 2
-    out[top:top + psf.shape[0], left:left + psf.shape[1]] = psf
-    return out
 
 
 def figure(shown, depths):

@@ -80,14 +80,25 @@ def _channel_weights(weights, count):
     return weights / weights.sum()
 
 
+def centred(psf, shape):
+    """The PSF zero-padded to ``shape``, centred (its centre within half a pixel of the
+    larger array's where the parities differ).
+
+    Examples
+    --------
+    >>> centred(np.ones((1, 3)) / 3, (3, 3))[1].tolist()
+    [0.3333333333333333, 0.3333333333333333, 0.3333333333333333]
+    """
+    out = np.zeros(shape)
+    top, left = (np.asarray(shape) - psf.shape) // 2
+    out[top:top + psf.shape[0], left:left + psf.shape[1]] = psf
+    return out
+
+
 def _mixture(psfs, weights):
     """The PSFs weighed and summed, each centred in the largest shape."""
-    shape = np.max([p.shape for p in psfs], axis=0)
-    out = np.zeros(shape)
-    for psf, weight in zip(psfs, weights, strict=True):
-        top, left = (shape - psf.shape) // 2
-        out[top:top + psf.shape[0], left:left + psf.shape[1]] += weight * psf
-    return out
+    shape = tuple(np.max([p.shape for p in psfs], axis=0))
+    return sum(weight * centred(psf, shape) for psf, weight in zip(psfs, weights, strict=True))
 
 
 def _same_psfs(a, b):

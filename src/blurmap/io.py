@@ -281,7 +281,7 @@ def _channel_fields(psfs, shapes, prefix):
     if psfs is None and shapes is None:
         return None
     psfs, shapes = np.asarray(psfs), np.asarray(shapes)
-    if psfs.ndim != 4 or shapes.ndim != 3 or len(psfs) != len(shapes) or psfs.dtype == object:
+    if psfs.ndim != 4 or shapes.ndim != 3 or len(psfs) != len(shapes):
         raise ValueError(f"{prefix}channel_psfs {psfs.shape} and {prefix}channel_shapes "
                          f"{shapes.shape} are not one chromatic bank")
     return [_unpadded(p, s, f"{prefix}channel_psfs'") for p, s in zip(psfs, shapes,
