@@ -1,0 +1,149 @@
+"""What holds back the moving objects of issue 10's requirement 2 where the recipe misses them.
+
+The Fig. 4 scene of ``prior.py`` (e) (a tall object moving 8 px horizontally and a wide one
+4 px vertically over a static background, the paper's 19-PSF bank, 25 x 25 patches, step 5,
+noise 0.01), on the backgrounds where the recommended recipe leaves the upper object's IoU
+under 0.8 (coffee, astronaut) and on one where it does not (gravel), every noise draw. Each
+is identified as the recipe says (``identify(..., scene_blur="sharpest",
+local_smoothness=True)``), then regularised three ways:
+
+- the recipe: :func:`blurmap.appearance.refine_with_appearance` under
+  :func:`blurmap.posterior.fitted_label_prior` (P(no blur) = ``prior.FITTED_NO_BLUR``);
+- without the look: :func:`blurmap.outlines.refine_outlines` under the same prior;
+- the look of the true regions (an oracle no image offers): :func:`appearance_prior` fitted
+  to the true label of every patch's centre (``labels=``, one round), the outlines refined
+  under it (``band_no_blur=None``), as each refinement of the recipe does.
+
+If the oracle misses the object too, the look of its regions is not what is missing: its
+parts look like the background, and the blur's evidence there is too weak to hold them.
+The second table counts that evidence on the raw map: the background's patches whose
+posterior favours some motion over no motion by more than ``STRONG`` nats (false evidence
+a prior must overcome), and the upper object's patches favouring its direction (vertical,
+any length) by less than ``WEAK`` nats (true evidence too weak to hold against the prior).
+
+Writes ``prior_limits.md`` to ``--out``; ``--quick``: a small scene, gravel, one draw.
+
+Usage: python prior_limits.py [--quick] [--out DIR]
+"""
+
+import time
+
+import numpy as np
+
+import fig4_objects
+from blurmap import PSFBank, identify, simulate
+from blurmap.appearance import appearance_prior, refine_with_appearance
+from blurmap.outlines import refine_outlines
+from blurmap.posterior import fitted_label_prior
+from blurmap.simulation import patch_truth
+from common import benchmark_parser, machine, markdown_table
+from maps import object_iou
+from prior import FITTED_NO_BLUR, NOISE, object_shares, objects_scene
+
+FULL = {"backgrounds": ("coffee", "astronaut", "gravel"), "seeds": 3,
+        "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP}
+QUICK = {"backgrounds": ("gravel",), "seeds": 1, "shape": (120, 112), "patch": (15, 15),
+         "step": 5}
+STRONG = 3.0
+"""Nats of raw evidence for a motion over no motion that count as strong."""
+WEAK = 2.0
+"""Nats of raw evidence for the object's direction under which it counts as weak."""
+
+
+def centre_labels(truth, grid):
+    """The true label at every patch's centre pixel (every patch labelled)."""
+    rows, cols = (np.rint(c).astype(int) for c in grid.centres())
+    return truth[np.ix_(rows, cols)]
+
+
+def evidence_counts(raw, truth, masks):
+    """Shares of the background's patches with strong false evidence and of the upper
+    object's with weak true evidence (log posterior ratios of the raw map)."""
+    directions = fig4_objects.direction_of(raw.bank)
+    prob = np.where(raw.estimated, raw.posterior, np.nan)
+    none = np.log(prob[directions == "none"].sum(axis=0))
+    moving = np.log(prob[directions != "none"].sum(axis=0)) - none
+    vertical = np.log(prob[directions == "vertical"].sum(axis=0)) - none
+    static = (patch_truth(truth, raw.grid) == 0) & raw.estimated
+    rows, cols = (np.rint(c).astype(int) for c in raw.grid.centres())
+    upper = masks[fig4_objects.UPPER["name"]][np.ix_(rows, cols)] & raw.estimated
+    return np.mean(moving[static] > STRONG), np.mean(vertical[upper] < WEAK)
+
+
+def regularised_maps(raw, image, truth):
+    """The three regularised maps of one raw map, with their seconds."""
+    prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
+                               where=raw.estimated)
+    out = {}
+    started = time.perf_counter()
+    out["recipe (appearance, outlines refined)"] = refine_with_appearance(
+        raw, image, label_prior=prior)
+    out["without the look (outlines refined)"] = refine_outlines(raw, image,
+                                                                 label_prior=prior)
+    looks = appearance_prior(raw, image, labels=centre_labels(truth, raw.grid), rounds=1,
+                             label_prior=prior).prior
+    out["the look of the true regions (oracle)"] = refine_outlines(
+        raw, image, label_prior=looks, band_no_blur=None)
+    return out, time.perf_counter() - started
+
+
+def rows_of(background, settings, bank):
+    scene, labels, masks = objects_scene(background, settings["shape"], bank)
+    maps_rows, evidence_rows = [], []
+    for seed in range(settings["seeds"]):
+        image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
+        raw = identify(image, bank, patch=settings["patch"], step=settings["step"],
+                       scene_blur="sharpest", local_smoothness=True)
+        found, seconds = regularised_maps(raw, image, truth)
+        static = patch_truth(truth, raw.grid) == 0
+        for name, smooth in found.items():
+            iou = object_iou(smooth, masks, bank, every=True)
+            inside, precision = object_shares(smooth, masks, bank)[fig4_objects.UPPER["name"]]
+            maps_rows.append([background, seed, name,
+                              *(f"{iou[o['name']]:.2f}" for o in fig4_objects.OBJECTS),
+                              f"{100 * inside:.0f} / {100 * precision:.0f} %",
+                              f"{100 * np.mean(smooth.label[static] == 0):.0f} %"])
+        strong, weak = evidence_counts(raw, truth, masks)
+        evidence_rows.append([background, seed, f"{100 * strong:.0f} %", f"{100 * weak:.0f} %",
+                              f"{raw.timings['total_s']:.1f}", f"{seconds:.1f}"])
+    return maps_rows, evidence_rows
+
+
+def main():
+    args = benchmark_parser(__doc__).parse_args()
+    settings = QUICK if args.quick else FULL
+    bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
+    started = time.perf_counter()
+    maps_rows, evidence_rows = [], []
+    for background in settings["backgrounds"]:
+        found, evidence = rows_of(background, settings, bank)
+        maps_rows += found
+        evidence_rows += evidence
+    maps_table = markdown_table(
+        ["background", "seed", "map", *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
+         "upper object: inside / precision", "background 'no motion'"], maps_rows)
+    evidence_table = markdown_table(
+        ["background", "seed", f"background patches favouring a motion by > {STRONG:g} nats",
+         f"upper object's patches favouring vertical by < {WEAK:g} nats", "identify s",
+         "the three maps s"], evidence_rows)
+    print(maps_table, evidence_table, sep="\n\n", flush=True)
+    text = "\n".join([
+        "# What holds back the moving objects where the recipe misses them", "",
+        f"Machine: {machine()}", "",
+        "The Fig. 4 scene of `prior.py` (e), identified with `scene_blur=\"sharpest\", "
+        "local_smoothness=True`; regularised by the recipe (`refine_with_appearance` under "
+        f"the fitted label prior, P(no blur) = {FITTED_NO_BLUR}), by `refine_outlines` under "
+        "the same prior (no look), and by `refine_outlines` under the appearance prior "
+        "fitted to the true label of every patch's centre (an oracle). Inside: the upper "
+        "object's patches labelled vertical; precision: the vertical patches that lie in "
+        "it.", "", maps_table, "",
+        "The raw map's evidence (log posterior ratios, estimated patches):", "",
+        evidence_table, "",
+        f"Total time {time.perf_counter() - started:.0f} s.",
+    ]) + "\n"
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "prior_limits.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
