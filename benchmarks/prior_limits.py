@@ -88,6 +88,7 @@ def regularised_maps(raw, image, truth):
 
 
 def rows_of(background, settings, bank):
+    """The rows of both tables for one background, a row per noise draw (and map)."""
     scene, labels, masks = objects_scene(background, settings["shape"], bank)
     maps_rows, evidence_rows = [], []
     for seed in range(settings["seeds"]):
