@@ -1,5 +1,6 @@
 """appearance_prior: the gain on an object whose blur is weakly seen, its Gaussian models
-against scipy's, its features against a direct computation, its rounds, its refusals."""
+against scipy's (of the look and of the regions' positions), its features against a direct
+computation, its rounds, its refusals."""
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from blurmap.appearance import (
     label_log_densities,
     patch_features,
     refine_with_appearance,
+    region_log_densities,
 )
 from blurmap.outlines import refine_outlines
 from blurmap.simulation import patch_truth
@@ -111,7 +113,8 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
                                    smoothness=1.5, cache=False)
     assert np.array_equal(found.label, expected.label)
     assert found.regularization["appearance"] == {
-        "weight": 0.5, "colour": False, "label_prior": pytest.approx([0.7, 0.15, 0.15]),
+        "weight": 0.5, "region_weight": 0.0, "colour": False,
+        "label_prior": pytest.approx([0.7, 0.15, 0.15]),
         "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label))}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
@@ -157,6 +160,7 @@ def test_refine_with_appearance_reads_colour(tinted_object):
     ({"refinements": 0}, ValueError, "refinements"),
     ({"refinements": 1.5}, TypeError, "refinements"),
     ({"weight": -1.0}, ValueError, "weight"),
+    ({"region_weight": -0.5}, ValueError, "region_weight"),
     ({"channel_axis": -1}, ValueError, "channel_axis"),
     ({"reach": 0}, ValueError, "reach"),
 ])
@@ -258,6 +262,62 @@ def test_shrinkage_pulls_a_small_label_toward_the_pooled_model():
     assert np.abs(pulled - pooled).mean() < np.abs(loose - pooled).mean()
 
 
+def test_region_densities_are_mixtures_of_each_region_s_gaussian():
+    labels = np.zeros((12, 16), int)
+    labels[1:5, 1:6] = 1  # two regions of label 1: 20 and 9 patches
+    labels[7:10, 10:13] = 1
+    densities = region_log_densities(labels, 3, shrinkage=0.0)
+    positions = np.indices(labels.shape).reshape(2, -1).T
+    regions, _ = ndimage.label(labels == 1)
+    mixture = np.zeros(len(positions))
+    for region in (1, 2):
+        mine = positions[regions.ravel() == region]
+        gaussian = stats.multivariate_normal(mine.mean(axis=0), np.cov(mine.T, bias=True))
+        mixture += len(mine) / 29 * gaussian.pdf(positions)
+    assert np.allclose(densities[1].ravel(), np.log(mixture), atol=1e-4)
+    whole = stats.multivariate_normal(positions.mean(axis=0), np.cov(positions.T, bias=True))
+    assert np.allclose(densities[2].ravel(), whole.logpdf(positions), atol=1e-4)  # no patch
+    background = positions[labels.ravel() == 0]  # one region, around the others
+    around = stats.multivariate_normal(background.mean(axis=0), np.cov(background.T, bias=True))
+    assert np.allclose(densities[0].ravel(), around.logpdf(positions), atol=1e-4)
+
+
+def test_the_regions_pull_an_arm_of_a_label_back_and_a_gap_in():
+    labels = np.zeros((20, 40), int)
+    labels[5:15, 5:17] = 1  # a block of label 1 with a long arm to the right
+    labels[9:11, 17:37] = 1
+    labels[9, 10] = 0  # and a gap in the block
+    densities = region_log_densities(labels, 2)
+    lean = densities[1] - densities[0]
+    assert lean[9, 10] > lean[9, 35]  # the gap leans to the block's label more than the arm
+    assert lean[9, 10] > 0 > lean[2, 35]
+
+
+def test_the_regions_weigh_the_prior_where_the_look_cannot(faint_object):
+    image, bmap, moving = faint_object
+    # one texture everywhere: only where a patch lies tells its label
+    alike = 0.5 + 0.1 * np.random.default_rng(5).random(image.shape)
+    labels = moving.astype(int) * 2
+
+    def lean(**options):
+        prior = appearance_prior(bmap, alike, labels=labels, rounds=1, **options).prior
+        lean = np.log(prior[2]) - np.log(prior[0])
+        return lean[moving].mean() - lean[~moving].mean()
+
+    look = lean()
+    assert lean(region_weight=1.0) > look + 0.3  # about 0.5 nats more per unit here
+    assert lean(region_weight=2.0) > lean(region_weight=1.0) + 0.3
+
+
+def test_refine_with_appearance_records_its_region_weight(faint_object):
+    image, bmap, _ = faint_object
+    found = refine_with_appearance(bmap, image, label_prior=0.7, region_weight=1.0,
+                                   refinements=1, cache=False)
+    assert found.regularization["appearance"]["region_weight"] == 1.0
+    plain = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1, cache=False)
+    assert plain.regularization["appearance"]["region_weight"] == 0.0
+
+
 def test_patch_features_are_the_windows_brightness_contrast_and_gradient():
     image = np.random.default_rng(2).random((21, 30))
     grid = PatchGrid.for_image(image.shape, (7, 9), step=(7, 3))
@@ -281,6 +341,13 @@ def test_one_row_of_pixels():
     assert found.prior.shape == (len(BANK), 1, bmap.grid.shape[1])
 
 
+def test_region_densities_refuse_labels_out_of_range_and_empty_grids():
+    with pytest.raises(ValueError, match="0..1"):
+        region_log_densities(np.full((3, 3), 2), 2)
+    with pytest.raises(ValueError, match="grid"):
+        region_log_densities(np.zeros((0, 3), int), 2)
+
+
 def test_label_densities_refuse_labels_out_of_range_and_other_shapes():
     features = np.zeros((3, 4, 3))
     with pytest.raises(ValueError, match="0..1"):
@@ -301,6 +368,8 @@ def test_a_flat_image_gives_finite_priors():
 @pytest.mark.parametrize(("options", "error", "match"), [
     ({"weight": -1.0}, ValueError, "weight"),
     ({"weight": "high"}, TypeError, "weight"),
+    ({"region_weight": -1.0}, ValueError, "region_weight"),
+    ({"region_weight": None}, TypeError, "region_weight"),
     ({"rounds": 0}, ValueError, "rounds"),
     ({"rounds": 2.5}, TypeError, "rounds"),
     ({"label_prior": 1.5}, ValueError, "between|probability|prior"),

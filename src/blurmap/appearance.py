@@ -9,6 +9,10 @@ and a colour model per region in one random field; :func:`appearance_prior` does
 map's scores, as GrabCut does for colour: it regularises the map, fits a Gaussian to the
 features of each label's patches, and weighs the label prior of every patch by each
 label's density at its features, round after round until the labels stop changing.
+With ``region_weight``, each label's density also holds where its regions lie: a
+Gaussian over the patch positions of each of its connected regions
+(:func:`region_log_densities`), so that a patch inside a region's extent leans to its
+label and an arm reaching out of it does not.
 :func:`refine_with_appearance` fits it to the regions of
 :func:`blurmap.outlines.refine_outlines` instead, whose outlines are closer, and refines
 them again under it, the outlines' patches included.
@@ -18,6 +22,7 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+from scipy import ndimage
 
 from . import outlines
 from .checks import as_float_channels, as_float_image, check_count, check_real
@@ -47,6 +52,18 @@ DEFAULT_REFINEMENTS = 2
 ``benchmarks/prior.py`` (e) a second raised chelsea's background from 63 to 65 % and
 gravel's upper object from 0.80 to 0.85; a third changed the IoUs by 0.02 at most
 (scratch, 2026-12-15)."""
+REGION_WEIGHT = 1.0
+"""A power of each label's region density (:func:`region_log_densities`) beside its look's
+that helped where a look alone did not, not a default yet (the default ``region_weight``
+is 0: the look alone). On the Fig. 4 scenes of ``benchmarks/prior.py`` (e), three noise
+draws, on the recipe's raw maps: astronaut's upper object's IoU rose from 0.44 / 0.44 /
+0.43 to 0.60 / 0.59 / 0.70 (its background from 90 / 87 / 90 % to 75 / 72 / 89 %),
+coffee's from 0.72 / 0.72 / 0.64 to 0.75 / 0.75 / 0.64, the other eight backgrounds' IoUs
+moved by -0.05 to +0.05 (grass's lower object 0.89 -> 0.84 and chelsea's 0.80 -> 0.79 on
+one draw each); with the aperture profiles' edges allowed 1 px softer than the prior
+(scratch) coffee's became 0.84 / 0.83 / 0.80 and astronaut's 0.62 / 0.62 / 0.61. One
+Gaussian over each label's positions instead (no regions) lost chelsea's lower object
+(0.77 to 0.80): a label's regions may lie apart (scratch, 2026-12-23)."""
 SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""
@@ -68,7 +85,8 @@ class AppearancePrior(NamedTuple):
 
 
 def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFAULT_WEIGHT,
-                     rounds=DEFAULT_ROUNDS, label_prior=None, **regularize_options):
+                     region_weight=0.0, rounds=DEFAULT_ROUNDS, label_prior=None,
+                     **regularize_options):
     """A label prior per patch from the look of each label's regions.
 
     Each round labels the map (the first: ``labels``, or ``bmap`` regularised under
@@ -95,6 +113,9 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
         (the recipe of ``benchmarks/prior.py`` (e)).
     weight : float, optional
         The power of the densities, at least 0 (0 gives ``label_prior`` back).
+    region_weight : float, optional
+        The power of the region densities within them, at least 0: default 0, the look
+        alone; :data:`REGION_WEIGHT` for where the regions lie too.
     rounds : int, optional
         The most rounds (at least 1).
     label_prior : float or array_like, optional
@@ -121,7 +142,9 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
     With ``f_p`` the features of patch ``p`` and ``mu_k, C_k`` the mean and covariance of
     those of the patches labelled ``k``::
 
-        prior_p(k) ∝ label_prior_p(k) * N(f_p; mu_k, C_k) ** weight
+        prior_p(k) ∝ label_prior_p(k) * (N(f_p; mu_k, C_k) * R_k(x_p) ** region_weight) ** weight
+
+with ``R_k`` the density of :func:`region_log_densities` at the patch's position ``x_p``.
 
     ``C_k`` is shrunk toward the pooled covariance by :data:`SHRINKAGE` patches; a label
     without patches gets the pooled Gaussian. Textureless patches are part of the fit:
@@ -147,6 +170,7 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
     """
     grey, means = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
+    region_weight = check_real(region_weight, "region_weight", low=0.0)
     rounds = check_count(rounds, "rounds", minimum=1)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     if base is None:
@@ -159,7 +183,7 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
     current = relabelled(base) if labels is None else _checked_labels(labels, bmap)
     for done in range(1, rounds + 1):
-        prior = _weighed_prior(cost_of_base, features, current, weight)
+        prior = _weighed_prior(cost_of_base, features, current, weight, region_weight)
         if done == rounds:
             return AppearancePrior(prior, current, rounds, False)
         found = relabelled(prior)
@@ -169,7 +193,8 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
 
 def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
-                           weight=DEFAULT_WEIGHT, refinements=DEFAULT_REFINEMENTS,
+                           weight=DEFAULT_WEIGHT, region_weight=0.0,
+                           refinements=DEFAULT_REFINEMENTS,
                            band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
                            rounds=outlines.DEFAULT_ROUNDS, cache=True,
                            **regularize_options):
@@ -196,8 +221,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     label_prior : float or array_like, optional
         As in :func:`blurmap.regularize`, e.g. :func:`blurmap.posterior.fitted_label_prior`:
         the prior of the first regions, which the look then weighs.
-    weight : float, optional
-        The power of the appearance densities (:func:`appearance_prior`).
+    weight, region_weight : float, optional
+        The powers of the appearance densities and of their regions' (:func:`appearance_prior`).
     refinements : int, optional
         The most rounds of fitting and refining (at least 1).
     band_no_blur : float or None, optional
@@ -215,6 +240,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     -------
     BlurMap
         The last refinement's map, with ``regularization["appearance"]``: ``weight``,
+        ``region_weight``,
         ``colour``, ``label_prior`` (the one the look weighs, as ``regularize`` records
         it), ``refinements`` (those run) and ``settled`` (whether the last one gave the
         labels back); ``timings["appearance_s"]``: the seconds after the first
@@ -261,6 +287,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         check_probability(band_no_blur, "band_no_blur")
     grey, means = _checked_images(image, channel_axis, bmap.grid)
     weight = check_real(weight, "weight", low=0.0)
+    region_weight = check_real(region_weight, "region_weight", low=0.0)
     refinements = check_count(refinements, "refinements", minimum=1)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_of_base = _cost_of(base if base is not None
@@ -277,12 +304,12 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     started = time.perf_counter()
     settled, done = False, 0
     while done < refinements and not settled:  # appearance_prior(labels=, rounds=1)
-        prior = _weighed_prior(cost_of_base, features, current.label, weight)
+        prior = _weighed_prior(cost_of_base, features, current.label, weight, region_weight)
         found = refined(prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
     current.regularization["appearance"] = {
-        "weight": weight, "colour": channel_axis is not None,
+        "weight": weight, "region_weight": region_weight, "colour": channel_axis is not None,
         "label_prior": label_prior_record(base),
         "refinements": done, "settled": settled}
     current.timings["appearance_s"] = time.perf_counter() - started
@@ -375,6 +402,70 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
     return out.reshape(n_labels, *labels.shape)
 
 
+def region_log_densities(labels, n_labels, *, shrinkage=SHRINKAGE):
+    """The log density of every patch's position under each label's regions.
+
+    Each connected region of a label (4-connected on the grid) gets a Gaussian over the
+    grid positions of its patches, its covariance shrunk toward that of the whole grid by
+    ``shrinkage`` patches; a label's density is their mixture, each region weighed by its
+    share of the label's patches. A patch inside a region's extent, in a gap of it or a
+    step past its outline, gets its label's density high; an arm of the region reaching
+    far out of the rest, or a patch far from all of the label's regions, gets it low.
+
+    Parameters
+    ----------
+    labels : ndarray (rows, cols) of int
+        Labels ``0 <= k < n_labels``.
+    n_labels : int
+    shrinkage : float, optional
+        Pseudo-count of patches that pulls a region's covariance toward the grid's.
+
+    Returns
+    -------
+    ndarray (n_labels, rows, cols)
+        A label with no patch gets the Gaussian of the whole grid.
+
+    Raises
+    ------
+    ValueError
+        On labels out of range or an empty grid.
+
+    Examples
+    --------
+    Label 1 on two blocks apart: the patch between them leans less to it than theirs.
+
+    >>> labels = np.zeros((9, 15), int)
+    >>> labels[3:6, 1:4] = labels[3:6, 11:14] = 1
+    >>> density = region_log_densities(labels, 2)[1]
+    >>> bool(density[4, 2] > density[4, 7] and density[4, 12] > density[4, 7])
+    True
+    """
+    labels = np.asarray(labels)
+    if labels.ndim != 2 or labels.size == 0:
+        raise ValueError(f"labels must be a non-empty grid, got shape {labels.shape}")
+    if labels.min() < 0 or labels.max() >= n_labels:
+        raise ValueError(f"labels must lie in 0..{n_labels - 1}")
+    positions = np.indices(labels.shape).reshape(2, -1).T.astype(np.float64)
+    pooled_mean, pooled_cov = _gaussian(positions)
+    out = np.empty((n_labels, len(positions)))
+    for k in range(n_labels):
+        regions, count = ndimage.label(labels == k)
+        if count == 0:
+            out[k] = _log_gaussian(positions, pooled_mean, pooled_cov)
+            continue
+        flat = regions.ravel()
+        total = np.count_nonzero(flat)
+        parts = []
+        for region in range(1, count + 1):
+            mine = positions[flat == region]
+            mean, cov = _gaussian(mine)
+            share = len(mine) / (len(mine) + shrinkage)
+            parts.append(np.log(len(mine) / total) + _log_gaussian(
+                positions, mean, share * cov + (1 - share) * pooled_cov))
+        out[k] = np.logaddexp.reduce(parts, axis=0)
+    return out.reshape(n_labels, *labels.shape)
+
+
 def _checked_labels(labels, bmap):
     if isinstance(labels, (str, bytes)):
         raise TypeError(f"labels must be an array of ints, got {type(labels).__name__}")
@@ -393,10 +484,14 @@ def _cost_of(base):
     return -np.log(base if base.ndim == 3 else base[:, None, None])
 
 
-def _weighed_prior(cost_of_base, features, labels, weight):
+def _weighed_prior(cost_of_base, features, labels, weight, region_weight):
     """One round's prior: the label prior weighed by each label's density at every patch's
-    features, to the power ``weight``."""
+    features and, to the power ``region_weight``, at its position, all to the power
+    ``weight``."""
     densities = label_log_densities(features, labels, len(cost_of_base))
+    if region_weight:
+        densities = densities + region_weight * region_log_densities(labels,
+                                                                      len(cost_of_base))
     return _positive(_softmax_of_negative(cost_of_base - weight * densities))
 
 
