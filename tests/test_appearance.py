@@ -8,6 +8,7 @@ from scipy import ndimage, stats
 
 from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
 from blurmap.appearance import (
+    REGION_WEIGHT,
     AppearancePrior,
     appearance_prior,
     label_log_densities,
@@ -93,7 +94,8 @@ def test_given_labels_are_fitted_first(faint_object):
     found = appearance_prior(bmap, image, label_prior=0.7, labels=refined.label, rounds=1)
     assert found.rounds == 1 and not found.settled
     assert np.array_equal(found.labels, refined.label)
-    densities = label_log_densities(patch_features(image, bmap.grid), refined.label, 3)
+    densities = (label_log_densities(patch_features(image, bmap.grid), refined.label, 3)
+                 + REGION_WEIGHT * region_log_densities(refined.label, 3))
     expected = np.log([0.7, 0.15, 0.15])[:, None, None] + 0.5 * densities
     expected = np.exp(expected - expected.max(axis=0))
     assert np.allclose(found.prior, expected / expected.sum(axis=0), atol=1e-9)
@@ -113,7 +115,7 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
                                    smoothness=1.5, cache=False)
     assert np.array_equal(found.label, expected.label)
     assert found.regularization["appearance"] == {
-        "weight": 0.5, "region_weight": 0.0, "colour": False,
+        "weight": 0.5, "region_weight": 1.0, "colour": False,
         "label_prior": pytest.approx([0.7, 0.15, 0.15]),
         "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label))}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
@@ -151,7 +153,7 @@ def test_refine_with_appearance_reads_colour(tinted_object):
                                            cache=False).label, moving)
     plain = shares(refine_with_appearance(bmap, grey, label_prior=0.7, cache=False).label,
                    moving)
-    assert colour[0] > plain[0] + 0.04 and colour[1] > 0.95  # 0.65 against 0.59
+    assert colour[0] > plain[0] + 0.04 and colour[1] > 0.93  # 0.69 (0.94) against 0.60
 
 
 @pytest.mark.parametrize(("change", "error", "match"), [
@@ -299,23 +301,24 @@ def test_the_regions_weigh_the_prior_where_the_look_cannot(faint_object):
     alike = 0.5 + 0.1 * np.random.default_rng(5).random(image.shape)
     labels = moving.astype(int) * 2
 
-    def lean(**options):
-        prior = appearance_prior(bmap, alike, labels=labels, rounds=1, **options).prior
+    def lean(region_weight):
+        prior = appearance_prior(bmap, alike, labels=labels, rounds=1,
+                                 region_weight=region_weight).prior
         lean = np.log(prior[2]) - np.log(prior[0])
         return lean[moving].mean() - lean[~moving].mean()
 
-    look = lean()
+    look = lean(0.0)
     assert lean(region_weight=1.0) > look + 0.3  # about 0.5 nats more per unit here
     assert lean(region_weight=2.0) > lean(region_weight=1.0) + 0.3
 
 
 def test_refine_with_appearance_records_its_region_weight(faint_object):
     image, bmap, _ = faint_object
-    found = refine_with_appearance(bmap, image, label_prior=0.7, region_weight=1.0,
+    found = refine_with_appearance(bmap, image, label_prior=0.7, region_weight=2.0,
                                    refinements=1, cache=False)
-    assert found.regularization["appearance"]["region_weight"] == 1.0
+    assert found.regularization["appearance"]["region_weight"] == 2.0
     plain = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1, cache=False)
-    assert plain.regularization["appearance"]["region_weight"] == 0.0
+    assert plain.regularization["appearance"]["region_weight"] == REGION_WEIGHT
 
 
 def test_patch_features_are_the_windows_brightness_contrast_and_gradient():

@@ -9,10 +9,9 @@ and a colour model per region in one random field; :func:`appearance_prior` does
 map's scores, as GrabCut does for colour: it regularises the map, fits a Gaussian to the
 features of each label's patches, and weighs the label prior of every patch by each
 label's density at its features, round after round until the labels stop changing.
-With ``region_weight``, each label's density also holds where its regions lie: a
-Gaussian over the patch positions of each of its connected regions
-(:func:`region_log_densities`), so that a patch inside a region's extent leans to its
-label and an arm reaching out of it does not.
+Each label's density also holds where its regions lie: a Gaussian over the patch
+positions of each of its connected regions (:func:`region_log_densities`), so that a patch
+inside a region's extent leans to its label and an arm reaching out of it does not.
 :func:`refine_with_appearance` fits it to the regions of
 :func:`blurmap.outlines.refine_outlines` instead, whose outlines are closer, and refines
 them again under it, the outlines' patches included.
@@ -53,17 +52,23 @@ DEFAULT_REFINEMENTS = 2
 gravel's upper object from 0.80 to 0.85; a third changed the IoUs by 0.02 at most
 (scratch, 2026-12-15)."""
 REGION_WEIGHT = 1.0
-"""A power of each label's region density (:func:`region_log_densities`) beside its look's
-that helped where a look alone did not, not a default yet (the default ``region_weight``
-is 0: the look alone). On the Fig. 4 scenes of ``benchmarks/prior.py`` (e), three noise
-draws, on the recipe's raw maps: astronaut's upper object's IoU rose from 0.44 / 0.44 /
-0.43 to 0.60 / 0.59 / 0.70 (its background from 90 / 87 / 90 % to 75 / 72 / 89 %),
+"""The power of each label's region density (:func:`region_log_densities`) beside its look's.
+A look alone cannot keep a part of an object that looks like the background (the smooth fur
+of ``benchmarks/prior.py`` (e)'s upper object over astronaut's smooth background: even the
+look of the true regions leaves it at an IoU of 0.49,
+``benchmarks/results/prior_limits.md``), and lets an arm of false evidence that joins an
+object hold itself (coffee's rim). On the Fig. 4 scenes of ``benchmarks/prior.py`` (e),
+three noise draws, on the recipe's raw maps: astronaut's upper object's IoU rose from 0.44
+/ 0.44 / 0.43 to 0.60 / 0.59 / 0.70 (its background from 90 / 87 / 90 % to 75 / 72 / 89 %),
 coffee's from 0.72 / 0.72 / 0.64 to 0.75 / 0.75 / 0.64, the other eight backgrounds' IoUs
 moved by -0.05 to +0.05 (grass's lower object 0.89 -> 0.84 and chelsea's 0.80 -> 0.79 on
-one draw each); with the aperture profiles' edges allowed 1 px softer than the prior
-(scratch) coffee's became 0.84 / 0.83 / 0.80 and astronaut's 0.62 / 0.62 / 0.61. One
-Gaussian over each label's positions instead (no regions) lost chelsea's lower object
-(0.77 to 0.80): a label's regions may lie apart (scratch, 2026-12-23)."""
+one draw each); 1.5 and 2 gave the same within 0.03 but astronaut's background down to 67
+%. On the oriented textures of ``benchmarks/aperture.py`` (not chosen on) the recipe's
+objects rose from 75.9 to 80.5 % (with local smoothness 74.5 to 80.2 %), its backgrounds
+fell from 77.5 to 77.2 % (84.6 to 84.1 %). With the aperture profiles' edges allowed 1 px
+softer than the prior (scratch) coffee's became 0.84 / 0.83 / 0.80 and astronaut's 0.62 /
+0.62 / 0.61. One Gaussian over each label's positions instead (no regions) lost chelsea's
+lower object (0.77 to 0.80): a label's regions may lie apart (scratch, 2026-12-23)."""
 SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""
@@ -85,7 +90,7 @@ class AppearancePrior(NamedTuple):
 
 
 def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFAULT_WEIGHT,
-                     region_weight=0.0, rounds=DEFAULT_ROUNDS, label_prior=None,
+                     region_weight=REGION_WEIGHT, rounds=DEFAULT_ROUNDS, label_prior=None,
                      **regularize_options):
     """A label prior per patch from the look of each label's regions.
 
@@ -114,8 +119,8 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
     weight : float, optional
         The power of the densities, at least 0 (0 gives ``label_prior`` back).
     region_weight : float, optional
-        The power of the region densities within them, at least 0: default 0, the look
-        alone; :data:`REGION_WEIGHT` for where the regions lie too.
+        The power of the region densities within them, at least 0 (default
+        :data:`REGION_WEIGHT`; 0: the look alone).
     rounds : int, optional
         The most rounds (at least 1).
     label_prior : float or array_like, optional
@@ -193,7 +198,7 @@ with ``R_k`` the density of :func:`region_log_densities` at the patch's position
 
 
 def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
-                           weight=DEFAULT_WEIGHT, region_weight=0.0,
+                           weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT,
                            refinements=DEFAULT_REFINEMENTS,
                            band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
                            rounds=outlines.DEFAULT_ROUNDS, cache=True,
