@@ -54,9 +54,9 @@ gravel's upper object from 0.80 to 0.85; a third changed the IoUs by 0.02 at mos
 REGION_WEIGHT = 1.0
 """The power of each label's region density (:func:`region_log_densities`) beside its look's.
 A look alone cannot keep a part of an object that looks like the background (the smooth fur
-of ``benchmarks/prior.py`` (e)'s upper object over astronaut's smooth background: even the
-look of the true regions leaves it at an IoU of 0.49,
-``benchmarks/results/prior_limits.md``), and lets an arm of false evidence that joins an
+of ``benchmarks/prior.py`` (e)'s upper object over astronaut's smooth background: the look
+of the true regions alone left it at an IoU of 0.49 in ``benchmarks/prior_limits.py``, with
+where they lie 0.84), and lets an arm of false evidence that joins an
 object hold itself (coffee's rim). On the Fig. 4 scenes of ``benchmarks/prior.py`` (e),
 three noise draws, on the recipe's raw maps: astronaut's upper object's IoU rose from 0.44
 / 0.44 / 0.43 to 0.60 / 0.59 / 0.70 (its background from 90 / 87 / 90 % to 75 / 72 / 89 %),
@@ -149,7 +149,8 @@ def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFA
 
         prior_p(k) ∝ label_prior_p(k) * (N(f_p; mu_k, C_k) * R_k(x_p) ** region_weight) ** weight
 
-with ``R_k`` the density of :func:`region_log_densities` at the patch's position ``x_p``.
+    with ``R_k`` the density of :func:`region_log_densities` at the patch's position
+    ``x_p``.
 
     ``C_k`` is shrunk toward the pooled covariance by :data:`SHRINKAGE` patches; a label
     without patches gets the pooled Gaussian. Textureless patches are part of the fit:
