@@ -50,10 +50,10 @@ WEAK = 2.0
 """Nats of raw evidence for the object's direction under which it counts as weak."""
 
 
-def centre_labels(truth, grid):
-    """The true label at every patch's centre pixel (every patch labelled)."""
+def at_centres(pixels, grid):
+    """``pixels`` (an image's shape) at every patch's centre pixel, (rows, cols)."""
     rows, cols = (np.rint(c).astype(int) for c in grid.centres())
-    return truth[np.ix_(rows, cols)]
+    return pixels[np.ix_(rows, cols)]
 
 
 def evidence_counts(raw, truth, masks):
@@ -65,8 +65,7 @@ def evidence_counts(raw, truth, masks):
     moving = np.log(prob[directions != "none"].sum(axis=0)) - none
     vertical = np.log(prob[directions == "vertical"].sum(axis=0)) - none
     static = (patch_truth(truth, raw.grid) == 0) & raw.estimated
-    rows, cols = (np.rint(c).astype(int) for c in raw.grid.centres())
-    upper = masks[fig4_objects.UPPER["name"]][np.ix_(rows, cols)] & raw.estimated
+    upper = at_centres(masks[fig4_objects.UPPER["name"]], raw.grid) & raw.estimated
     return np.mean(moving[static] > STRONG), np.mean(vertical[upper] < WEAK)
 
 
@@ -80,7 +79,7 @@ def regularised_maps(raw, image, truth):
         raw, image, label_prior=prior)
     out["without the look (outlines refined)"] = refine_outlines(raw, image,
                                                                  label_prior=prior)
-    looks = appearance_prior(raw, image, labels=centre_labels(truth, raw.grid), rounds=1,
+    looks = appearance_prior(raw, image, labels=at_centres(truth, raw.grid), rounds=1,
                              label_prior=prior).prior
     out["the look of the true regions (oracle)"] = refine_outlines(
         raw, image, label_prior=looks, band_no_blur=None)

@@ -402,9 +402,7 @@ def label_log_densities(features, labels, n_labels, *, shrinkage=SHRINKAGE):
         if len(mine) == 0:
             out[k] = _log_gaussian(points, pooled_mean, pooled_cov)
             continue
-        mean, cov = _gaussian(mine)
-        share = len(mine) / (len(mine) + shrinkage)
-        out[k] = _log_gaussian(points, mean, share * cov + (1 - share) * pooled_cov)
+        out[k] = _log_gaussian(points, *_shrunk_gaussian(mine, pooled_cov, shrinkage))
     return out.reshape(n_labels, *labels.shape)
 
 
@@ -464,10 +462,8 @@ def region_log_densities(labels, n_labels, *, shrinkage=SHRINKAGE):
         parts = []
         for region in range(1, count + 1):
             mine = positions[flat == region]
-            mean, cov = _gaussian(mine)
-            share = len(mine) / (len(mine) + shrinkage)
             parts.append(np.log(len(mine) / total) + _log_gaussian(
-                positions, mean, share * cov + (1 - share) * pooled_cov))
+                positions, *_shrunk_gaussian(mine, pooled_cov, shrinkage)))
         out[k] = np.logaddexp.reduce(parts, axis=0)
     return out.reshape(n_labels, *labels.shape)
 
@@ -515,6 +511,14 @@ def _gaussian(points):
     centred = points - mean
     cov = centred.T @ centred / len(points)
     return mean, cov + _RIDGE * (np.trace(cov) / len(cov) + 1.0) * np.eye(len(cov))
+
+
+def _shrunk_gaussian(points, pooled_cov, shrinkage):
+    """The mean and covariance of ``points``, the covariance pulled toward ``pooled_cov`` by
+    ``shrinkage`` pseudo-points."""
+    mean, cov = _gaussian(points)
+    share = len(points) / (len(points) + shrinkage)
+    return mean, share * cov + (1 - share) * pooled_cov
 
 
 def _log_gaussian(points, mean, cov):
