@@ -15,6 +15,8 @@ from blurmap.aperture import (
     orientation,
     profile_operator,
     projection,
+    softened_costs,
+    spreads,
 )
 from blurmap.bank import motion_psf
 from blurmap.grid import PatchGrid
@@ -150,7 +152,7 @@ def test_static_stripes_leave_no_motion_and_motion_along_them_tied():
 
 
 def test_the_profile_posterior_is_tempered_by_its_own_constants():
-    from blurmap.aperture import PROFILE_TEMPERING
+    from blurmap.aperture import EDGE_SOFTNESS, PROFILE_TEMPERING
     from blurmap.posterior import posterior
 
     image = planks() + 0.01 * np.random.default_rng(0).standard_normal((100, 100))
@@ -158,10 +160,53 @@ def test_the_profile_posterior_is_tempered_by_its_own_constants():
     evidence = bmap.aperture
     where = evidence.ambiguous & (evidence.length == evidence.length.max())
     length = int(evidence.length.max())
-    expected = posterior(evidence.cost[:, where], (1, length), n_eff=PROFILE_TEMPERING["C"]
+    cost = softened_costs(evidence.cost, evidence.angle, evidence.ambiguous, MOTION,
+                          softness=EDGE_SOFTNESS)
+    expected = posterior(cost[:, where], (1, length), n_eff=PROFILE_TEMPERING["C"]
                          * (length - 1) ** PROFILE_TEMPERING["GAMMA"],
                          shape=PROFILE_TEMPERING["SHAPE"])
     np.testing.assert_allclose(bmap.posterior[:, where], expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("softness", [0.0, 0.5, 1.0, 3.0])
+def test_softened_costs_are_the_least_over_psfs_up_to_the_softness_wider(softness):
+    rng = np.random.default_rng(4)
+    cost = rng.random((len(MOTION), 3, 4))
+    angle = rng.uniform(0, np.pi, (3, 4))
+    where = rng.random((3, 4)) < 0.7
+    out = softened_costs(cost, angle, where, MOTION, softness=softness)
+    width = spreads(MOTION)
+    for r, c in zip(*np.nonzero(where), strict=True):
+        w = width[nearest_direction(angle[r, c])]
+        for k in range(len(MOTION)):
+            wider = (w >= w[k] - 1e-9) & (w <= w[k] + softness + 1e-9)
+            assert out[k, r, c] == cost[wider, r, c].min()
+    np.testing.assert_array_equal(out[:, ~where], cost[:, ~where])
+
+
+def test_spreads_are_the_mean_distance_from_the_centre_across_each_direction():
+    width = spreads(MOTION)
+    assert width.shape == (ANGLES, len(MOTION))
+    across_columns = [np.abs(np.arange(n) - (n - 1) / 2).mean() for n in range(2, 7)]
+    np.testing.assert_allclose(width[0, 6:], across_columns, atol=0.02)  # vertical
+    np.testing.assert_allclose(width[0, :6], 0.0, atol=1e-12)  # none and horizontal
+
+
+def test_static_soft_edges_tie_no_motion_with_the_short_motions_across_them():
+    # Horizontal boards out of focus (Gaussian sigma 0.8): scored as sharp edges, their
+    # profile is sure of a short vertical motion; with soft edges no motion ties with it
+    from scipy.ndimage import gaussian_filter
+
+    image = gaussian_filter(planks(), 0.8)
+    image += 0.01 * np.random.default_rng(0).standard_normal(image.shape)
+    evidence = identify(image, MOTION, patch=15, cache=False).aperture
+    sharp = evidence.posterior(MOTION, softness=0.0)[:, evidence.ambiguous]
+    soft = evidence.posterior(MOTION)[:, evidence.ambiguous]
+    assert evidence.ambiguous.all()
+    assert (sharp[6:].max(axis=0) > sharp[0]).all()  # a vertical motion, not none
+    assert sharp[0].mean() < 0.05 < 0.7 < sharp[6:].sum(axis=0).mean()
+    np.testing.assert_allclose(soft[0], soft.max(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(soft.sum(axis=0), 1.0)
 
 
 def test_regularize_takes_the_direction_of_ambiguous_patches_from_their_neighbours():

@@ -66,6 +66,17 @@ direction after regularize 98.9 -> 84.5 %, against 98.9 % with these)."""
 MIN_BIN_SHARE = 0.5
 """A profile keeps the bins holding at least this share of the fullest bin's pixels (the
 lines across the whole patch, not its corners)."""
+EDGE_SOFTNESS = 1.0
+"""Px by which a static scene's edges may be softer than sharp: on a profile, each PSF
+scores as the best of the PSFs whose projection is up to this much wider than its own
+(:func:`softened_costs`). A profile holds one edge's blur, and a real scene's edges are
+not all sharp (an out-of-focus rim, a soft shadow), so that, scored as sharp, a soft edge
+reads as a short motion across it; with the softness it reads as any PSF as narrow as the
+edge, and the neighbours choose (``benchmarks/results/prior.md`` (e): coffee's upper
+object 0.75 / 0.75 / 0.64 -> 0.84 / 0.83 / 0.80 over three draws). 0.5 px left coffee at
+0.77; wider margins changed nothing. The price, measured on the oriented textures of
+``benchmarks/aperture.py``: a short motion across stripes now ties with no motion, and the
+objects lose 1 to 4 points after regularisation."""
 _QUANTILES = 128  # of each projection, for the distances between them
 
 
@@ -97,15 +108,18 @@ class ApertureEvidence:
     log_alpha: np.ndarray
     length: np.ndarray
 
-    def posterior(self):
-        """The posterior of the profile scores (K, rows, cols), tempered by
-        :data:`PROFILE_TEMPERING` for a profile of its length; NaN where not ambiguous."""
+    def posterior(self, bank, *, softness=EDGE_SOFTNESS):
+        """The posterior of the profile scores (K, rows, cols) of ``bank``'s PSFs, each
+        scored as the best of those up to ``softness`` px wider (:func:`softened_costs`),
+        tempered by :data:`PROFILE_TEMPERING` for a profile of its length; NaN where not
+        ambiguous."""
+        cost = softened_costs(self.cost, self.angle, self.ambiguous, bank, softness=softness)
         out = np.full(self.cost.shape, np.nan)
         for length in np.unique(self.length[self.ambiguous]):
             where = self.ambiguous & (self.length == length)
             n_eff = PROFILE_TEMPERING["C"] * (int(length) - 1) ** PROFILE_TEMPERING["GAMMA"]
             out[:, where] = posterior_module.posterior(
-                self.cost[:, where], (1, int(length)), n_eff=n_eff,
+                cost[:, where], (1, int(length)), n_eff=n_eff,
                 shape=PROFILE_TEMPERING["SHAPE"])
         return out
 
@@ -250,6 +264,67 @@ def _distance_ratios(psfs):
         ratio = np.where(largest > 1e-9, distance / largest, np.inf)
     ratio.flags.writeable = False
     return ratio
+
+
+def spreads(bank):
+    """The width of each PSF's projection onto each direction: the mean distance of its
+    mass from the projection's centre, px, (ANGLES, K) (read-only).
+
+    Examples
+    --------
+    >>> widths = spreads(PSFBank.motion([1, 4]))
+    >>> widths[0].round(3).tolist(), widths[ANGLES // 2].round(3).tolist()
+    ([0.0, 0.0], [0.0, 1.0])
+    """
+    return _spreads(_as_key(bank))
+
+
+@functools.lru_cache(maxsize=16)
+def _spreads(psfs):
+    bank = [np.frombuffer(data).reshape(shape) for shape, data in psfs]
+    widths = np.stack([np.abs(_centred_quantiles(psf, direction_angles())).mean(axis=-1)
+                       for psf in bank], axis=-1)
+    widths.flags.writeable = False
+    return widths
+
+
+def softened_costs(cost, angle, where, bank, *, softness):
+    """Profile costs under soft edges: on each patch of ``where``, each PSF takes the least
+    ``cost`` among the PSFs whose projection onto the patch's direction is as wide as its
+    own or up to ``softness`` px wider (:func:`spreads`): an edge softer than the scene's
+    sharpest is explained by any PSF narrower than it.
+
+    Parameters
+    ----------
+    cost : ndarray of float, (K, rows, cols)
+        Profile costs (NaN where not scored).
+    angle : ndarray of float, (rows, cols)
+    where : ndarray of bool, (rows, cols)
+    bank : PSFBank
+    softness : float
+        Px (>= 0); 0 returns ``cost``.
+
+    Returns
+    -------
+    ndarray of float, (K, rows, cols)
+
+    Examples
+    --------
+    >>> bank = PSFBank.motion([1, 2, 10])
+    >>> cost = np.array([3.0, 1.0, 2.0])[:, None, None]
+    >>> softened_costs(cost, np.full((1, 1), np.pi / 2), np.ones((1, 1), bool), bank,
+    ...                softness=1.0).ravel().tolist()
+    [1.0, 1.0, 2.0]
+    """
+    if softness == 0 or not where.any():
+        return cost
+    widths = spreads(bank)[nearest_direction(angle[where])]  # patches, K
+    wider = widths[:, None, :] - widths[:, :, None]  # patches, own K, other K
+    allowed = (wider >= -1e-9) & (wider <= softness + 1e-9)
+    here = np.where(allowed, cost[:, where].T[:, None, :], np.inf).min(axis=-1)
+    out = cost.copy()
+    out[:, where] = here.T
+    return out
 
 
 def profile_operator(patch, angle):

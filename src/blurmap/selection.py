@@ -95,5 +95,5 @@ def scores_posterior(scores, bank, aperture=None):
     cost = np.where(scores.scored, scores.cost, np.nan)
     prob = posterior.posterior(cost, scores.grid, bank=bank, log_alpha=scores.log_alpha)
     if aperture is not None and aperture.ambiguous.any():
-        prob = np.where(aperture.ambiguous, aperture.posterior(), prob)
+        prob = np.where(aperture.ambiguous, aperture.posterior(bank), prob)
     return prob
