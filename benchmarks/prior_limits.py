@@ -2,8 +2,9 @@
 
 The Fig. 4 scene of ``prior.py`` (e) (a tall object moving 8 px horizontally and a wide one
 4 px vertically over a static background, the paper's 19-PSF bank, 25 x 25 patches, step 5,
-noise 0.01), on the backgrounds where the recommended recipe leaves the upper object's IoU
-under 0.8 (coffee, astronaut) and on one where it does not (gravel), every noise draw. Each
+noise 0.01), on the backgrounds where the recommended recipe left the upper object's IoU
+under 0.8 (coffee, until the aperture profiles' soft edges; astronaut) and on one where it
+did not (gravel), every noise draw. Each
 is identified as the recipe says (``identify(..., scene_blur="sharpest",
 local_smoothness=True)``), then regularised three ways:
 
