@@ -74,9 +74,10 @@ not all sharp (an out-of-focus rim, a soft shadow), so that, scored as sharp, a 
 reads as a short motion across it; with the softness it reads as any PSF as narrow as the
 edge, and the neighbours choose (``benchmarks/results/prior.md`` (e): coffee's upper
 object 0.75 / 0.75 / 0.64 -> 0.84 / 0.83 / 0.80 over three draws). 0.5 px left coffee at
-0.77; wider margins changed nothing. The price, measured on the oriented textures of
-``benchmarks/aperture.py``: a short motion across stripes now ties with no motion, and the
-objects lose 1 to 4 points after regularisation."""
+0.77; wider margins changed nothing. The price: on brick's first draw the upper object
+loses its smooth part in the outline rounds (0.86 -> 0.51; 0.86 and 0.83 on the other two);
+on the oriented textures of ``benchmarks/aperture.py`` a short motion across stripes ties
+with no motion, and the objects lose 1 to 4 points after regularisation."""
 _QUANTILES = 128  # of each projection, for the distances between them
 
 
