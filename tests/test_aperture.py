@@ -184,6 +184,14 @@ def test_softened_costs_are_the_least_over_psfs_up_to_the_softness_wider(softnes
     np.testing.assert_array_equal(out[:, ~where], cost[:, ~where])
 
 
+@pytest.mark.parametrize("softness", [-0.5, float("nan")])
+def test_softened_costs_refuse_a_negative_softness(softness):
+    cost = np.ones((len(MOTION), 1, 1))
+    with pytest.raises(ValueError, match="softness"):
+        softened_costs(cost, np.zeros((1, 1)), np.ones((1, 1), bool), MOTION,
+                       softness=softness)
+
+
 def test_spreads_are_the_mean_distance_from_the_centre_across_each_direction():
     width = spreads(MOTION)
     assert width.shape == (ANGLES, len(MOTION))

@@ -72,8 +72,8 @@ scores as the best of the PSFs whose projection is up to this much wider than it
 (:func:`softened_costs`). A profile holds one edge's blur, and a real scene's edges are
 not all sharp (an out-of-focus rim, a soft shadow), so that, scored as sharp, a soft edge
 reads as a short motion across it; with the softness it reads as any PSF as narrow as the
-edge, and the neighbours choose (``benchmarks/results/prior.md`` (e): coffee's upper
-object 0.75 / 0.75 / 0.64 -> 0.84 / 0.83 / 0.80 over three draws). 0.5 px left coffee at
+edge, and the neighbours choose (``benchmarks/results/prior_limits.md``: coffee's upper
+object 0.75 / 0.75 / 0.64 -> 0.84 / 0.84 / 0.83 over three draws). 0.5 px left coffee at
 0.77; wider margins changed nothing. The price: on brick's first draw the upper object
 loses its smooth part in the outline rounds (0.86 -> 0.51; 0.86 and 0.83 on the other two);
 on the oriented textures of ``benchmarks/aperture.py`` a short motion across stripes ties
@@ -305,6 +305,11 @@ def softened_costs(cost, angle, where, bank, *, softness):
     softness : float
         Px (>= 0); 0 returns ``cost``.
 
+    Raises
+    ------
+    ValueError
+        A negative (or NaN) softness.
+
     Returns
     -------
     ndarray of float, (K, rows, cols)
@@ -317,6 +322,8 @@ def softened_costs(cost, angle, where, bank, *, softness):
     ...                softness=1.0).ravel().tolist()
     [1.0, 1.0, 2.0]
     """
+    if not softness >= 0:
+        raise ValueError(f"softness must be >= 0 px, got {softness!r}")
     if softness == 0 or not where.any():
         return cost
     widths = spreads(bank)[nearest_direction(angle[where])]  # patches, K
