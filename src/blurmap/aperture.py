@@ -16,6 +16,9 @@ projections cannot tell apart (:func:`confusable`). :func:`aperture_evidence` sc
 their profile across the orientation (the mean of the pixels at each distance along ``u``)
 with the PSFs' projections: the same criterion on the evidence the patch holds. PSFs with one
 projection tie there, and :func:`blurmap.regularize` lets the neighbours choose among them.
+A static edge need not be sharp (out of focus, a soft shadow): in the posterior each PSF
+scores as the best of those up to :data:`EDGE_SOFTNESS` px wider (:func:`softened_costs`),
+so that a soft edge ties no motion with the short motions across it.
 """
 
 import functools

@@ -167,8 +167,10 @@ def identify(image, bank, *, patch, step=None, overlap=None, mask=None, score_al
         motion along its edges and no motion), and eq. (3) on the whole patch reads its
         lack of variation along the edges as blur along them. Such patches of the mask are
         scored on their profile across the orientation instead (``bmap.ambiguous``), where
-        those PSFs tie. ``"auto"`` (the default): where it applies, 2-D patches of at least 3
-        x 3 (at full resolution, with ``scales``) and a bank with two PSFs of the same
+        those PSFs tie (in the posterior, each PSF scores as the best of those up to
+        :data:`blurmap.aperture.EDGE_SOFTNESS` px wider: a static edge may be soft).
+        ``"auto"`` (the default): where it applies, 2-D patches of at least 3 x 3 (at full
+        resolution, with ``scales``) and a bank with two PSFs of the same
         projection onto some direction (motion; not Gaussian, disk or coded-aperture
         defocus, :func:`blurmap.aperture.applies`); True: the same, an error on 1-D
         patches; False: never.
