@@ -251,15 +251,24 @@ def _as_key(bank):
 
 
 @functools.lru_cache(maxsize=16)
+def _bank_quantiles(psfs):
+    """The centred quantile functions of the projections of every PSF (given as shape and
+    bytes) onto every direction, (K, ANGLES, Q): once per bank (read-only)."""
+    angles = direction_angles()
+    quantiles = np.stack([_centred_quantiles(np.frombuffer(data).reshape(shape), angles)
+                          for shape, data in psfs])
+    quantiles.flags.writeable = False
+    return quantiles
+
+
+@functools.lru_cache(maxsize=16)
 def _distance_ratios(psfs):
     """The distance between the centred projections of every two PSFs (given as shape and
     bytes) per direction over its largest, (ANGLES, K, K); infinite for PSFs equal along
     every direction. Once per bank, however many maps, blocks and labellings ask for it
     (read-only)."""
-    bank = [np.frombuffer(data).reshape(shape) for shape, data in psfs]
-    angles = direction_angles()
-    quantiles = np.stack([_centred_quantiles(psf, angles) for psf in bank])  # K, A, Q
-    k = len(bank)
+    quantiles = _bank_quantiles(psfs)  # K, A, Q
+    k = len(quantiles)
     distance = np.empty((ANGLES, k, k))
     for i in range(k):
         distance[:, i] = np.abs(quantiles[i][None] - quantiles).mean(axis=-1).T
@@ -285,11 +294,20 @@ def spreads(bank):
 
 @functools.lru_cache(maxsize=16)
 def _spreads(psfs):
-    bank = [np.frombuffer(data).reshape(shape) for shape, data in psfs]
-    widths = np.stack([np.abs(_centred_quantiles(psf, direction_angles())).mean(axis=-1)
-                       for psf in bank], axis=-1)
+    widths = np.abs(_bank_quantiles(psfs)).mean(axis=-1).T
     widths.flags.writeable = False
     return widths
+
+
+@functools.lru_cache(maxsize=64)
+def _softer(psfs, softness):
+    """``[d, k, j]``: PSF ``j``'s projection onto direction ``d`` is as wide as ``k``'s or
+    up to ``softness`` px wider, (ANGLES, K, K) (read-only)."""
+    widths = _spreads(psfs)
+    wider = widths[:, None, :] - widths[:, :, None]
+    table = (wider >= -1e-9) & (wider <= softness + 1e-9)
+    table.flags.writeable = False
+    return table
 
 
 def softened_costs(cost, angle, where, bank, *, softness):
@@ -329,12 +347,14 @@ def softened_costs(cost, angle, where, bank, *, softness):
         raise ValueError(f"softness must be >= 0 px, got {softness!r}")
     if softness == 0 or not where.any():
         return cost
-    widths = spreads(bank)[nearest_direction(angle[where])]  # patches, K
-    wider = widths[:, None, :] - widths[:, :, None]  # patches, own K, other K
-    allowed = (wider >= -1e-9) & (wider <= softness + 1e-9)
-    here = np.where(allowed, cost[:, where].T[:, None, :], np.inf).min(axis=-1)
+    softer = _softer(_as_key(bank), float(softness))
+    direction = nearest_direction(angle)
     out = cost.copy()
-    out[:, where] = here.T
+    for d in np.unique(direction[where]):
+        rows, cols = np.nonzero(where & (direction == d))
+        here = cost[:, rows, cols]
+        for k, allowed in enumerate(softer[d]):
+            out[k, rows, cols] = here[allowed].min(axis=0)
     return out
 
 
