@@ -65,10 +65,11 @@ moved by -0.05 to +0.05 (grass's lower object 0.89 -> 0.84 and chelsea's 0.80 ->
 one draw each); 1.5 and 2 gave the same within 0.03 but astronaut's background down to 67
 %. On the oriented textures of ``benchmarks/aperture.py`` (not chosen on) the recipe's
 objects rose from 75.9 to 80.5 % (with local smoothness 74.5 to 80.2 %), its backgrounds
-fell from 77.5 to 77.2 % (84.6 to 84.1 %). With the aperture profiles' edges allowed 1 px
-softer than the prior (scratch) coffee's became 0.84 / 0.83 / 0.80 and astronaut's 0.62 /
-0.62 / 0.61. One Gaussian over each label's positions instead (no regions) lost chelsea's
-lower object (0.77 to 0.80): a label's regions may lie apart (scratch, 2026-12-23)."""
+fell from 77.5 to 77.2 % (84.6 to 84.1 %). With the aperture profiles' soft edges as well
+(:data:`blurmap.aperture.EDGE_SOFTNESS`, ``benchmarks/results/prior_limits.md``) coffee's
+became 0.84 / 0.84 / 0.83 and astronaut's 0.63 / 0.61 / 0.73. One Gaussian over each
+label's positions instead (no regions) lost chelsea's lower object (0.77 to 0.80): a
+label's regions may lie apart (scratch, 2026-12-23)."""
 SHRINKAGE = 10.0
 """Pseudo-count of patches that pulls each label's covariance toward the pooled one, so
 that a label of a few patches gets a model close to the whole image's."""
