@@ -3,8 +3,8 @@
 The Fig. 4 scene of ``prior.py`` (e) (a tall object moving 8 px horizontally and a wide one
 4 px vertically over a static background, the paper's 19-PSF bank, 25 x 25 patches, step 5,
 noise 0.01), on the backgrounds where the recommended recipe left the upper object's IoU
-under 0.8 (coffee, until the aperture profiles' soft edges; astronaut) and on one where it
-did not (gravel), every noise draw. Each
+under 0.8 (coffee, until the aperture profiles' soft edges; astronaut; brick, on its first
+draw since them) and on one where it did not (gravel), every noise draw. Each
 is identified as the recipe says (``identify(..., scene_blur="sharpest",
 local_smoothness=True)``), then regularised three ways:
 
@@ -21,6 +21,15 @@ The second table counts that evidence on the raw map: the background's patches w
 posterior favours some motion over no motion by more than ``STRONG`` nats (false evidence
 a prior must overcome), and the upper object's patches favouring its direction (vertical,
 any length) by less than ``WEAK`` nats (true evidence too weak to hold against the prior).
+The third asks whether the recipe misses because it stops at a poor labelling of its own
+model or because its model prefers that labelling: the energy that
+:func:`blurmap.regularize` minimises (the raw evidence, the fitted label prior weighed by the
+look and regions of the labels themselves, the pairwise costs) of the recipe's labels,
+against the same labels corrected where the truth is beyond doubt (patches more than
+``MARGIN`` grid steps inside an object given its label where the recipe gave another
+direction; patches more than ``MARGIN`` steps from every object given no motion where the
+recipe gave a motion). A correction that raises the energy is one no better search of
+this model would make.
 
 Writes ``prior_limits.md`` to ``--out``; ``--quick``: a small scene, gravel, one draw.
 
@@ -30,18 +39,20 @@ Usage: python prior_limits.py [--quick] [--out DIR]
 import time
 
 import numpy as np
+from scipy import ndimage
 
 import fig4_objects
 from blurmap import PSFBank, identify, simulate
 from blurmap.appearance import appearance_prior, refine_with_appearance
 from blurmap.outlines import refine_outlines
 from blurmap.posterior import fitted_label_prior
+from blurmap.regularize import energy, energy_problem
 from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 from maps import object_iou
 from prior import FITTED_NO_BLUR, NOISE, object_shares, objects_scene
 
-FULL = {"backgrounds": ("coffee", "astronaut", "gravel"), "seeds": 3,
+FULL = {"backgrounds": ("coffee", "astronaut", "brick", "gravel"), "seeds": 3,
         "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP}
 QUICK = {"backgrounds": ("gravel",), "seeds": 1, "shape": (120, 112), "patch": (15, 15),
          "step": 5}
@@ -49,6 +60,11 @@ STRONG = 3.0
 """Nats of raw evidence for a motion over no motion that count as strong."""
 WEAK = 2.0
 """Nats of raw evidence for the object's direction under which it counts as weak."""
+RECIPE = "recipe (appearance, outlines refined)"
+CORRECTIONS = ("object cores filled", "far background cleared", "both")
+MARGIN = 3
+"""Grid steps from an object's outline beyond which a patch's window lies wholly on one side
+of it (3 steps of 5 px against half a 25-px patch)."""
 
 
 def at_centres(pixels, grid):
@@ -70,13 +86,50 @@ def evidence_counts(raw, truth, masks):
     return np.mean(moving[static] > STRONG), np.mean(vertical[upper] < WEAK)
 
 
-def regularised_maps(raw, image, truth):
-    """The three regularised maps of one raw map, with their seconds."""
-    prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
-                               where=raw.estimated)
+def model_energy(raw, image, labels, prior):
+    """The energy :func:`blurmap.regularize` gives ``labels`` under ``prior`` weighed by the
+    look and regions of ``labels`` themselves (:func:`appearance_prior`, one round)."""
+    looks = appearance_prior(raw, image, labels=labels, rounds=1, label_prior=prior).prior
+    problem = energy_problem(raw, image=image, label_prior=looks)
+    return energy(labels, problem.unary, problem.pairwise, problem.weights)
+
+
+def corrections(labels, truth, bank):
+    """``labels`` with the objects' cores given their true labels where another direction was
+    found, with the far background given no motion where a motion was, and both; with the
+    count of patches each changes."""
+    directions = fig4_objects.direction_of(bank)
+    still = fig4_objects.label_of(bank, "none", 1)
+    filled, cleared = labels.copy(), labels.copy()
+    for obj in fig4_objects.OBJECTS:
+        true = fig4_objects.label_of(bank, obj["direction"], obj["length"])
+        core = ndimage.binary_erosion(truth == true, iterations=MARGIN)
+        wrong = core & (directions[labels] != obj["direction"])
+        filled[wrong] = true
+    far = ~ndimage.binary_dilation(truth != still, iterations=MARGIN)
+    cleared[far & (labels != still)] = still
+    both = np.where(filled != labels, filled, cleared)
+    return dict(zip(CORRECTIONS, (filled, cleared, both), strict=True))
+
+
+def energy_row(raw, image, truth, recipe, prior):
+    """The patches each correction of the recipe's labels changes, and the energy it adds."""
+    centres = at_centres(truth, raw.grid)
+    own = model_energy(raw, image, recipe.label, prior)
+    row = []
+    for labels in corrections(recipe.label, centres, raw.bank).values():
+        changed = int(np.count_nonzero(labels != recipe.label))
+        added = model_energy(raw, image, labels, prior) - own if changed else 0.0
+        row.append(f"{changed}: {added:+.0f}")
+    return row
+
+
+def regularised_maps(raw, image, truth, prior):
+    """The three regularised maps of one raw map under the fitted label prior, with their
+    seconds."""
     out = {}
     started = time.perf_counter()
-    out["recipe (appearance, outlines refined)"] = refine_with_appearance(
+    out[RECIPE] = refine_with_appearance(
         raw, image, label_prior=prior)
     out["without the look (outlines refined)"] = refine_outlines(raw, image,
                                                                  label_prior=prior)
@@ -90,12 +143,14 @@ def regularised_maps(raw, image, truth):
 def rows_of(background, settings, bank):
     """The rows of both tables for one background, a row per noise draw (and map)."""
     scene, labels, masks = objects_scene(background, settings["shape"], bank)
-    maps_rows, evidence_rows = [], []
+    maps_rows, evidence_rows, energy_rows = [], [], []
     for seed in range(settings["seeds"]):
         image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
         raw = identify(image, bank, patch=settings["patch"], step=settings["step"],
                        scene_blur="sharpest", local_smoothness=True)
-        found, seconds = regularised_maps(raw, image, truth)
+        prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
+                                   where=raw.estimated)
+        found, seconds = regularised_maps(raw, image, truth, prior)
         static = patch_truth(truth, raw.grid) == 0
         for name, smooth in found.items():
             iou = object_iou(smooth, masks, bank, every=True)
@@ -107,7 +162,9 @@ def rows_of(background, settings, bank):
         strong, weak = evidence_counts(raw, truth, masks)
         evidence_rows.append([background, seed, f"{100 * strong:.0f} %", f"{100 * weak:.0f} %",
                               f"{raw.timings['total_s']:.1f}", f"{seconds:.1f}"])
-    return maps_rows, evidence_rows
+        energy_rows.append([background, seed, *energy_row(raw, image, truth, found[RECIPE],
+                                                          prior)])
+    return maps_rows, evidence_rows, energy_rows
 
 
 def main():
@@ -115,11 +172,12 @@ def main():
     settings = QUICK if args.quick else FULL
     bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
     started = time.perf_counter()
-    maps_rows, evidence_rows = [], []
+    maps_rows, evidence_rows, energy_rows = [], [], []
     for background in settings["backgrounds"]:
-        found, evidence = rows_of(background, settings, bank)
+        found, evidence, energies = rows_of(background, settings, bank)
         maps_rows += found
         evidence_rows += evidence
+        energy_rows += energies
     maps_table = markdown_table(
         ["background", "seed", "map", *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
          "upper object: inside / precision", "background 'no motion'"], maps_rows)
@@ -127,7 +185,10 @@ def main():
         ["background", "seed", f"background patches favouring a motion by > {STRONG:g} nats",
          f"upper object's patches favouring vertical by < {WEAK:g} nats", "identify s",
          "the three maps s"], evidence_rows)
-    print(maps_table, evidence_table, sep="\n\n", flush=True)
+    energy_table = markdown_table(
+        ["background", "seed", *(f"{name}: patches changed, energy added (nats)"
+                                 for name in CORRECTIONS)], energy_rows)
+    print(maps_table, evidence_table, energy_table, sep="\n\n", flush=True)
     text = "\n".join([
         "# What holds back the moving objects where the recipe misses them", "",
         f"Machine: {machine()}", "",
@@ -140,6 +201,16 @@ def main():
         "it.", "", maps_table, "",
         "The raw map's evidence (log posterior ratios, estimated patches):", "",
         evidence_table, "",
+        "Does the model prefer the recipe's labels to the truth? The energy that "
+        "`regularize` minimises (the raw evidence; the fitted label prior weighed by the "
+        "look and regions of the labels themselves, `appearance_prior(labels=..., "
+        "rounds=1)`; the pairwise costs), added by correcting the recipe's labels where "
+        f"the truth is beyond doubt: the patches more than {MARGIN} grid steps inside an "
+        "object, labelled with another direction, given the object's label; the patches "
+        f"more than {MARGIN} steps from every object, labelled with a motion, given no "
+        "motion; both. A positive figure is a correction that this model rejects: no "
+        "better optimiser would make it.", "",
+        energy_table, "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)

@@ -1,12 +1,16 @@
 """Smoke test of the benchmarks: each script runs in its --quick mode and writes its results."""
 
+import importlib
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import imageio.v3 as iio
+import numpy as np
 import pytest
+
+from blurmap import PSFBank
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
 # the scripts (helpers such as common.py and edge_peer.py are modules they import)
@@ -27,3 +31,26 @@ def test_benchmark_quick_mode_writes_its_tables_and_readable_figures(script, tmp
     assert all("Machine:" in text for text in reports), f"{script}: a report names no machine"
     for figure in tmp_path.glob("*.png"):
         assert iio.imread(figure).ndim == 3, figure.name
+
+
+def test_the_prior_limits_corrections_change_only_the_patches_beyond_doubt(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    limits = importlib.import_module("prior_limits")
+    fig4 = importlib.import_module("fig4_objects")
+    bank = PSFBank.from_spec(fig4.BANK_SPEC)
+    still, up = fig4.label_of(bank, "none", 1), fig4.label_of(bank, "vertical", 4)
+    truth = np.full((30, 30), still)
+    truth[5:20, 5:20] = up
+    labels = truth.copy()
+    labels[10:15, 10:15] = still  # the object's core, 5+ steps inside it
+    labels[5, 5:20] = still  # its outline: within the margin, left alone
+    labels[26:29, 26:29] = fig4.label_of(bank, "horizontal", 3)  # the far background
+    labels[21, 8] = fig4.label_of(bank, "vertical", 6)  # next to the object: left alone
+    found = limits.corrections(labels, truth, bank)
+    filled, cleared, both = (found[name] for name in limits.CORRECTIONS)
+    assert np.array_equal(filled != labels, (labels == still) & (truth == up)
+                          & np.pad(np.ones((9, 9), bool), ((8, 13), (8, 13))))
+    assert np.all(filled[10:15, 10:15] == up) and np.all(filled[5, 5:20] == still)
+    assert np.array_equal(cleared != labels, np.pad(np.ones((3, 3), bool), ((26, 1), (26, 1))))
+    assert np.all(cleared[26:29, 26:29] == still) and cleared[21, 8] == labels[21, 8]
+    assert np.array_equal(both, np.where(filled != labels, filled, cleared))
