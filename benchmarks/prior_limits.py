@@ -43,10 +43,18 @@ from scipy import ndimage
 
 import fig4_objects
 from blurmap import PSFBank, identify, simulate
-from blurmap.appearance import appearance_prior, refine_with_appearance
+from blurmap.appearance import (
+    DEFAULT_WEIGHT,
+    REGION_WEIGHT,
+    appearance_prior,
+    label_log_densities,
+    patch_features,
+    refine_with_appearance,
+    region_log_densities,
+)
 from blurmap.outlines import refine_outlines
 from blurmap.posterior import fitted_label_prior
-from blurmap.regularize import energy, energy_problem
+from blurmap.regularize import energy, energy_problem, unary_from_posterior
 from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 from maps import object_iou
@@ -62,6 +70,7 @@ WEAK = 2.0
 """Nats of raw evidence for the object's direction under which it counts as weak."""
 RECIPE = "recipe (appearance, outlines refined)"
 CORRECTIONS = ("object cores filled", "far background cleared", "both")
+TERMS = ("evidence", "label prior", "look", "regions", "normaliser", "pairwise")
 MARGIN = 3
 """Grid steps from an object's outline beyond which a patch's window lies wholly on one side
 of it (3 steps of 5 px against half a 25-px patch)."""
@@ -94,6 +103,29 @@ def model_energy(raw, image, labels, prior):
     return energy(labels, problem.unary, problem.pairwise, problem.weights)
 
 
+def energy_parts(raw, image, labels, prior):
+    """The terms of :func:`model_energy`: the raw evidence, the label prior, the look and
+    the regions (each times its power in :func:`appearance_prior`), the log of the per-patch
+    normaliser of the weighed prior, and the pairwise costs. Their sum is the energy, but
+    for the floor of 1e-12 on the weighed prior."""
+    n_labels = len(raw.bank)
+    look = label_log_densities(patch_features(image, raw.grid), labels, n_labels)
+    regions = region_log_densities(labels, n_labels)
+    base = -np.log(prior)[:, None, None]
+    logits = -base + DEFAULT_WEIGHT * (look + REGION_WEIGHT * regions)
+    problem = energy_problem(raw, image=image, label_prior=prior)
+
+    def taken(terms):
+        return float(np.take_along_axis(terms, labels[None], axis=0).sum())
+
+    return {"evidence": taken(unary_from_posterior(raw.posterior, where=raw.estimated)),
+            "label prior": taken(base), "look": -DEFAULT_WEIGHT * taken(look),
+            "regions": -DEFAULT_WEIGHT * REGION_WEIGHT * taken(regions),
+            "normaliser": float(np.logaddexp.reduce(logits, axis=0).sum()),
+            "pairwise": energy(labels, np.zeros_like(problem.unary), problem.pairwise,
+                               problem.weights)}
+
+
 def corrections(labels, truth, bank):
     """``labels`` with the objects' cores given their true labels where another direction was
     found, with the far background given no motion where a motion was, and both; with the
@@ -112,16 +144,19 @@ def corrections(labels, truth, bank):
     return dict(zip(CORRECTIONS, (filled, cleared, both), strict=True))
 
 
-def energy_row(raw, image, truth, recipe, prior):
-    """The patches each correction of the recipe's labels changes, and the energy it adds."""
+def energy_rows(raw, image, truth, recipe, prior):
+    """The patches each correction of the recipe's labels changes and the energy it adds;
+    the terms that both corrections together add."""
     centres = at_centres(truth, raw.grid)
     own = model_energy(raw, image, recipe.label, prior)
-    row = []
+    added = []
     for labels in corrections(recipe.label, centres, raw.bank).values():
         changed = int(np.count_nonzero(labels != recipe.label))
-        added = model_energy(raw, image, labels, prior) - own if changed else 0.0
-        row.append(f"{changed}: {added:+.0f}")
-    return row
+        more = model_energy(raw, image, labels, prior) - own if changed else 0.0
+        added.append(f"{changed}: {more:+.0f}")
+    before = energy_parts(raw, image, recipe.label, prior)
+    after = energy_parts(raw, image, labels, prior)  # both
+    return added, [f"{after[term] - before[term]:+.0f}" for term in before]
 
 
 def regularised_maps(raw, image, truth, prior):
@@ -143,7 +178,7 @@ def regularised_maps(raw, image, truth, prior):
 def rows_of(background, settings, bank):
     """The rows of both tables for one background, a row per noise draw (and map)."""
     scene, labels, masks = objects_scene(background, settings["shape"], bank)
-    maps_rows, evidence_rows, energy_rows = [], [], []
+    maps_rows, evidence_rows, energy_rows_, terms_rows = [], [], [], []
     for seed in range(settings["seeds"]):
         image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
         raw = identify(image, bank, patch=settings["patch"], step=settings["step"],
@@ -162,9 +197,10 @@ def rows_of(background, settings, bank):
         strong, weak = evidence_counts(raw, truth, masks)
         evidence_rows.append([background, seed, f"{100 * strong:.0f} %", f"{100 * weak:.0f} %",
                               f"{raw.timings['total_s']:.1f}", f"{seconds:.1f}"])
-        energy_rows.append([background, seed, *energy_row(raw, image, truth, found[RECIPE],
-                                                          prior)])
-    return maps_rows, evidence_rows, energy_rows
+        added, terms = energy_rows(raw, image, truth, found[RECIPE], prior)
+        energy_rows_.append([background, seed, *added])
+        terms_rows.append([background, seed, *terms])
+    return maps_rows, evidence_rows, energy_rows_, terms_rows
 
 
 def main():
@@ -172,12 +208,13 @@ def main():
     settings = QUICK if args.quick else FULL
     bank = PSFBank.from_spec(fig4_objects.BANK_SPEC)
     started = time.perf_counter()
-    maps_rows, evidence_rows, energy_rows = [], [], []
+    maps_rows, evidence_rows, energy_rows, terms_rows = [], [], [], []
     for background in settings["backgrounds"]:
-        found, evidence, energies = rows_of(background, settings, bank)
+        found, evidence, energies, terms = rows_of(background, settings, bank)
         maps_rows += found
         evidence_rows += evidence
         energy_rows += energies
+        terms_rows += terms
     maps_table = markdown_table(
         ["background", "seed", "map", *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
          "upper object: inside / precision", "background 'no motion'"], maps_rows)
@@ -188,7 +225,8 @@ def main():
     energy_table = markdown_table(
         ["background", "seed", *(f"{name}: patches changed, energy added (nats)"
                                  for name in CORRECTIONS)], energy_rows)
-    print(maps_table, evidence_table, energy_table, sep="\n\n", flush=True)
+    terms_table = markdown_table(["background", "seed", *TERMS], terms_rows)
+    print(maps_table, evidence_table, energy_table, terms_table, sep="\n\n", flush=True)
     text = "\n".join([
         "# What holds back the moving objects where the recipe misses them", "",
         f"Machine: {machine()}", "",
@@ -211,6 +249,11 @@ def main():
         "motion; both. A positive figure is a correction that this model rejects: no "
         "better optimiser would make it.", "",
         energy_table, "",
+        "The terms that both corrections add (nats; `energy_parts`): the raw evidence, the "
+        f"fitted label prior, the look and the regions (times {DEFAULT_WEIGHT:g} and "
+        f"{DEFAULT_WEIGHT * REGION_WEIGHT:g}, their powers in `appearance_prior`), the "
+        "log of each patch's normaliser of the weighed prior, the pairwise costs:", "",
+        terms_table, "",
         f"Total time {time.perf_counter() - started:.0f} s.",
     ]) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from blurmap import PSFBank
+from blurmap import PSFBank, identify
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
 # the scripts (helpers such as common.py and edge_peer.py are modules they import)
@@ -54,3 +54,18 @@ def test_the_prior_limits_corrections_change_only_the_patches_beyond_doubt(monke
     assert np.array_equal(cleared != labels, np.pad(np.ones((3, 3), bool), ((26, 1), (26, 1))))
     assert np.all(cleared[26:29, 26:29] == still) and cleared[21, 8] == labels[21, 8]
     assert np.array_equal(both, np.where(filled != labels, filled, cleared))
+
+
+def test_the_prior_limits_energy_terms_sum_to_the_energy_regularize_minimises(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    limits = importlib.import_module("prior_limits")
+    rng = np.random.default_rng(0)
+    image = rng.random((40, 40))
+    raw = identify(image, PSFBank.motion([1, 3]), patch=9, step=4, cache=False)
+    labels = rng.integers(0, 2, size=raw.grid.shape)
+    prior = np.array([0.7, 0.3])
+    terms = limits.energy_parts(raw, image, labels, prior)
+    assert list(terms) == list(limits.TERMS)
+    assert sum(terms.values()) == pytest.approx(limits.model_energy(raw, image, labels, prior),
+                                                rel=1e-9)
+    assert terms["pairwise"] > 0 and terms["label prior"] > 0
