@@ -30,8 +30,9 @@ Each part compares the paper's prior (``s = 0``) with the fitted one on the same
     (``refine_outlines``) and with the label prior weighed by each region's appearance
     (``appearance_prior``; with the outlines, ``refine_with_appearance``); besides the
     IoU, the share of each object's patches labelled with its direction (inside) and the
-    share of the patches of its direction that lie in it (precision); the same on four
-    backgrounds the settings were not chosen on (``HELD_OUT``); the same recipe with each
+    share of the patches of its direction that lie in it (precision); the same on eight
+    backgrounds the settings were not chosen on (``HELD_OUT``, and ``HELD_OUT_LATER``, first
+    run after the settings were fixed); the same recipe with each
     patch's scene allowed to be smoother along one axis (``local_smoothness=True``). Also
     Fig. 1 regularised with and without the label priors (the paper's own bank has a
     no-blur PSF, motion 1 px). Writes ``prior_spectrum.png``: three
@@ -74,16 +75,19 @@ BACKGROUNDS = ("gravel", "brick", "grass", "rocket", "coffee", "chelsea")
 HELD_OUT = ("camera", "astronaut", "moon", "coins")
 """Backgrounds (e) was not tuned on: the fitted prior's share, the band, the windows and the
 rounds were chosen on ``BACKGROUNDS``."""
+HELD_OUT_LATER = ("hubble_deep_field", "immunohistochemistry", "clock", "cell")
+"""scikit-image's other bundled photographs large enough for the scene, first run on it on
+2026-12-24, after every setting of (e) was fixed: nothing was chosen on them since."""
 PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
 FIGURE_PRIORS = {**{name: {"scene_blur": prior} for name, prior in PRIORS.items()},
                  "fitted (auto), local smoothness": {"scene_blur": "auto",
                                                      "local_smoothness": True}}
 """The priors of (b): the options of :func:`blurmap.identify`."""
 NOISE = 0.01
-FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT, "shape": fig4_objects.SHAPE,
-        "patch": fig4_objects.PATCH, "step": fig4_objects.STEP, "seeds": 2, "fig1_scale": 0.5,
-        "stripe": 63, "height": 189, "step2": 7, "photos_every": 4, "downsample": 1,
-        "per_patch_every": 1}
+FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT + HELD_OUT_LATER,
+        "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP,
+        "seeds": 2, "fig1_scale": 0.5, "stripe": 63, "height": 189, "step2": 7,
+        "photos_every": 4, "downsample": 1, "per_patch_every": 1}
 QUICK = {"backgrounds": ("gravel",), "held_out": (), "shape": (120, 112),
          "patch": (15, 15), "step": 5, "seeds": 1, "fig1_scale": 0.25, "stripe": 30,
          "height": 63, "step2": 14, "photos_every": 40, "downsample": 2, "per_patch_every": 4}
@@ -277,6 +281,16 @@ def object_shares(bmap, masks, bank):
     return out
 
 
+def still_share(labels):
+    """The share of ``labels`` that are no motion; NaN where there is none (a background
+    without a textured patch, such as cell's)."""
+    return float(np.mean(labels == 0)) if labels.size else np.nan
+
+
+def percent(share):
+    return "-" if np.isnan(share) else f"{100 * share:.0f} %"
+
+
 def spectrum_rows(background, settings, bank):
     scene, labels, masks = objects_scene(background, settings["shape"], bank)
     grid = {"patch": settings["patch"], "step": settings["step"]}
@@ -292,7 +306,7 @@ def spectrum_rows(background, settings, bank):
             smooth = regularised(raw, image, label_prior)
             iou = object_iou(smooth, masks, bank, every=True)
             shares = object_shares(smooth, masks, bank)
-            found[name].append([np.mean(raw.label[static & raw.estimated] == 0),
+            found[name].append([still_share(raw.label[static & raw.estimated]),
                                 np.mean(smooth.label[static] == 0),
                                 *(iou[o["name"]] for o in fig4_objects.OBJECTS),
                                 *(v for o in fig4_objects.OBJECTS for v in shares[o["name"]]),
@@ -304,7 +318,7 @@ def spectrum_rows(background, settings, bank):
     rows = []
     for name, values in found.items():
         mean = np.mean(values, axis=0)
-        rows.append([background, name, *(f"{100 * v:.0f} %" for v in mean[:2]),
+        rows.append([background, name, *(percent(v) for v in mean[:2]),
                      *(f"{v:.2f}" for v in mean[2:4]),
                      *(f"{100 * v:.0f} / {100 * w:.0f} %" for v, w in zip(
                          mean[4:8:2], mean[5:8:2], strict=True)),
@@ -599,7 +613,9 @@ def main():
         "spectrum alone.", "",
         spectrum, "",
         f"The same on backgrounds the settings above were not chosen on "
-        f"({', '.join(settings['held_out'])}):", "",
+        f"({', '.join(settings['held_out'])}; the last "
+        f"{len(set(HELD_OUT_LATER) & set(settings['held_out']))} first run after every "
+        "setting was fixed):", "",
         held_out, "",
         "Where the IoU is lost (gravel, seed 0): the share of patches labelled with the "
         "lower object's direction (count in brackets), by the share of their window that "

@@ -2,21 +2,26 @@
 against scipy's (of the look and of the regions' positions), its features against a direct
 computation, its rounds, its refusals."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import ndimage, stats
 
-from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
+from blurmap import PatchGrid, PSFBank, identify, outlines, regularize, simulate
 from blurmap.appearance import (
     REGION_WEIGHT,
     AppearancePrior,
+    PrunedRegions,
     appearance_prior,
     label_log_densities,
     patch_features,
+    prune_regions,
     refine_with_appearance,
     region_log_densities,
 )
 from blurmap.outlines import refine_outlines
+from blurmap.regularize import energy, energy_problem
 from blurmap.simulation import patch_truth
 from cli_runs import identify_args, regularization
 from test_outlines import shares
@@ -112,16 +117,17 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
     expected = refine_outlines(bmap, image, label_prior=looks.prior, band_no_blur=None,
                                smoothness=1.5, cache=False)
     found = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
-                                   smoothness=1.5, cache=False)
+                                   smoothness=1.5, prune=False, cache=False)
     assert np.array_equal(found.label, expected.label)
     assert found.regularization["appearance"] == {
         "weight": 0.5, "region_weight": 1.0, "colour": False,
         "label_prior": pytest.approx([0.7, 0.15, 0.15]),
-        "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label))}
+        "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label)),
+        "pruned": None}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
     even = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
-                                  band_no_blur=0.5, smoothness=1.5, cache=False)
+                                  band_no_blur=0.5, smoothness=1.5, prune=False, cache=False)
     assert np.array_equal(even.label, refine_outlines(
         bmap, image, label_prior=looks.prior, smoothness=1.5, cache=False).label)
 
@@ -129,11 +135,11 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
 def test_refine_with_appearance_keeps_the_faint_object_and_drops_the_background(
         faint_object):
     image, bmap, moving = faint_object
-    outlines = shares(refine_outlines(bmap, image, label_prior=0.7, cache=False).label,
-                      moving)  # 0.66 of the object, at a precision of 0.88
+    refined = shares(refine_outlines(bmap, image, label_prior=0.7, cache=False).label,
+                     moving)  # 0.66 of the object, at a precision of 0.88
     found = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
     inside, precision = shares(found.label, moving)  # 0.66, 1.0
-    assert inside > outlines[0] - 0.03 and precision > outlines[1] + 0.08
+    assert inside > refined[0] - 0.03 and precision > refined[1] + 0.08
     assert found.regularization["appearance"]["refinements"] == 2
 
 
@@ -170,6 +176,102 @@ def test_refine_with_appearance_refuses_bad_input(faint_object, change, error, m
     image, bmap, _ = faint_object
     with pytest.raises(error, match=match):
         refine_with_appearance(bmap, image, cache=False, **change)
+
+
+def model_energy(bmap, image, labels, **options):
+    """The energy prune_regions lowers, from its parts: regularize's energy under the
+    label prior weighed by the look and regions of ``labels`` themselves."""
+    looks = appearance_prior(bmap, image, labels=labels, rounds=1, label_prior=0.7).prior
+    problem = energy_problem(bmap, image=image, label_prior=looks, **options)
+    return energy(labels, problem.unary, problem.pairwise, problem.weights)
+
+
+def without(labels, region):
+    return np.where(region, 0, labels)
+
+
+@pytest.fixture(scope="module")
+def false_block(faint_object):
+    """The faint object's labels from refine_with_appearance (the part its blur is seen
+    on) and a block of motion 3 px in the static corner, where nothing moves."""
+    image, bmap, moving = faint_object
+    found = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, cache=False)
+    block = np.zeros_like(moving)
+    block[:4, :4] = True
+    assert not (block & moving).any() and not (found.label[:6, :6] != 0).any()
+    return image, bmap, found.label != 0, np.where(block, 1, found.label), block
+
+
+def test_prune_regions_removes_the_false_block_and_keeps_the_object(false_block):
+    image, bmap, found, labels, block = false_block
+    pruned = prune_regions(bmap, image, labels, label_prior=0.7)
+    assert isinstance(pruned, PrunedRegions)
+    assert pruned.removed == [16] and np.array_equal(pruned.labels, without(labels, block))
+    assert pruned.energy == pytest.approx(model_energy(bmap, image, pruned.labels), rel=1e-12)
+    assert pruned.energy < model_energy(bmap, image, labels)
+    # no region left lowers the energy: the object's removal raises it
+    assert model_energy(bmap, image, without(pruned.labels, found)) > pruned.energy
+
+
+def test_prune_regions_takes_the_pairwise_options(false_block):
+    image, bmap, _, labels, block = false_block
+    pruned = prune_regions(bmap, image, labels, label_prior=0.7, smoothness=3.0)
+    assert pruned.energy == pytest.approx(
+        model_energy(bmap, image, pruned.labels, smoothness=3.0), rel=1e-12)
+
+
+def test_prune_regions_leaves_labels_with_no_region_to_remove(faint_object):
+    image, bmap, moving = faint_object
+    still = np.zeros(bmap.grid.shape, int)
+    pruned = prune_regions(bmap, image, still, label_prior=0.7)
+    assert pruned.removed == [] and np.array_equal(pruned.labels, still)
+
+
+def test_refine_with_appearance_prunes_its_last_map(faint_object):
+    image, bmap, _ = faint_object
+    kept = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, cache=False)
+    found = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
+    expected = prune_regions(bmap, image, kept.label, label_prior=0.7)
+    assert found.regularization["appearance"]["pruned"] == expected.removed
+    assert np.array_equal(found.label, expected.labels)
+
+
+def test_a_pruned_map_records_its_energy_and_its_posterior_given_the_neighbours(
+        false_block, monkeypatch):
+    image, bmap, _, labels, _ = false_block
+    refined = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, cache=False)
+    # every refinement gives the labels with the false block
+    monkeypatch.setattr(outlines, "_refine_outlines",
+                        lambda *args, **kwargs: with_labels(refined, labels))
+    found = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
+                                   cache=False)
+    assert found.regularization["appearance"]["pruned"] == [16]
+    assert found.regularization["energy"] == pytest.approx(
+        model_energy(bmap, image, found.label), rel=1e-12)
+    assert found.regularization["outlines"] == refined.regularization["outlines"]
+    assert np.allclose(found.posterior.sum(axis=0), 1.0)
+    assert found.timings["appearance_s"] > 0 and "outlines_s" in found.timings
+
+
+def with_labels(bmap, labels):
+    return dataclasses.replace(bmap, label=labels, regularization=dict(bmap.regularization),
+                               timings=dict(bmap.timings))
+
+
+@pytest.mark.parametrize(("bank", "labels", "error", "match"), [
+    (PSFBank.motion([2, 3]), None, ValueError, "no-blur"),
+    (None, np.zeros((3, 3), int), ValueError, "shape"),
+    (None, "labels", TypeError, "ints"),
+])
+def test_prune_regions_refuses_bad_input(faint_object, bank, labels, error, match):
+    image, bmap, _ = faint_object
+    if bank is not None:
+        bmap = identify(image, bank, patch=15, step=6, cache=False)
+        labels = np.zeros(bmap.grid.shape, int)
+    with pytest.raises(error, match=match):
+        prune_regions(bmap, image, labels)
+    with pytest.raises(TypeError, match="BlurMap"):
+        prune_regions("map", image, labels)
 
 
 def test_refine_with_appearance_refuses_what_is_not_a_map(faint_object):

@@ -14,7 +14,9 @@ positions of each of its connected regions (:func:`region_log_densities`), so th
 inside a region's extent leans to its label and an arm reaching out of it does not.
 :func:`refine_with_appearance` fits it to the regions of
 :func:`blurmap.outlines.refine_outlines` instead, whose outlines are closer, and refines
-them again under it, the outlines' patches included.
+them again under it, the outlines' patches included; last, :func:`prune_regions` removes
+the blurred regions whose removal lowers the energy of the map under the look of its own
+regions.
 """
 
 import time
@@ -28,9 +30,12 @@ from .checks import as_float_channels, as_float_image, check_count, check_real
 from .maps import BlurMap
 from .posterior import check_probability
 from .regularize import (
+    Solution,
     _check_image,
     _check_label_prior,
     _softmax_of_negative,
+    energy,
+    energy_problem,
     label_prior_record,
     regularize,
 )
@@ -88,6 +93,20 @@ class AppearancePrior(NamedTuple):
     """Rounds run."""
     settled: bool
     """Whether the labels stopped changing within ``rounds``."""
+
+
+class PrunedRegions(NamedTuple):
+    """What :func:`prune_regions` found."""
+
+    labels: np.ndarray
+    """(rows, cols): the labels with the regions removed."""
+    removed: list
+    """The patches of each region removed, in the order of their removal."""
+    energy: float
+    """The energy of ``labels`` (see :func:`prune_regions`)."""
+    unary: np.ndarray
+    """(K, rows, cols): its unary, the raw evidence under the label prior weighed by the
+    look and regions of ``labels``."""
 
 
 def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFAULT_WEIGHT,
@@ -203,7 +222,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
                            weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT,
                            refinements=DEFAULT_REFINEMENTS,
                            band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
-                           rounds=outlines.DEFAULT_ROUNDS, cache=True,
+                           rounds=outlines.DEFAULT_ROUNDS, prune=True, cache=True,
                            **regularize_options):
     """A regularised map with its outlines refined, then refined again under the look of
     the regions found.
@@ -212,7 +231,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     regions; each refinement fits :func:`appearance_prior` to the last map's regions
     (``labels=``, one round) and refines the outlines again under it, by default with the
     patches near the outlines under it too. It stops after ``refinements`` or when the
-    labels repeat.
+    labels repeat. Last, :func:`prune_regions` removes the blurred regions whose removal
+    lowers the energy of the map under the look of its own regions.
 
     Parameters
     ----------
@@ -239,6 +259,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     patch, reach, rounds, cache : optional
         Those of every :func:`blurmap.outlines.refine_outlines` (``rounds``: its rounds of
         rescoring, within each refinement); the smaller windows are scored once.
+    prune : bool, optional
+        Whether to remove, last, the regions that :func:`prune_regions` removes (default
+        True).
     **regularize_options
         Passed to every refinement: :func:`blurmap.regularize`'s ``smoothness``,
         ``pairwise``, ``solver``, ``connectivity``, ``iterations``.
@@ -249,9 +272,12 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         The last refinement's map, with ``regularization["appearance"]``: ``weight``,
         ``region_weight``,
         ``colour``, ``label_prior`` (the one the look weighs, as ``regularize`` records
-        it), ``refinements`` (those run) and ``settled`` (whether the last one gave the
-        labels back); ``timings["appearance_s"]``: the seconds after the first
-        refinement.
+        it), ``refinements`` (those run), ``settled`` (whether the last one gave the
+        labels back) and ``pruned`` (the patches of each region removed; None without
+        ``prune``); ``timings["appearance_s"]``: the seconds after the first
+        refinement. Where a region was removed, ``regularization["energy"]`` is
+        :func:`prune_regions`' and each patch's posterior is that given its neighbours'
+        labels under its unary (:func:`blurmap.regularize`'s ``conditional_posterior``).
 
     Raises
     ------
@@ -268,6 +294,15 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     2026-12-15), and lowered astronaut's upper object from 0.51 to 0.39; on the oriented
     textures of ``benchmarks/aperture.py`` it moved the backgrounds from 71.2 to 77.5 %
     and the objects from 81.2 to 75.9 %.
+
+    The refinements stop at labels their own rounds repeat, not at the least energy of
+    the model they refine; :func:`prune_regions` searches that energy over whole regions,
+    which no round of outlines moves. On the Fig. 4 scenes of ``benchmarks/prior.py`` (e),
+    three noise draws of fourteen backgrounds (the recipe's raw maps; scratch,
+    2026-12-24), it removed the flag's out-of-focus star field on astronaut's first draw
+    (121 patches: upper object 0.63 -> 0.81, background 78 -> 100 %) and 1 to 18 patches
+    on 14 other draws (chelsea's third draw: lower object 0.79 -> 0.81), and lowered no
+    IoU nor background share.
 
     Examples
     --------
@@ -315,12 +350,150 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         found = refined(prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
+    removed = None
+    if prune:
+        problem = energy_problem(bmap, image=grey, **regularize_options)
+        pruned = _pruned(problem, cost_of_base, features, current.label, weight,
+                         region_weight)
+        removed = pruned.removed
+        if removed:
+            current = _pruned_map(problem, pruned, current)
     current.regularization["appearance"] = {
         "weight": weight, "region_weight": region_weight, "colour": channel_axis is not None,
         "label_prior": label_prior_record(base),
-        "refinements": done, "settled": settled}
+        "refinements": done, "settled": settled, "pruned": removed}
     current.timings["appearance_s"] = time.perf_counter() - started
     return current
+
+
+def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
+                  weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT, **regularize_options):
+    """The labels with the blurred regions whose removal lowers the map's energy removed.
+
+    A region is a connected set of patches (4-connected on the grid) whose labels are
+    blurs of one family of the bank. The energy of labels ``L`` is that which
+    :func:`blurmap.regularize` minimises, under ``label_prior`` weighed by the look and
+    regions of ``L`` itself (:func:`appearance_prior` with ``labels=L``, one round). Each
+    round removes the region whose removal (its patches given the no-blur label of their
+    family) lowers that energy most, refitting the look to what is left, until none does.
+
+    A region whose blur only its own look and position hold (a static out-of-focus texture
+    read as a motion, set apart from the objects) goes; one whose evidence holds it stays.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A map from :func:`blurmap.identify` (or a regularised one: its raw map is used), with
+        a bank that holds a no-blur PSF.
+    image : array_like
+        The image ``bmap`` was identified on, grey or colour (``channel_axis``), as for
+        :func:`appearance_prior`.
+    labels : array_like (rows, cols) of int
+        The labels to prune, e.g. those of :func:`refine_with_appearance` with
+        ``prune=False``.
+    channel_axis : int, optional
+        The axis of the colour channels; default a grey image.
+    label_prior : float or array_like, optional
+        As in :func:`blurmap.regularize`: the prior the look weighs.
+    weight, region_weight : float, optional
+        The powers of :func:`appearance_prior`.
+    **regularize_options
+        :func:`blurmap.regularize`'s ``smoothness``, ``pairwise``, ``connectivity``: the
+        pairwise part of the energy.
+
+    Returns
+    -------
+    PrunedRegions
+        The labels, the patches of each region removed, their energy and its unary.
+
+    Raises
+    ------
+    ValueError, TypeError
+        A bank without a no-blur PSF, labels of another shape or out of the bank, and as
+        :func:`appearance_prior`.
+
+    Notes
+    -----
+    With ``U_p(k; L)`` the unary of :func:`blurmap.regularize` under the prior weighed by
+    the look and regions of ``L`` (``-log`` of the raw posterior times that prior) and
+    ``V`` the pairwise costs, the energy is::
+
+        E(L) = sum_p U_p(L_p; L) + sum_(p,q) w_pq V(L_p, L_q)
+
+    The rounds only lower it; each costs one evaluation of ``E`` per region.
+
+    Examples
+    --------
+    A patch of faint texture read as motion, far from the static texture's edge, against
+    a map that calls it a region of its own:
+
+    >>> from blurmap import PSFBank, identify
+    >>> image = np.random.default_rng(2).random((48, 48))
+    >>> bmap = identify(image, PSFBank.motion([1, 3]), patch=9, step=4, cache=False)
+    >>> labels = np.zeros(bmap.grid.shape, int)
+    >>> labels[4:7, 4:7] = 1
+    >>> pruned = prune_regions(bmap, image, labels, label_prior=0.7)
+    >>> pruned.removed, int(pruned.labels.max())
+    ([9], 0)
+    """
+    if not isinstance(bmap, BlurMap):
+        raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
+    outlines._sharp_labels(bmap)
+    grey, means = _checked_images(image, channel_axis, bmap.grid)
+    labels = _checked_labels(labels, bmap)
+    weight = check_real(weight, "weight", low=0.0)
+    region_weight = check_real(region_weight, "region_weight", low=0.0)
+    base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
+    cost_of_base = _cost_of(base if base is not None
+                            else np.full(len(bmap.bank), 1.0 / len(bmap.bank)))
+    problem = energy_problem(bmap, image=grey, **regularize_options)
+    return _pruned(problem, cost_of_base, patch_features(grey, bmap.grid, means=means),
+                   labels, weight, region_weight)
+
+
+def _pruned(problem, cost_of_base, features, labels, weight, region_weight):
+    """:func:`prune_regions` on an energy problem without a label prior."""
+    bank = problem.bmap.bank
+    sharp = bank.no_blur()
+    no_blur_of = outlines._sharp_of(bank, sharp)
+    family = bank.family_ranks()[0]
+    blurred = ~np.isin(np.arange(len(bank)), sharp)
+
+    def scored(candidate):
+        prior = _weighed_prior(cost_of_base, features, candidate, weight, region_weight)
+        unary = problem.unary - np.log(prior)
+        return energy(candidate, unary, problem.pairwise, problem.weights), unary
+
+    current = np.asarray(labels)
+    least, unary = scored(current)
+    removed = []
+    while True:
+        trials = []
+        for kind in np.unique(family[blurred]):
+            regions, count = ndimage.label(blurred[current] & (family[current] == kind))
+            for region in range(1, count + 1):
+                inside = regions == region
+                candidate = np.where(inside, no_blur_of[current], current)
+                trials.append((*scored(candidate), candidate, int(inside.sum())))
+        if not trials:
+            break
+        found, found_unary, candidate, size = min(trials, key=lambda trial: trial[0])
+        if found >= least:
+            break
+        least, unary, current = found, found_unary, candidate
+        removed.append(size)
+    return PrunedRegions(current, removed, float(least), unary)
+
+
+def _pruned_map(problem, pruned, refined):
+    """The BlurMap of the pruned labels, with ``refined``'s records and timings."""
+    solution = Solution(pruned.labels, None, pruned.energy, 0)
+    out = problem.labelled_map(solution, unary=pruned.unary, started=time.perf_counter(),
+                               label_prior="per patch",
+                               outlines=refined.regularization.get("outlines"))
+    out.timings.clear()
+    out.timings.update(refined.timings)
+    return out
 
 
 def patch_features(image, grid, *, means=None):
