@@ -301,7 +301,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     three noise draws of fourteen backgrounds (the recipe's raw maps; scratch,
     2026-12-24), it removed the flag's out-of-focus star field on astronaut's first draw
     (121 patches: upper object 0.63 -> 0.81, background 78 -> 100 %) and 1 to 18 patches
-    on 14 other draws (chelsea's third draw: lower object 0.79 -> 0.81), and lowered no
+    on 11 other draws (chelsea's third draw: lower object 0.79 -> 0.81), and lowered no
     IoU nor background share.
 
     Examples
