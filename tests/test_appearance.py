@@ -541,7 +541,13 @@ def test_cli_appearance(tmp_path, faint_object):
                                       label_prior=0.7, cache=False)
     assert np.array_equal(BlurMap.load(tmp_path / "again" / "blurmap.npz").label,
                           expected.label)
+    assert again["appearance"]["pruned"] == expected.regularization["appearance"]["pruned"]
+    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
+                 "0.7", "--no-prune", "--no-cache", "--out", str(tmp_path / "kept")]) == 0
+    assert regularization(tmp_path / "kept")["appearance"]["pruned"] is None
     bad = tmp_path / "bad"
+    assert main(["regularize", str(out), "--appearance", "--no-prune", "--no-cache",
+                 "--out", str(bad)]) == 2
     assert main([*common, "--appearance", "--out", str(bad)]) == 2
     assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",
                  str(bad)]) == 2

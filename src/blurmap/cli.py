@@ -150,6 +150,10 @@ def _refinement_options(p):
                         "contrast, gradient energy; needs the image; with --outlines, "
                         "fitted to the refined map's regions, which are refined again "
                         "under it: blurmap.appearance.refine_with_appearance)")
+    p.add_argument("--no-prune", action="store_true",
+                   help="with --appearance --outlines: keep the regions of blur that only "
+                        "their own look and position hold (by default removed: "
+                        "blurmap.appearance.prune_regions)")
 
 
 def _parser():
@@ -378,6 +382,9 @@ def _label_prior(args, bank):
     if args.fitted_prior and args.no_blur_prior is None:
         raise CommandError("--fitted-prior fits the blurs' shares beside a fixed no-blur "
                            "prior: give --no-blur-prior P too")
+    if args.no_prune and not (args.appearance and args.outlines):
+        raise CommandError("--no-prune keeps the regions that --appearance --outlines would "
+                           "prune: give both")
     if args.outlines and not bank.no_blur():
         raise CommandError("--outlines places the outlines of blurred regions over sharp "
                            "ones: the bank needs a no-blur PSF (e.g. box:1-10)")
@@ -425,7 +432,7 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
         regularized = refine_with_appearance(bmap, looked["image"],
                                              channel_axis=looked["channel_axis"],
                                              label_prior=label_prior, smoothness=smoothness,
-                                             cache=cache)
+                                             prune=not args.no_prune, cache=cache)
         regularized.regularization["appearance"]["fitted to"] = "the refined map"
     elif args.appearance:
         looks = appearance_prior(bmap, looked["image"], channel_axis=looked["channel_axis"],
