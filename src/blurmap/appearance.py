@@ -424,8 +424,8 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
 
     Examples
     --------
-    A patch of faint texture read as motion, far from the static texture's edge, against
-    a map that calls it a region of its own:
+    A sharp random image, and labels that call a 3 x 3 block of its patches a motion of
+    3 px, which nothing in the image holds:
 
     >>> from blurmap import PSFBank, identify
     >>> image = np.random.default_rng(2).random((48, 48))
