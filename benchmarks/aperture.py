@@ -22,7 +22,7 @@ map with local smoothness (``identify(..., local_smoothness=True)``): the option
 moving objects over a static scene, see ``prior.py`` (e).
 
 Writes ``aperture.md`` and ``aperture.png`` (the boards everywhere: image, truth,
-regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: three
+regularised labels before and after, ambiguous patches) under ``--out``. ``--quick``: two
 small scenes.
 
 Usage: python aperture.py [--quick] [--out DIR]
@@ -112,7 +112,7 @@ def scenes(shape, quick):
     natural = [("gravel", "grass", "chelsea"), ("brick", "grass", "coffee"),
                ("grass", "rocket", "chelsea"), ("coffee", "gravel", "astronaut")]
     for k, (back, lower, upper) in enumerate(natural[:1] if quick else natural):
-        for oblique in (False, True):
+        for oblique in (True,) if quick else (False, True):
             kind = "oblique boards" if oblique else "boards"
             out[f"{back} / {lower} / {upper}, in cells with {kind}"] = (
                 in_cells(texture(back, shape), boards(shape, 10 + k, oblique=oblique), k, 50),
@@ -273,7 +273,7 @@ def figure(example, bank, title):
 
 
 def main():
-    parser = benchmark_parser(__doc__, "three small scenes, seconds")
+    parser = benchmark_parser(__doc__, "two small scenes, seconds")
     args = parser.parse_args()
     settings = dict(QUICK) if args.quick else {"shape": SHAPE, "patch": PATCH, "step": STEP}
     bank = PSFBank.from_spec(BANK_SPEC)

@@ -23,7 +23,7 @@ with a Gaussian bank (the defaults for photographs: several scales, the noise fl
 the float image under ``scene_blur="sharpest"`` (a fit, a pilot map, its sharp windows read
 from the array, the map again); the labels and costs against the in-memory map's.
 
-Writes ``scale.md`` under ``--out``. ``--quick``: 4 frames of 256 x 256 (else 24 of
+Writes ``scale.md`` under ``--out``. ``--quick``: 2 frames of 256 x 256 (else 24 of
 512 x 512), a 1000 x 1000 store, a 512 x 512 overhead image.
 
 Usage: python scale.py [--quick] [--out DIR] [--side 20000]
@@ -234,7 +234,7 @@ def main():
     parser.add_argument("--side", type=int, default=None,
                         help="side of the Zarr image (default 20000, --quick 1000)")
     args = parser.parse_args()
-    count, side = (4, 256) if args.quick else (24, 512)
+    count, side = (2, 256) if args.quick else (24, 512)
     large = args.side or (1000 if args.quick else 20000)
     overhead = 512 if args.quick else 2048
     folder = Path(tempfile.mkdtemp(prefix="blurmap_scale_"))
