@@ -24,9 +24,13 @@ $(VENV)/.installed-bench: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(VENV)/bin/blurmap demo --out demo_output
 
+# One BLAS thread per test worker: each worker has a core, and BLAS threads spinning on the
+# other's cost more than they gain (2 cores: 288 -> 228 s). The tests that need several
+# threads ask for them (workers=, Execution(workers=...)).
 test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks
-	$(PY) -m pytest -n auto --dist worksteal src tests
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+		$(PY) -m pytest -n auto --dist worksteal src tests
 
 # Every table and figure of benchmarks/results, from scratch: an empty decomposition cache,
 # so that every timing and the total (under 30 min on 2 cores) are those of a fresh clone.
