@@ -48,6 +48,7 @@ from blurmap.appearance import (
     REGION_WEIGHT,
     appearance_prior,
     label_log_densities,
+    labels_energy,
     patch_features,
     refine_with_appearance,
     region_log_densities,
@@ -95,19 +96,11 @@ def evidence_counts(raw, truth, masks):
     return np.mean(moving[static] > STRONG), np.mean(vertical[upper] < WEAK)
 
 
-def model_energy(raw, image, labels, prior):
-    """The energy :func:`blurmap.regularize` gives ``labels`` under ``prior`` weighed by the
-    look and regions of ``labels`` themselves (:func:`appearance_prior`, one round)."""
-    looks = appearance_prior(raw, image, labels=labels, rounds=1, label_prior=prior).prior
-    problem = energy_problem(raw, image=image, label_prior=looks)
-    return energy(labels, problem.unary, problem.pairwise, problem.weights)
-
-
 def energy_parts(raw, image, labels, prior):
-    """The terms of :func:`model_energy`: the raw evidence, the label prior, the look and
-    the regions (each times its power in :func:`appearance_prior`), the log of the per-patch
-    normaliser of the weighed prior, and the pairwise costs. Their sum is the energy, but
-    for the floor of 1e-12 on the weighed prior."""
+    """The terms of :func:`blurmap.appearance.labels_energy`: the raw evidence, the label
+    prior, the look and the regions (each times its power in :func:`appearance_prior`), the
+    log of the per-patch normaliser of the weighed prior, and the pairwise costs. Their sum
+    is the energy, but for the floor of 1e-12 on the weighed prior."""
     n_labels = len(raw.bank)
     look = label_log_densities(patch_features(image, raw.grid), labels, n_labels)
     regions = region_log_densities(labels, n_labels)
@@ -144,18 +137,18 @@ def corrections(labels, truth, bank):
     return dict(zip(CORRECTIONS, (filled, cleared, both), strict=True))
 
 
-def energy_rows(raw, image, truth, recipe, prior):
+def energy_changes(raw, image, truth, recipe, prior):
     """The patches each correction of the recipe's labels changes and the energy it adds;
     the terms that both corrections together add."""
-    centres = at_centres(truth, raw.grid)
-    own = model_energy(raw, image, recipe.label, prior)
+    corrected = corrections(recipe.label, at_centres(truth, raw.grid), raw.bank)
+    own = labels_energy(raw, image, recipe.label, label_prior=prior)
     added = []
-    for labels in corrections(recipe.label, centres, raw.bank).values():
+    for labels in corrected.values():
         changed = int(np.count_nonzero(labels != recipe.label))
-        more = model_energy(raw, image, labels, prior) - own if changed else 0.0
+        more = labels_energy(raw, image, labels, label_prior=prior) - own if changed else 0.0
         added.append(f"{changed}: {more:+.0f}")
     before = energy_parts(raw, image, recipe.label, prior)
-    after = energy_parts(raw, image, labels, prior)  # both
+    after = energy_parts(raw, image, corrected["both"], prior)
     return added, [f"{after[term] - before[term]:+.0f}" for term in before]
 
 
@@ -178,7 +171,7 @@ def regularised_maps(raw, image, truth, prior):
 def rows_of(background, settings, bank):
     """The rows of both tables for one background, a row per noise draw (and map)."""
     scene, labels, masks = objects_scene(background, settings["shape"], bank)
-    maps_rows, evidence_rows, energy_rows_, terms_rows = [], [], [], []
+    maps_rows, evidence_rows, energy_rows, terms_rows = [], [], [], []
     for seed in range(settings["seeds"]):
         image, truth = simulate(scene, bank, labels=labels, noise=NOISE, seed=seed)
         raw = identify(image, bank, patch=settings["patch"], step=settings["step"],
@@ -197,10 +190,10 @@ def rows_of(background, settings, bank):
         strong, weak = evidence_counts(raw, truth, masks)
         evidence_rows.append([background, seed, f"{100 * strong:.0f} %", f"{100 * weak:.0f} %",
                               f"{raw.timings['total_s']:.1f}", f"{seconds:.1f}"])
-        added, terms = energy_rows(raw, image, truth, found[RECIPE], prior)
-        energy_rows_.append([background, seed, *added])
+        added, terms = energy_changes(raw, image, truth, found[RECIPE], prior)
+        energy_rows.append([background, seed, *added])
         terms_rows.append([background, seed, *terms])
-    return maps_rows, evidence_rows, energy_rows_, terms_rows
+    return maps_rows, evidence_rows, energy_rows, terms_rows
 
 
 def main():

@@ -15,6 +15,7 @@ from blurmap.appearance import (
     PrunedRegions,
     appearance_prior,
     label_log_densities,
+    labels_energy,
     patch_features,
     prune_regions,
     refine_with_appearance,
@@ -208,6 +209,8 @@ def test_prune_regions_removes_the_false_block_and_keeps_the_object(false_block)
     assert isinstance(pruned, PrunedRegions)
     assert pruned.removed == [16] and np.array_equal(pruned.labels, without(labels, block))
     assert pruned.energy == pytest.approx(model_energy(bmap, image, pruned.labels), rel=1e-12)
+    assert labels_energy(bmap, image, labels, label_prior=0.7) == pytest.approx(
+        model_energy(bmap, image, labels), rel=1e-12)
     assert pruned.energy < model_energy(bmap, image, labels)
     # no region left lowers the energy: the object's removal raises it
     assert model_energy(bmap, image, without(pruned.labels, found)) > pruned.energy
@@ -272,6 +275,8 @@ def test_prune_regions_refuses_bad_input(faint_object, bank, labels, error, matc
         prune_regions(bmap, image, labels)
     with pytest.raises(TypeError, match="BlurMap"):
         prune_regions("map", image, labels)
+    with pytest.raises(TypeError, match="BlurMap"):
+        labels_energy("map", image, labels)
 
 
 def test_refine_with_appearance_refuses_what_is_not_a_map(faint_object):

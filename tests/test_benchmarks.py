@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from blurmap import PSFBank, identify
+from blurmap.appearance import labels_energy
 
 BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
 # the scripts (helpers such as common.py and edge_peer.py are modules they import)
@@ -66,6 +67,6 @@ def test_the_prior_limits_energy_terms_sum_to_the_energy_regularize_minimises(mo
     prior = np.array([0.7, 0.3])
     terms = limits.energy_parts(raw, image, labels, prior)
     assert list(terms) == list(limits.TERMS)
-    assert sum(terms.values()) == pytest.approx(limits.model_energy(raw, image, labels, prior),
-                                                rel=1e-9)
+    assert sum(terms.values()) == pytest.approx(
+        labels_energy(raw, image, labels, label_prior=prior), rel=1e-9)
     assert terms["pairwise"] > 0 and terms["label prior"] > 0

@@ -439,16 +439,64 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
     outlines._sharp_labels(bmap)
+    problem, cost_of_base, features, weight, region_weight = _energy_model(
+        bmap, image, channel_axis, label_prior, weight, region_weight, regularize_options)
+    return _pruned(problem, cost_of_base, features, _checked_labels(labels, bmap), weight,
+                   region_weight)
+
+
+def labels_energy(bmap, image, labels, *, channel_axis=None, label_prior=None,
+                  weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT, **regularize_options):
+    """The energy :func:`prune_regions` lowers, of ``labels``: that which
+    :func:`blurmap.regularize` minimises under ``label_prior`` weighed by the look and
+    regions of ``labels`` themselves (:func:`appearance_prior` with ``labels=``, one round).
+
+    Parameters are those of :func:`prune_regions`; the bank need not hold a no-blur PSF.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify
+    >>> image = np.random.default_rng(2).random((48, 48))
+    >>> bmap = identify(image, PSFBank.motion([1, 3]), patch=9, step=4, cache=False)
+    >>> still = np.zeros(bmap.grid.shape, int)
+    >>> moving = still.copy()
+    >>> moving[4:7, 4:7] = 1
+    >>> bool(labels_energy(bmap, image, still, label_prior=0.7)
+    ...      < labels_energy(bmap, image, moving, label_prior=0.7))
+    True
+    """
+    if not isinstance(bmap, BlurMap):
+        raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
+    model = _energy_model(bmap, image, channel_axis, label_prior, weight, region_weight,
+                          regularize_options)
+    return _energy_of(*model, _checked_labels(labels, bmap))[0]
+
+
+def _energy_model(bmap, image, channel_axis, label_prior, weight, region_weight,
+                  regularize_options):
+    """The checked terms of :func:`labels_energy` that do not depend on the labels: the
+    energy problem without a label prior, the cost of the base prior, the features, the
+    powers."""
     grey, means = _checked_images(image, channel_axis, bmap.grid)
-    labels = _checked_labels(labels, bmap)
     weight = check_real(weight, "weight", low=0.0)
     region_weight = check_real(region_weight, "region_weight", low=0.0)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_of_base = _cost_of(base if base is not None
                             else np.full(len(bmap.bank), 1.0 / len(bmap.bank)))
     problem = energy_problem(bmap, image=grey, **regularize_options)
-    return _pruned(problem, cost_of_base, patch_features(grey, bmap.grid, means=means),
-                   labels, weight, region_weight)
+    return (problem, cost_of_base, patch_features(grey, bmap.grid, means=means), weight,
+            region_weight)
+
+
+def _energy_of(problem, cost_of_base, features, weight, region_weight, labels):
+    """The energy of ``labels`` under the prior weighed by their own look, and its unary."""
+    prior = _weighed_prior(cost_of_base, features, labels, weight, region_weight)
+    unary = problem.unary - np.log(prior)
+    return energy(labels, unary, problem.pairwise, problem.weights), unary
 
 
 def _pruned(problem, cost_of_base, features, labels, weight, region_weight):
@@ -460,9 +508,7 @@ def _pruned(problem, cost_of_base, features, labels, weight, region_weight):
     blurred = ~np.isin(np.arange(len(bank)), sharp)
 
     def scored(candidate):
-        prior = _weighed_prior(cost_of_base, features, candidate, weight, region_weight)
-        unary = problem.unary - np.log(prior)
-        return energy(candidate, unary, problem.pairwise, problem.weights), unary
+        return _energy_of(problem, cost_of_base, features, weight, region_weight, candidate)
 
     current = np.asarray(labels)
     least, unary = scored(current)
