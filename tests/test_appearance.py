@@ -124,7 +124,7 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
         "weight": 0.5, "region_weight": 1.0, "colour": False,
         "label_prior": pytest.approx([0.7, 0.15, 0.15]),
         "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label)),
-        "pruned": None}
+        "pruned": None, "defocus": None}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
     even = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,

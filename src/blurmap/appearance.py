@@ -27,6 +27,7 @@ from scipy import ndimage
 
 from . import outlines
 from .checks import as_float_channels, as_float_image, check_count, check_real
+from .defocus import DefocusEvidence, defocus_evidence
 from .maps import BlurMap
 from .posterior import check_probability
 from .regularize import (
@@ -106,7 +107,11 @@ class PrunedRegions(NamedTuple):
     """The energy of ``labels`` (see :func:`prune_regions`)."""
     unary: np.ndarray
     """(K, rows, cols): its unary, the raw evidence under the label prior weighed by the
-    look and regions of ``labels``."""
+    look and regions of ``labels`` (and, with ``defocus``, the static patches' evidence
+    of the defocus their regions were given)."""
+    defocus: list | None = None
+    """With ``defocus=``: per region removed, the value of the defocus PSF it was given,
+    None where it was given the no-blur PSF; None without."""
 
 
 def appearance_prior(bmap, image, *, channel_axis=None, labels=None, weight=DEFAULT_WEIGHT,
@@ -222,8 +227,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
                            weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT,
                            refinements=DEFAULT_REFINEMENTS,
                            band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
-                           rounds=outlines.DEFAULT_ROUNDS, prune=True, cache=True,
-                           **regularize_options):
+                           rounds=outlines.DEFAULT_ROUNDS, prune=True, defocus=None,
+                           cache=True, **regularize_options):
     """A regularised map with its outlines refined, then refined again under the look of
     the regions found.
 
@@ -262,6 +267,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     prune : bool, optional
         Whether to remove, last, the regions that :func:`prune_regions` removes (default
         True).
+    defocus : BlurMap or DefocusEvidence, optional
+        As in :func:`prune_regions`: the static regions may be out of focus by one of its
+        PSFs (needs ``prune``).
     **regularize_options
         Passed to every refinement: :func:`blurmap.regularize`'s ``smoothness``,
         ``pairwise``, ``solver``, ``connectivity``, ``iterations``.
@@ -274,7 +282,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         ``colour``, ``label_prior`` (the one the look weighs, as ``regularize`` records
         it), ``refinements`` (those run), ``settled`` (whether the last one gave the
         labels back) and ``pruned`` (the patches of each region removed; None without
-        ``prune``); ``timings["appearance_s"]``: the seconds after the first
+        ``prune``) and ``defocus`` (the value of the defocus PSF each removed region was
+        given, None for sharp; None without ``defocus``); ``timings["appearance_s"]``: the
+        seconds after the first
         refinement. Where a region was removed, ``regularization["energy"]`` is
         :func:`prune_regions`' and each patch's posterior is that given its neighbours'
         labels under its unary (:func:`blurmap.regularize`'s ``conditional_posterior``).
@@ -331,6 +341,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     weight = check_real(weight, "weight", low=0.0)
     region_weight = check_real(region_weight, "region_weight", low=0.0)
     refinements = check_count(refinements, "refinements", minimum=1)
+    if defocus is not None and not prune:
+        raise ValueError("defocus is weighed by the pruning: it needs prune=True")
+    evidence = _defocus_of(bmap, defocus)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_of_base = _cost_of(base if base is not None
                             else np.full(len(bmap.bank), 1.0 / len(bmap.bank)))
@@ -350,24 +363,25 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         found = refined(prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
-    removed = None
+    removed = defocused = None
     if prune:
         problem = energy_problem(bmap, image=grey, **regularize_options)
         pruned = _pruned(problem, cost_of_base, features, current.label, weight,
-                         region_weight)
-        removed = pruned.removed
+                         region_weight, evidence)
+        removed, defocused = pruned.removed, pruned.defocus
         if removed:
             current = _pruned_map(problem, pruned, current)
     current.regularization["appearance"] = {
         "weight": weight, "region_weight": region_weight, "colour": channel_axis is not None,
         "label_prior": label_prior_record(base),
-        "refinements": done, "settled": settled, "pruned": removed}
+        "refinements": done, "settled": settled, "pruned": removed, "defocus": defocused}
     current.timings["appearance_s"] = time.perf_counter() - started
     return current
 
 
 def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
-                  weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT, **regularize_options):
+                  weight=DEFAULT_WEIGHT, region_weight=REGION_WEIGHT, defocus=None,
+                  **regularize_options):
     """The labels with the blurred regions whose removal lowers the map's energy removed.
 
     A region is a connected set of patches (4-connected on the grid) whose labels are
@@ -397,6 +411,11 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
         As in :func:`blurmap.regularize`: the prior the look weighs.
     weight, region_weight : float, optional
         The powers of :func:`appearance_prior`.
+    defocus : BlurMap or DefocusEvidence, optional
+        A map of defocus PSFs on the same patches (:func:`blurmap.defocus.defocus_map`), or
+        its evidence (:func:`blurmap.defocus.defocus_evidence`, for another region prior):
+        a region removed is then static and either sharp or out of focus by one of its
+        PSFs, whichever costs less over the region. Default: static means sharp.
     **regularize_options
         :func:`blurmap.regularize`'s ``smoothness``, ``pairwise``, ``connectivity``: the
         pairwise part of the energy.
@@ -404,7 +423,8 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
     Returns
     -------
     PrunedRegions
-        The labels, the patches of each region removed, their energy and its unary.
+        The labels, the patches of each region removed, their energy and its unary, and
+        with ``defocus`` the defocus each removed region was given.
 
     Raises
     ------
@@ -421,6 +441,15 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
         E(L) = sum_p U_p(L_p; L) + sum_(p,q) w_pq V(L_p, L_q)
 
     The rounds only lower it; each costs one evaluation of ``E`` per region.
+
+    With ``defocus``, a region ``R`` removed is given the static blur ``s`` (the no-blur
+    PSF, or the defocus PSF ``g``) of least ``sum_(p in R) c_p(s) + pi(s)``, with
+    ``c_p(g) = -log(p_g / p_0)`` the patch's evidence against ``g`` relative to no blur
+    (``c_p(0) = 0``) and ``pi(g) = -log(rho / G)`` the prior of one region out of focus
+    by ``g`` (``rho``: :data:`blurmap.defocus.REGION_PRIOR`, ``pi(0) = 0``): the energy
+    adds ``c_p(s)`` to the no-blur unary of its patches and ``pi(s)`` once. A whole region
+    decides, so that the smooth parts of a moving object, which defocus explains as well as
+    motion, stay with the textured parts that defocus does not.
 
     Examples
     --------
@@ -439,10 +468,11 @@ def prune_regions(bmap, image, labels, *, channel_axis=None, label_prior=None,
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
     outlines._sharp_labels(bmap)
+    evidence = _defocus_of(bmap, defocus)
     problem, cost_of_base, features, weight, region_weight = _energy_model(
         bmap, image, channel_axis, label_prior, weight, region_weight, regularize_options)
     return _pruned(problem, cost_of_base, features, _checked_labels(labels, bmap), weight,
-                   region_weight)
+                   region_weight, evidence)
 
 
 def labels_energy(bmap, image, labels, *, channel_axis=None, label_prior=None,
@@ -499,19 +529,25 @@ def _energy_of(problem, cost_of_base, features, weight, region_weight, labels):
     return energy(labels, unary, problem.pairwise, problem.weights), unary
 
 
-def _pruned(problem, cost_of_base, features, labels, weight, region_weight):
-    """:func:`prune_regions` on an energy problem without a label prior."""
+def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defocus=None):
+    """:func:`prune_regions` on an energy problem without a label prior; ``defocus``: a
+    :class:`blurmap.defocus.DefocusEvidence` or None."""
     bank = problem.bmap.bank
-    sharp = bank.no_blur()
+    sharp = list(bank.no_blur())
     no_blur_of = outlines._sharp_of(bank, sharp)
     family = bank.family_ranks()[0]
     blurred = ~np.isin(np.arange(len(bank)), sharp)
+    static = _StaticBlur(np.zeros(problem.bmap.grid.shape), 0.0, [])
 
-    def scored(candidate):
-        return _energy_of(problem, cost_of_base, features, weight, region_weight, candidate)
+    def scored(candidate, static):
+        base = problem.unary.copy()
+        base[sharp] += static.cost
+        prior = _weighed_prior(cost_of_base, features, candidate, weight, region_weight)
+        unary = base - np.log(prior)
+        return energy(candidate, unary, problem.pairwise, problem.weights) + static.penalty, unary
 
     current = np.asarray(labels)
-    least, unary = scored(current)
+    least, unary = scored(current, static)
     removed = []
     while True:
         trials = []
@@ -520,15 +556,42 @@ def _pruned(problem, cost_of_base, features, labels, weight, region_weight):
             for region in range(1, count + 1):
                 inside = regions == region
                 candidate = np.where(inside, no_blur_of[current], current)
-                trials.append((*scored(candidate), candidate, int(inside.sum())))
+                given = _static_blur(static, inside, defocus)
+                trials.append((*scored(candidate, given), candidate, int(inside.sum()), given))
         if not trials:
             break
-        found, found_unary, candidate, size = min(trials, key=lambda trial: trial[0])
+        found, found_unary, candidate, size, given = min(trials, key=lambda trial: trial[0])
         if found >= least:
             break
-        least, unary, current = found, found_unary, candidate
+        least, unary, current, static = found, found_unary, candidate, given
         removed.append(size)
-    return PrunedRegions(current, removed, float(least), unary)
+    return PrunedRegions(current, removed, float(least), unary,
+                         None if defocus is None else static.values)
+
+
+class _StaticBlur(NamedTuple):
+    """The pruning's static regions out of focus: the cost their defocus adds to the no-blur
+    unary per patch, the prior's penalty summed over them, the value given to each region
+    removed (None: sharp)."""
+
+    cost: np.ndarray
+    penalty: float
+    values: list
+
+
+def _static_blur(static, inside, defocus):
+    """``static`` with the region ``inside`` made static: sharp, or out of focus by the
+    defocus PSF of least cost over the region with its penalty, whichever costs less."""
+    if defocus is None:
+        return static
+    region_costs = defocus.cost[:, inside].sum(axis=1) + defocus.penalty
+    best = int(np.argmin(region_costs))
+    if region_costs[best] >= 0.0:
+        return static._replace(values=[*static.values, None])
+    cost = static.cost.copy()
+    cost[inside] = defocus.cost[best][inside]
+    return _StaticBlur(cost, static.penalty + defocus.penalty,
+                       [*static.values, defocus.values[best].item()])
 
 
 def _pruned_map(problem, pruned, refined):
@@ -686,6 +749,19 @@ def region_log_densities(labels, n_labels, *, shrinkage=SHRINKAGE):
                 positions, *_shrunk_gaussian(mine, pooled_cov, shrinkage)))
         out[k] = np.logaddexp.reduce(parts, axis=0)
     return out.reshape(n_labels, *labels.shape)
+
+
+def _defocus_of(bmap, defocus):
+    """The :class:`DefocusEvidence` of ``defocus`` (a BlurMap, the evidence, or None)."""
+    if defocus is None or isinstance(defocus, DefocusEvidence):
+        if defocus is not None and defocus.cost.shape[1:] != bmap.grid.shape:
+            raise ValueError(f"defocus evidence of a grid {defocus.cost.shape[1:]}, "
+                             f"bmap's is {bmap.grid.shape}")
+        return defocus
+    if isinstance(defocus, BlurMap):
+        return defocus_evidence(bmap, defocus)
+    raise TypeError(f"defocus must be a BlurMap or DefocusEvidence, got "
+                    f"{type(defocus).__name__}")
 
 
 def _checked_labels(labels, bmap):

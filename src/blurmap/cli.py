@@ -154,6 +154,11 @@ def _refinement_options(p):
                    help="with --appearance --outlines: keep the regions of blur that only "
                         "their own look and position hold (by default removed: "
                         "blurmap.appearance.prune_regions)")
+    p.add_argument("--defocus", metavar="SPEC",
+                   help="with --appearance --outlines: a region the pruning removes may be "
+                        "static and out of focus by one PSF of this bank (e.g. "
+                        "gaussian:0.5-4:0.5), scored on the same patches; by default "
+                        "static means sharp (blurmap.defocus)")
 
 
 def _parser():
@@ -385,6 +390,11 @@ def _label_prior(args, bank):
     if args.no_prune and not (args.appearance and args.outlines):
         raise CommandError("--no-prune keeps the regions that --appearance --outlines would "
                            "prune: give both")
+    if args.defocus is not None:
+        if not (args.appearance and args.outlines) or args.no_prune:
+            raise CommandError("--defocus weighs the regions that --appearance --outlines "
+                               "prune: give both, and not --no-prune")
+        PSFBank.from_spec(args.defocus)  # a bad spec before any work
     if args.outlines and not bank.no_blur():
         raise CommandError("--outlines places the outlines of blurred regions over sharp "
                            "ones: the bank needs a no-blur PSF (e.g. box:1-10)")
@@ -408,12 +418,15 @@ def _scales(text):
             from None
 
 
-def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stored=None):
+def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stored=None,
+                 channels=None):
     """The regularised map of the options: ``label_prior`` (or the one fitted to the map
     with ``--fitted-prior``), weighed by the regions' appearance with ``--appearance`` (in
     colour where ``stored``, the image as read and its channel axis, is), outlines refined
-    with ``--outlines``."""
+    with ``--outlines``, static regions out of focus with ``--defocus`` (scored on
+    ``stored`` with the ``channels`` mode ``bmap`` was identified with)."""
     from .appearance import DEFAULT_WEIGHT, appearance_prior, refine_with_appearance
+    from .defocus import defocus_map
     from .outlines import refine_outlines
     from .regularize import _check_label_prior, label_prior_record, regularize
 
@@ -429,10 +442,16 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
     looked = {"image": stored[0] if colour else image,
               "channel_axis": stored[1] if colour else None}
     if args.appearance and args.outlines:
+        defocus = None
+        if args.defocus is not None:
+            defocus = defocus_map(bmap.raw(), stored[0], PSFBank.from_spec(args.defocus),
+                                  channel_axis=stored[1], channels=channels,
+                                  aperture=False, cache=cache)
         regularized = refine_with_appearance(bmap, looked["image"],
                                              channel_axis=looked["channel_axis"],
                                              label_prior=label_prior, smoothness=smoothness,
-                                             prune=not args.no_prune, cache=cache)
+                                             prune=not args.no_prune, defocus=defocus,
+                                             cache=cache)
         regularized.regularization["appearance"]["fitted to"] = "the refined map"
     elif args.appearance:
         looks = appearance_prior(bmap, looked["image"], channel_axis=looked["channel_axis"],
@@ -505,7 +524,7 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     summary = _summary(settings, image_path, bmap, time.perf_counter() - started)
     if args.regularize is not None:
         bmap = _regularized(bmap, image, smoothness, label_prior, args, cache=cache,
-                            stored=(stored, stored_axis))
+                            stored=(stored, stored_axis), channels=channels)
         summary = _with_regularization(summary, bmap)
     restored = None
     if args.deblur is not None:
@@ -604,8 +623,12 @@ def _cmd_regularize(args):
         if given and image is None:
             raise CommandError(f"{option} the image: give --image (and not "
                                "--no-contrast), or keep the image that summary.json names")
+    if args.defocus is not None and stored is None:
+        raise CommandError("--defocus scores the image: give --image (and not "
+                           "--no-contrast), or keep the image that summary.json names")
     regularized = _regularized(bmap, image, args.smoothness, label_prior, args,
-                               cache=not args.no_cache, stored=stored)
+                               cache=not args.no_cache, stored=stored,
+                               channels=summary.get("settings", {}).get("channels"))
     summary = {**summary, "counts": dict(summary.get("counts", {}))}
     write_results(args.out or args.dir, image, regularized,
                   _with_regularization(summary, regularized))
