@@ -60,6 +60,7 @@ import fig4_objects
 import real_data
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.appearance import DEFAULT_REFINEMENTS, appearance_prior, refine_with_appearance
+from blurmap.defocus import defocus_map
 from blurmap.engine import SMOOTHNESS_EXPONENTS, SMOOTHNESS_KNEE, SMOOTHNESS_PRICE
 from blurmap.grid import PatchGrid
 from blurmap.outlines import DEFAULT_REACH, refine_outlines
@@ -75,9 +76,13 @@ BACKGROUNDS = ("gravel", "brick", "grass", "rocket", "coffee", "chelsea")
 HELD_OUT = ("camera", "astronaut", "moon", "coins")
 """Backgrounds (e) was not tuned on: the fitted prior's share, the band, the windows and the
 rounds were chosen on ``BACKGROUNDS``."""
-HELD_OUT_LATER = ("hubble_deep_field", "immunohistochemistry", "clock", "cell")
+HELD_OUT_LATER = ("hubble_deep_field", "immunohistochemistry", "cell")
 """scikit-image's other bundled photographs large enough for the scene, first run on it on
 2026-12-24, after every setting of (e) was fixed: nothing was chosen on them since."""
+MOVING_BACKGROUNDS = ("clock",)
+"""Bundled photographs that are no static background: scikit-image's clock was "taken
+while moving the camera in an approximately horizontal direction" (its docstring), so its
+face is blurred along the lower object's motion. Reported apart, not counted as static."""
 PRIORS = {"paper (s = 0)": 0.0, "fitted (auto)": "auto"}
 FIGURE_PRIORS = {**{name: {"scene_blur": prior} for name, prior in PRIORS.items()},
                  "fitted (auto), local smoothness": {"scene_blur": "auto",
@@ -85,10 +90,11 @@ FIGURE_PRIORS = {**{name: {"scene_blur": prior} for name, prior in PRIORS.items(
 """The priors of (b): the options of :func:`blurmap.identify`."""
 NOISE = 0.01
 FULL = {"backgrounds": BACKGROUNDS, "held_out": HELD_OUT + HELD_OUT_LATER,
+        "moving": MOVING_BACKGROUNDS,
         "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP,
         "seeds": 2, "fig1_scale": 0.5, "stripe": 63, "height": 189, "step2": 7,
         "photos_every": 4, "downsample": 1, "per_patch_every": 1}
-QUICK = {"backgrounds": ("gravel",), "held_out": (), "shape": (120, 112),
+QUICK = {"backgrounds": ("gravel",), "held_out": (), "moving": (), "shape": (120, 112),
          "patch": (15, 15), "step": 5, "seeds": 1, "fig1_scale": 0.25, "stripe": 30,
          "height": 63, "step2": 14, "photos_every": 40, "downsample": 2, "per_patch_every": 4}
 
@@ -237,6 +243,9 @@ IDENTIFY_PRIORS = {"auto": {"scene_blur": "auto"}, "sharpest": {"scene_blur": "s
                    "sharpest, local smoothness": {"scene_blur": "sharpest",
                                                   "local_smoothness": True}}
 """The priors of ``SPECTRUM_SETTINGS``: the options of :func:`blurmap.identify`."""
+DEFOCUS = PSFBank.gaussian([0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0])
+"""The blurs a static region may take in the recipe's pruning (``refine_with_appearance(...,
+defocus=defocus_map(raw, image, DEFOCUS))``), chosen once, not tuned."""
 FITTED_NO_BLUR = 0.7
 """The no-blur share of the fitted label prior (``fitted_label_prior``): 0.6 and 0.8 trade
 the upper object for coffee's and chelsea's backgrounds (scratch sweep, this scene)."""
@@ -252,7 +261,12 @@ def regularised(raw, image, label_prior):
             prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                        where=raw.estimated)
         if label_prior == "fitted appearance outlines":
-            return refine_with_appearance(raw, image, label_prior=prior)
+            started = time.perf_counter()
+            defocus = defocus_map(raw, image, DEFOCUS)
+            scored_s = time.perf_counter() - started
+            smooth = refine_with_appearance(raw, image, label_prior=prior, defocus=defocus)
+            smooth.timings["appearance_s"] += scored_s
+            return smooth
         looks_s = np.nan
         if "appearance" in label_prior:  # fitted in rounds of regularize
             started = time.perf_counter()
@@ -395,13 +409,15 @@ def run_spectrum(settings):
         rows += found
         if background in SHOWN_BACKGROUNDS or len(settings["backgrounds"]) == 1:
             shown[background] = maps
-    held_out = [row for background in settings["held_out"]
-                for row in spectrum_rows(background, settings, bank)[0]]
+    held_out, moving = ([row for background in settings[group]
+                         for row in spectrum_rows(background, settings, bank)[0]]
+                        for group in ("held_out", "moving"))
     header = ["background", "prior", "background 'no motion' raw", "regularised",
               *(f"IoU {o['name']}" for o in fig4_objects.OBJECTS),
               *(f"{o['name']}: inside / precision" for o in fig4_objects.OBJECTS),
               "identify s", "appearance s", "outlines s"]
     return (markdown_table(header, rows), markdown_table(header, held_out),
+            markdown_table(header, moving) if moving else "",
             fig1_regularised_rows(settings), cover_rows(settings, bank), shown)
 
 
@@ -558,8 +574,9 @@ def main():
     print(figures, flush=True)
     limits = run_limits(settings)
     print(limits, flush=True)
-    spectrum, held_out, fig1_regularised, covers, spectrum_shown = run_spectrum(settings)
-    print(spectrum, held_out, fig1_regularised, covers, sep="\n\n", flush=True)
+    spectrum, held_out, moving, fig1_regularised, covers, spectrum_shown = run_spectrum(
+        settings)
+    print(spectrum, held_out, moving, fig1_regularised, covers, sep="\n\n", flush=True)
     real = run_real(settings, args.data)
     text = "\n".join([
         "# The scene prior fitted per image", "", f"Machine: {machine()}", "",
@@ -600,8 +617,14 @@ def main():
         "until the labels settle; with the outlines (`blurmap.appearance."
         "refine_with_appearance`), to the regions of the refined map, which is then refined "
         "again under it, the patches near the outlines included (`band_no_blur=None`), "
-        f"up to {DEFAULT_REFINEMENTS} times. 'appearance s' is its time (its "
-        "regularisations included; with the outlines, what follows the first refinement), "
+        f"up to {DEFAULT_REFINEMENTS} times, and last the blurred regions whose removal "
+        "lowers the energy under their own look are removed (`prune_regions`), each "
+        "region removed being static and either sharp or out of focus by one Gaussian of "
+        f"sigma {', '.join(f'{v:g}' for v in DEFOCUS.values)} px, whichever costs less over "
+        "the whole region (`blurmap.defocus`, the Gaussians scored on the same patches "
+        "under the same prior). 'appearance s' is its time (its "
+        "regularisations included; with the outlines, what follows the first refinement, "
+        "and the Gaussians' scoring), "
         "and 'outlines s' that of its last refinement. 'Local smoothness': "
         "`identify(..., local_smoothness=True)`, each PSF scored on each patch under the "
         "spectrum and under it made smoother along the rows or the columns (a power law of "
@@ -617,6 +640,12 @@ def main():
         f"{len(set(HELD_OUT_LATER) & set(settings['held_out']))} first run after every "
         "setting was fixed):", "",
         held_out, "",
+        *([f"A background that moves ({', '.join(settings['moving'])}: scikit-image's "
+           "photograph of a wall clock taken while moving the camera horizontally): its "
+           "face carries a horizontal motion blur of its own, along the lower object's, so "
+           "'no motion' there and the lower object's precision are no measures of error. "
+           "First run among the held-out backgrounds, moved here once its docstring was "
+           "read:", "", moving, ""] if moving else []),
         "Where the IoU is lost (gravel, seed 0): the share of patches labelled with the "
         "lower object's direction (count in brackets), by the share of their window that "
         "the object covers. A patch whose centre lies in the object has about half its "
