@@ -36,6 +36,7 @@ from skimage.transform import downscale_local_mean
 
 from blurmap import PSFBank, identify, regularize, simulate
 from blurmap.appearance import refine_with_appearance
+from blurmap.defocus import defocus_map
 from blurmap.outlines import refine_outlines
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
@@ -51,7 +52,7 @@ from fig4_objects import (
     superellipse,
     texture,
 )
-from prior import FITTED_NO_BLUR
+from prior import DEFOCUS, FITTED_NO_BLUR
 
 SHAPE, PATCH, STEP, NOISE = (225, 210), (25, 25), 5, 0.01
 QUICK = {"shape": (90, 84), "patch": (15, 15), "step": 5}
@@ -170,14 +171,15 @@ def run_scene(textures, bank, settings):
                                 where=sharpest.estimated)
     maps["fitted regularised"] = regularize(sharpest, image=blurred, label_prior=fitted)
     maps["fitted outlines regularised"] = refine_outlines(sharpest, blurred, label_prior=fitted)
-    maps["appearance outlines regularised"] = refine_with_appearance(sharpest, blurred,
-                                                                     label_prior=fitted)
+    maps["appearance outlines regularised"] = refine_with_appearance(
+        sharpest, blurred, label_prior=fitted, defocus=defocus_map(sharpest, blurred, DEFOCUS))
     smooth = identify(blurred, bank, patch=settings["patch"], step=settings["step"],
                       scene_blur="sharpest", local_smoothness=True)
     maps["local smoothness regularised"] = refine_with_appearance(
         smooth, blurred, label_prior=fitted_label_prior(smooth.posterior, bank,
                                                         no_blur=FITTED_NO_BLUR,
-                                                        where=smooth.estimated))
+                                                        where=smooth.estimated),
+        defocus=defocus_map(smooth, blurred, DEFOCUS))
     grid_truth = patch_truth(truth, maps["before"].grid)
     inside = grid_truth >= 0
     estimated = maps["before"].estimated
@@ -233,7 +235,8 @@ def report(rows, settings):
         "identify(scene_blur=\"sharpest\") regularised with label_prior=0.5, with a "
         f"fitted label prior (fitted_label_prior, P(no blur) = {FITTED_NO_BLUR}), and with "
         "it and the outlines refined (refine_outlines), and with the fitted prior weighed by "
-        "each region's appearance too (refine_with_appearance), and the same on a map whose "
+        "each region's appearance too (refine_with_appearance, the static regions it "
+        "prunes possibly out of focus: defocus=, prior.DEFOCUS), and the same on a map whose "
         "patches may take a smoother scene along one axis (identify(..., "
         "local_smoothness=True)): the options for moving objects over a static scene, "
         "prior.md (e).", "",

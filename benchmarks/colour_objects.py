@@ -40,11 +40,13 @@ import fig4_objects
 from blurmap import PSFBank, identify, simulate
 from blurmap.appearance import refine_with_appearance
 from blurmap.checks import as_float_image
+from blurmap.defocus import defocus_map
 from blurmap.plot import save_figure
 from blurmap.posterior import fitted_label_prior
 from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 from maps import object_iou
+from prior import DEFOCUS
 
 NOISE = 0.01
 FITTED_NO_BLUR = 0.7
@@ -94,13 +96,17 @@ def simulate_colour(scene, bank, labels, seed):
     return np.stack(channels, axis=-1), truth
 
 
-def regularised(raw, image, colour_look):
+def regularised(raw, image, colour_look, channels):
+    """The recipe's map of ``raw`` (identified on ``image`` with ``channels``), its look in
+    colour or in luminance, its static regions possibly out of focus (``prior.DEFOCUS``)."""
     prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                where=raw.estimated)
+    defocus = defocus_map(raw, image, DEFOCUS, channel_axis=-1, channels=channels)
     if colour_look:
-        return refine_with_appearance(raw, image, channel_axis=-1, label_prior=prior)
+        return refine_with_appearance(raw, image, channel_axis=-1, label_prior=prior,
+                                      defocus=defocus)
     return refine_with_appearance(raw, as_float_image(image, channel_axis=-1),
-                                  label_prior=prior)
+                                  label_prior=prior, defocus=defocus)
 
 
 def background_rows(background, settings, bank):
@@ -120,7 +126,7 @@ def background_rows(background, settings, bank):
         static = patch_truth(truth, maps["luminance"].grid) == 0
         for name, (channels, colour_look) in SETTINGS.items():
             raw = maps[channels]
-            smooth = regularised(raw, image, colour_look)
+            smooth = regularised(raw, image, colour_look, channels)
             iou = object_iou(smooth, masks, bank, every=True)
             found[name].append([np.mean(smooth.label[static] == 0),
                                 *(iou[o["name"]] for o in fig4_objects.OBJECTS),
@@ -179,7 +185,8 @@ def main():
         f"{settings['patch'][0]} x {settings['patch'][1]}, step {settings['step']}, noise "
         f"{NOISE} per channel, mean of {settings['seeds']} seed(s); `identify(..., "
         "scene_blur=\"sharpest\", local_smoothness=True)`, then `refine_with_appearance` "
-        f"under the fitted label prior (P(no blur) = {FITTED_NO_BLUR}). See the script's "
+        f"under the fitted label prior (P(no blur) = {FITTED_NO_BLUR}), the static regions "
+        "it prunes possibly out of focus (`defocus=`, `prior.DEFOCUS`). See the script's "
         "docstring for the settings.", "",
         table, "",
         f"Total time {time.perf_counter() - started:.0f} s.",

@@ -9,7 +9,8 @@ is identified as the recipe says (``identify(..., scene_blur="sharpest",
 local_smoothness=True)``), then regularised three ways:
 
 - the recipe: :func:`blurmap.appearance.refine_with_appearance` under
-  :func:`blurmap.posterior.fitted_label_prior` (P(no blur) = ``prior.FITTED_NO_BLUR``);
+  :func:`blurmap.posterior.fitted_label_prior` (P(no blur) = ``prior.FITTED_NO_BLUR``),
+  the regions it prunes static and possibly out of focus (``defocus=``, ``prior.DEFOCUS``);
 - without the look: :func:`blurmap.outlines.refine_outlines` under the same prior;
 - the look of the true regions (an oracle no image offers): :func:`appearance_prior` fitted
   to the true label of every patch's centre (``labels=``, one round), the outlines refined
@@ -53,13 +54,14 @@ from blurmap.appearance import (
     refine_with_appearance,
     region_log_densities,
 )
+from blurmap.defocus import defocus_map
 from blurmap.outlines import refine_outlines
 from blurmap.posterior import fitted_label_prior
 from blurmap.regularize import energy, energy_problem, unary_from_posterior
 from blurmap.simulation import patch_truth
 from common import benchmark_parser, machine, markdown_table
 from maps import object_iou
-from prior import FITTED_NO_BLUR, NOISE, object_shares, objects_scene
+from prior import DEFOCUS, FITTED_NO_BLUR, NOISE, object_shares, objects_scene
 
 FULL = {"backgrounds": ("coffee", "astronaut", "brick", "gravel"), "seeds": 3,
         "shape": fig4_objects.SHAPE, "patch": fig4_objects.PATCH, "step": fig4_objects.STEP}
@@ -158,7 +160,7 @@ def regularised_maps(raw, image, truth, prior):
     out = {}
     started = time.perf_counter()
     out[RECIPE] = refine_with_appearance(
-        raw, image, label_prior=prior)
+        raw, image, label_prior=prior, defocus=defocus_map(raw, image, DEFOCUS))
     out["without the look (outlines refined)"] = refine_outlines(raw, image,
                                                                  label_prior=prior)
     looks = appearance_prior(raw, image, labels=at_centres(truth, raw.grid), rounds=1,
@@ -225,7 +227,9 @@ def main():
         f"Machine: {machine()}", "",
         "The Fig. 4 scene of `prior.py` (e), identified with `scene_blur=\"sharpest\", "
         "local_smoothness=True`; regularised by the recipe (`refine_with_appearance` under "
-        f"the fitted label prior, P(no blur) = {FITTED_NO_BLUR}), by `refine_outlines` under "
+        f"the fitted label prior, P(no blur) = {FITTED_NO_BLUR}, the static regions it "
+        "prunes possibly out of focus by a Gaussian of `prior.DEFOCUS`), by "
+        "`refine_outlines` under "
         "the same prior (no look), and by `refine_outlines` under the appearance prior "
         "fitted to the true label of every patch's centre (an oracle). Inside: the upper "
         "object's patches labelled vertical; precision: the vertical patches that lie in "
