@@ -312,7 +312,13 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     2026-12-24), it removed the flag's out-of-focus star field on astronaut's first draw
     (121 patches: upper object 0.63 -> 0.81, background 78 -> 100 %) and 1 to 18 patches
     on 11 other draws (chelsea's third draw: lower object 0.79 -> 0.81), and lowered no
-    IoU nor background share.
+    IoU nor background share. With ``defocus`` (eight Gaussians of sigma 0.5 to 4 px,
+    ``benchmarks/prior.py`` ``DEFOCUS``) it also removed the star field on astronaut's
+    second draw (125 patches, given sigma 1 px: upper object 0.61 -> 0.80, background 77
+    -> 100 %) and kept three remnants of the lower object's outline that the sharp static
+    alternative had taken (immunohistochemistry's lower object 0.87 -> 0.89 and 0.86 ->
+    0.89, moon's 0.87 -> 0.91), again lowering no IoU nor background share (same maps;
+    scratch, 2026-12-24).
 
     Examples
     --------
