@@ -45,6 +45,15 @@ def test_defocus_map_scores_the_same_patches_under_the_same_prior(defocused_bloc
     assert defocus.scene_blur == bmap.scene_blur and defocus.method == bmap.method
 
 
+def test_defocus_map_keeps_the_maps_dither_on_8_bit_images(defocused_block):
+    image = (np.clip(defocused_block[0], 0, 1) * 255).astype(np.uint8)
+    bmap = identify(image, BANK, patch=9, step=4, cache=False)
+    own = identify(image, DEFOCUS, patch=9, step=4, cache=False)
+    assert own.settings["dither"] != bmap.settings["dither"]  # 8-bit Gaussians: dithered
+    defocus = defocus_map(bmap, image, DEFOCUS, cache=False)
+    assert defocus.settings["dither"] == bmap.settings["dither"]
+
+
 def test_defocus_evidence_is_the_log_ratio_of_the_posterior_over_both_banks(defocused_block):
     _, bmap, defocus, _ = defocused_block
     evidence = defocus_evidence(bmap, defocus)

@@ -61,7 +61,8 @@ def defocus_map(bmap, image, bank, **identify_options):
     **identify_options
         Further options of :func:`blurmap.identify`, those ``bmap`` was identified with
         (``channel_axis``, ``channels``, ``cache``, ...); the grid, the scene prior and the
-        mask are ``bmap``'s, and by default its ``method`` and ``dither``.
+        mask are ``bmap``'s, and by default its ``method`` and ``dither`` (0 where ``bmap``
+        does not record it: a map of a file of version 5 or before).
 
     Returns
     -------
@@ -92,8 +93,8 @@ def defocus_map(bmap, image, bank, **identify_options):
         if option in identify_options:
             raise TypeError(f"defocus_map() takes {option} from bmap")
     identify_options.setdefault("method", bmap.method)
-    if bmap.settings is not None:
-        identify_options.setdefault("dither", bmap.settings["dither"])
+    identify_options.setdefault("dither", 0.0 if bmap.settings is None
+                                else bmap.settings["dither"])
     return identify(image, bank, patch=bmap.grid.patch, step=bmap.grid.step,
                     scene_blur=bmap.scene_blur, mask=bmap.mask, scales=1, **identify_options)
 
