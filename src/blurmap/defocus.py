@@ -25,8 +25,9 @@ from .maps import BlurMap
 from .posterior import EFFECTIVE_PIXELS, calibration_model, effective_pixels, posterior
 
 REGION_PRIOR = 0.5
-"""The prior probability that a static region is out of focus; its blur is then one PSF of
-the defocus bank, each as likely."""
+"""The prior weight of a static region out of focus, its blur one PSF of the defocus bank,
+each as likely: such a region costs ``-log(REGION_PRIOR / G)`` once (G PSFs), a sharp one
+nothing (the static scene of the map's own model); chosen once, not tuned."""
 _MAX_COST = 1e3  # nats: a PSF whose tempered posterior underflows
 
 
@@ -111,7 +112,8 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
         The map of a bank of defocus PSFs on the same patches under the same scene prior
         (:func:`defocus_map`).
     region_prior : float, optional
-        The prior probability that a static region is out of focus (in (0, 1)).
+        The prior weight of a static region out of focus (in (0, 1); see
+        :data:`REGION_PRIOR`).
 
     Returns
     -------
