@@ -261,8 +261,8 @@ def regularised(raw, image, label_prior):
             prior = fitted_label_prior(raw.posterior, raw.bank, no_blur=FITTED_NO_BLUR,
                                        where=raw.estimated)
         if label_prior == "fitted appearance outlines":
-            started = time.perf_counter()
-            defocus = defocus_map(raw, image, DEFOCUS)
+            started = time.perf_counter()  # 1-D patches cannot tell defocus from motion
+            defocus = defocus_map(raw, image, DEFOCUS) if min(raw.grid.patch) > 1 else None
             scored_s = time.perf_counter() - started
             smooth = refine_with_appearance(raw, image, label_prior=prior, defocus=defocus)
             smooth.timings["appearance_s"] += scored_s
@@ -622,7 +622,8 @@ def main():
         "region removed being static and either sharp or out of focus by one Gaussian of "
         f"sigma {', '.join(f'{v:g}' for v in DEFOCUS.values)} px, whichever costs less over "
         "the whole region (`blurmap.defocus`, the Gaussians scored on the same patches "
-        "under the same prior). 'appearance s' is its time (its "
+        "under the same prior; not on 1-D patches, where a Gaussian is a blur along the "
+        "patch as a motion is). 'appearance s' is its time (its "
         "regularisations included; with the outlines, what follows the first refinement, "
         "and the Gaussians' scoring), "
         "and 'outlines s' that of its last refinement. 'Local smoothness': "

@@ -142,6 +142,12 @@ def test_defocus_refuses_bad_input(defocused_block):
                            cache=False)
     with pytest.raises(ValueError, match="another scene prior"):
         defocus_evidence(bmap, other_prior)
+    rows = identify(image, BANK, patch=(1, 15), step=(1, 15), cache=False)
+    with pytest.raises(ValueError, match="defocus needs 2-D patches"):
+        defocus_map(rows, image, DEFOCUS)
+    with pytest.raises(ValueError, match="defocus needs 2-D patches"):
+        defocus_evidence(rows, identify(image, DEFOCUS, patch=(1, 15), step=(1, 15),
+                                        mask=rows.mask, cache=False))
     no_sharp = identify(image, PSFBank.motion([2, 3]), patch=9, step=4, cache=False)
     with pytest.raises(ValueError, match="no no-blur PSF"):
         defocus_evidence(no_sharp, defocus)

@@ -74,7 +74,8 @@ def defocus_map(bmap, image, bank, **identify_options):
     TypeError
         ``bmap`` is not a BlurMap, ``bank`` is not a PSFBank.
     ValueError
-        A map of several scales, and as :func:`blurmap.identify`.
+        A map of several scales or of 1-row or 1-column patches, and as
+        :func:`blurmap.identify`.
 
     Examples
     --------
@@ -90,6 +91,7 @@ def defocus_map(bmap, image, bank, **identify_options):
     if not isinstance(bank, PSFBank):
         raise TypeError(f"bank must be a PSFBank, got {type(bank).__name__}")
     _check_one_scale(bmap)
+    _check_two_d(bmap.grid)
     for option in ("patch", "step", "overlap", "scene_blur", "mask", "scales"):
         if option in identify_options:
             raise TypeError(f"defocus_map() takes {option} from bmap")
@@ -124,8 +126,8 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
     TypeError
         A map that is not a BlurMap.
     ValueError
-        Maps of other grids or scene priors, patches scored in one map only, a bank without
-        a no-blur PSF, a ``region_prior`` outside (0, 1).
+        Maps of other grids or scene priors, patches scored in one map only, 1-row or
+        1-column patches, a bank without a no-blur PSF, a ``region_prior`` outside (0, 1).
 
     Notes
     -----
@@ -157,6 +159,7 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
         raise ValueError("bmap's bank holds no no-blur PSF: nothing to weigh defocus against")
     raw = bmap.raw()
     _check_same_patches(raw, defocus)
+    _check_two_d(raw.grid)
     cost = np.concatenate([raw.cost, defocus.cost])
     known = raw.estimated
     cost = np.where(known, cost, np.nan)
@@ -172,6 +175,13 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
     count = len(defocus.bank)
     return DefocusEvidence(np.where(known, against, 0.0), np.asarray(defocus.bank.values),
                            float(-np.log(region_prior / count)), defocus.bank)
+
+
+def _check_two_d(grid):
+    if min(grid.patch) < 2:
+        raise ValueError(f"defocus needs 2-D patches, got {grid.patch[0]} x {grid.patch[1]}: "
+                         "on one row or column an isotropic blur is a blur along it, which "
+                         "the motion along it explains alike")
 
 
 def _check_one_scale(bmap):
