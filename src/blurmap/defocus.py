@@ -134,18 +134,24 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
     The costs of both banks are tempered together (:func:`blurmap.posterior.posterior`),
     with the effective pixels of ``bmap``'s bank at the alpha of its chosen PSF, so that
     ``-log(p_g / p_0)`` weighs as ``bmap``'s own evidence does in
-    :func:`blurmap.regularize`.
+    :func:`blurmap.regularize`. On the ambiguous patches of the aperture problem, whose
+    posterior in ``bmap`` comes from their profiles, the evidence still comes from the
+    patches' own costs: an isotropic blur has no direction to be ambiguous about.
 
     Examples
     --------
-    A sharp image: no defocus PSF beats the no-blur one.
+    A texture out of focus by a Gaussian of 2 px: every patch holds evidence for both
+    defocus PSFs against no blur (a negative cost).
 
+    >>> from scipy import ndimage
     >>> from blurmap import PSFBank, identify
-    >>> image = np.random.default_rng(0).random((40, 40))
+    >>> rng = np.random.default_rng(0)
+    >>> sharp = ndimage.gaussian_filter(rng.random((40, 40)), 0.7)
+    >>> image = ndimage.gaussian_filter(sharp, 2.0) + 0.002 * rng.standard_normal((40, 40))
     >>> bmap = identify(image, PSFBank.motion([1, 3]), patch=9, step=4, cache=False)
     >>> still = defocus_map(bmap, image, PSFBank.gaussian([1.0, 2.0]), cache=False)
     >>> evidence = defocus_evidence(bmap, still)
-    >>> bool((evidence.cost[:, bmap.estimated] > 0).all())
+    >>> bool((evidence.cost[:, bmap.estimated] < 0).all())
     True
     """
     for name, value in (("bmap", bmap), ("defocus", defocus)):
@@ -171,7 +177,9 @@ def defocus_evidence(bmap, defocus, *, region_prior=REGION_PRIOR):
     with np.errstate(divide="ignore"):
         log_prob = np.log(np.where(known, prob, 1.0))
     no_blur = log_prob[list(sharp)].max(axis=0)  # a bank may hold it twice
-    against = np.clip(no_blur - log_prob[len(raw.bank):], -_MAX_COST, _MAX_COST)
+    with np.errstate(invalid="ignore"):  # both underflowing: no evidence either way
+        against = np.nan_to_num(no_blur - log_prob[len(raw.bank):], nan=0.0)
+    against = np.clip(against, -_MAX_COST, _MAX_COST)
     count = len(defocus.bank)
     return DefocusEvidence(np.where(known, against, 0.0), np.asarray(defocus.bank.values),
                            float(-np.log(region_prior / count)), defocus.bank)
