@@ -315,7 +315,8 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     IoU nor background share. With ``defocus`` (eight Gaussians of sigma 0.5 to 4 px,
     ``benchmarks/prior.py`` ``DEFOCUS``) it also removed the star field on astronaut's
     second draw (125 patches, given sigma 1 px: upper object 0.61 -> 0.80, background 77
-    -> 100 %) and, on three draws, 10 to 18 patches of the lower object's horizontal
+    -> 100 %) and the band along its object on the third (45 patches, 0.75 px: 0.73 ->
+    0.81, 92 -> 100 %) and, on three draws, 10 to 18 patches of the lower object's horizontal
     motion on the upper object's edge (immunohistochemistry's lower object 0.87 -> 0.89
     and 0.86 -> 0.89, moon's 0.87 -> 0.91), again lowering no IoU nor background share
     (same maps; scratch, 2026-12-24).
