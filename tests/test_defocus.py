@@ -178,4 +178,7 @@ def test_cli_defocus(tmp_path, defocused_block):
     assert main([*common, "--defocus", "gaussian:oops", "--out", str(bad)]) == 2
     assert main([*common, "--no-prune", "--defocus", "gaussian:1-2", "--out", str(bad)]) == 2
     assert main([*common[:-2], "--defocus", "gaussian:1-2", "--out", str(bad)]) == 2
+    rows = [*identify_args(tmp_path, image, "box:1,3", patch="1x15"), "--regularize",
+            "--no-blur-prior", "0.7", "--appearance", "--outlines"]
+    assert main([*rows, "--defocus", "gaussian:1-2", "--out", str(bad)]) == 2
     assert not bad.exists()

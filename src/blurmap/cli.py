@@ -498,6 +498,9 @@ def identify_to_directory(image_path, args, out, *, cache, progress):
     stored, stored_axis = _load_image(image_path)  # read once; identify gets it as stored
     image = as_float_image(stored, channel_axis=stored_axis)  # (its 8 bits set defaults)
     grid = PatchGrid.for_image(image.shape, args.patch, step=args.step, overlap=args.overlap)
+    if args.regularize is not None and args.defocus is not None and min(grid.patch) < 2:
+        raise CommandError("--defocus needs 2-D patches: on one row or column an isotropic "
+                           "blur is a blur along it, as a motion is")
     if args.texture == "none":
         mask = np.ones(grid.shape, dtype=bool)
     else:
