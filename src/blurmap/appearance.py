@@ -529,11 +529,16 @@ def _energy_model(bmap, image, channel_axis, label_prior, weight, region_weight,
             region_weight)
 
 
-def _energy_of(problem, cost_of_base, features, weight, region_weight, labels):
-    """The energy of ``labels`` under the prior weighed by their own look, and its unary."""
+def _energy_of(problem, cost_of_base, features, weight, region_weight, labels, static=None):
+    """The energy of ``labels`` under the prior weighed by their own look, and its unary;
+    with ``static`` (a :class:`_StaticBlur`), its regions out of focus too."""
     prior = _weighed_prior(cost_of_base, features, labels, weight, region_weight)
     unary = problem.unary - np.log(prior)
-    return energy(labels, unary, problem.pairwise, problem.weights), unary
+    penalty = 0.0
+    if static is not None and static.penalty:  # some region was given a defocus
+        unary[list(problem.bmap.bank.no_blur())] += static.cost
+        penalty = static.penalty
+    return energy(labels, unary, problem.pairwise, problem.weights) + penalty, unary
 
 
 def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defocus=None):
@@ -547,11 +552,8 @@ def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defo
     static = _StaticBlur(np.zeros(problem.bmap.grid.shape), 0.0, [])
 
     def scored(candidate, static):
-        base = problem.unary.copy()
-        base[sharp] += static.cost
-        prior = _weighed_prior(cost_of_base, features, candidate, weight, region_weight)
-        unary = base - np.log(prior)
-        return energy(candidate, unary, problem.pairwise, problem.weights) + static.penalty, unary
+        return _energy_of(problem, cost_of_base, features, weight, region_weight, candidate,
+                          static)
 
     current = np.asarray(labels)
     least, unary = scored(current, static)
