@@ -118,17 +118,18 @@ def test_refine_with_appearance_is_its_recipe(faint_object):
     expected = refine_outlines(bmap, image, label_prior=looks.prior, band_no_blur=None,
                                smoothness=1.5, cache=False)
     found = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
-                                   smoothness=1.5, prune=False, cache=False)
+                                   smoothness=1.5, prune=False, place=False, cache=False)
     assert np.array_equal(found.label, expected.label)
     assert found.regularization["appearance"] == {
         "weight": 0.5, "region_weight": 1.0, "colour": False,
         "label_prior": pytest.approx([0.7, 0.15, 0.15]),
         "refinements": 1, "settled": bool(np.array_equal(expected.label, first.label)),
-        "pruned": None, "defocus": None}
+        "pruned": None, "defocus": None, "placed": None}
     assert found.regularization["outlines"]["band_no_blur"] == "label prior"
     assert found.regularization["smoothness"] == 1.5 and found.timings["appearance_s"] > 0
     even = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
-                                  band_no_blur=0.5, smoothness=1.5, prune=False, cache=False)
+                                  band_no_blur=0.5, smoothness=1.5, prune=False, place=False,
+                                  cache=False)
     assert np.array_equal(even.label, refine_outlines(
         bmap, image, label_prior=looks.prior, smoothness=1.5, cache=False).label)
 
@@ -247,7 +248,7 @@ def test_a_pruned_map_records_its_energy_and_its_posterior_given_the_neighbours(
     monkeypatch.setattr(outlines, "_refine_outlines",
                         lambda *args, **kwargs: with_labels(refined, labels))
     found = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
-                                   cache=False)
+                                   place=False, cache=False)
     assert found.regularization["appearance"]["pruned"] == [16]
     assert found.regularization["energy"] == pytest.approx(
         model_energy(bmap, image, found.label), rel=1e-12)

@@ -9,11 +9,13 @@ from blurmap.engine import (
     Scorer,
     curvature_bounds,
     decompose,
+    decompose_layers,
     log_gl_grid,
     noise_sigma,
     prior_axes,
     score_patches,
 )
+from blurmap.simulation import blur
 
 LOG_ALPHA = np.log(np.logspace(-12, 4, 33))  # the default grid of identify
 
@@ -63,7 +65,12 @@ def convolution_matrix(psf, patch_shape, periodic=False):
 def dense_log_gl(y, psf, patch_shape, log_alpha, periodic=False):
     """log of eq. (3): y^T (I - B) y / det+(I - B)^(1 / (N - 1)), from explicit matrices."""
     h, grid = convolution_matrix(psf, patch_shape, periodic)
-    d = difference_operator(grid, prior_axes(patch_shape), periodic)
+    return dense_log_gl_of(y, h, grid, prior_axes(patch_shape), log_alpha, periodic)
+
+
+def dense_log_gl_of(y, h, grid, axes, log_alpha, periodic=False):
+    """:func:`dense_log_gl` for an explicit matrix ``h`` of the scene ``grid``."""
+    d = difference_operator(grid, axes, periodic)
     r = d.T @ d
     n = len(y)
     ones = np.ones(n) / np.sqrt(n)
@@ -185,6 +192,59 @@ def test_min_over_alpha_matches_dense_formula(psf_shape, patch_shape, method):
     for i in interior:  # on an edge the dense formula itself is ill-conditioned
         dense = dense_min_over_alpha(patches[i], psf, patch_shape, periodic)
         assert abs(scores.cost[i] - dense) < 1e-6
+
+
+LAYER_CASES = [
+    ((1, 1), (4, 1), "rows"),  # no blur above a vertical motion
+    ((1, 1), (1, 4), "diagonal"),
+    ((3, 1), (1, 5), "cols"),  # two motions, neither frame holding the other
+    ((2, 2), (3, 3), "rows"),
+]
+
+
+def layered_matrix(psfs, layers, grid):
+    """H column by column: each scene unit vector blurred by each PSF as
+    :func:`blurmap.simulation.blur` centres it, each pixel of the patch from its layer."""
+    (n1, n2), frame = layers.shape, (grid[0] - layers.shape[0] + 1, grid[1] - layers.shape[1] + 1)
+    top, left = (frame[0] - 1) // 2, (frame[1] - 1) // 2
+    columns = []
+    for j in range(grid[0] * grid[1]):
+        unit = np.zeros(grid)
+        unit.flat[j] = 1.0
+        blurred = np.stack([blur(unit, psf)[top:top + n1, left:left + n2] for psf in psfs])
+        columns.append(np.take_along_axis(blurred, layers[None], axis=0)[0].ravel())
+    return np.array(columns).T
+
+
+@pytest.mark.parametrize(("shape_a", "shape_b", "split"), LAYER_CASES)
+def test_layered_log_gl_matches_dense_formula(shape_a, shape_b, split):
+    rng = np.random.default_rng(sum(shape_a) + 10 * sum(shape_b))
+    psfs = [rng.random(shape) for shape in (shape_a, shape_b)]
+    psfs = [psf / psf.sum() for psf in psfs]
+    patch_shape = (6, 5)
+    rows, cols = np.indices(patch_shape)
+    layers = {"rows": rows >= 3, "cols": cols >= 2, "diagonal": rows + cols >= 5}[split]
+    layers = layers.astype(int)
+    grid = tuple(n + max(a, b) - 1 for n, a, b in zip(patch_shape, shape_a, shape_b,
+                                                        strict=True))
+    h = layered_matrix(psfs, layers, grid)
+    y = h @ rng.random(h.shape[1]) + 0.02 * rng.normal(size=h.shape[0])
+    dec, = decompose_layers(psfs, layers)
+    t = np.log(np.array([1e-4, 1e-2, 1.0]))
+    ours, _ = log_gl_grid(((y @ dec.basis) ** 2)[None], dec.g, t)
+    np.testing.assert_allclose(ours[0], dense_log_gl_of(y, h, grid, (0, 1), t), atol=1e-8)
+
+
+def test_one_layer_is_the_psf_in_its_own_frame():
+    psf = np.ones((1, 4)) / 4
+    one, = decompose_layers([np.ones((1, 1)), psf], np.ones((5, 6), int))
+    own = decompose(psf, (5, 6))
+    np.testing.assert_allclose(one.g, own.g, atol=1e-10)
+
+
+def test_layers_out_of_range_are_refused():
+    with pytest.raises(ValueError, match="layers must be in 0..1"):
+        decompose_layers([np.ones((1, 1)), np.ones((1, 2)) / 2], np.full((3, 3), 2))
 
 
 def test_refined_minimum_is_the_fine_scan_minimum_and_below_the_grid():

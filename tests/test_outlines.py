@@ -15,6 +15,7 @@ from blurmap.outlines import (
     _sharp_of,
     _small_patch,
     _window_crop,
+    _WindowEvidence,
     refine_outlines,
 )
 from blurmap.regularize import _MAX_UNARY, energy_problem
@@ -103,7 +104,8 @@ def test_the_band_unary_leaves_two_labels_and_the_rest_untouched():
     band[1, 2] = True
     other = np.full((4, 5), 2)
     p_sharp = np.full((3, 4, 5), 0.8)
-    changed = _band_unary(unary, band, other, np.zeros(3, dtype=int), p_sharp)
+    changed = _band_unary(unary, band, other, np.zeros(3, dtype=int),
+                          _WindowEvidence(p_sharp))
     assert np.array_equal(changed[:, ~band], unary[:, ~band])
     assert changed[1, 1, 2] == _MAX_UNARY
     assert changed[0, 1, 2] == pytest.approx(-np.log(0.8 * 0.5))
@@ -147,7 +149,7 @@ def test_the_band_unary_takes_a_prior_per_patch_and_label():
     prior = np.full((3, 4, 5), 0.5)
     prior[2, 1, 2], prior[2, 3, 0] = 0.9, 0.2
     changed = _band_unary(unary, band, other, np.zeros(3, dtype=int),
-                          np.full((3, 4, 5), 0.8), prior)
+                          _WindowEvidence(np.full((3, 4, 5), 0.8)), prior)
     assert changed[0, 1, 2] == pytest.approx(-np.log(0.8 * 0.9))
     assert changed[2, 1, 2] == pytest.approx(-np.log(0.2 * 0.1))
     assert changed[0, 3, 0] == pytest.approx(-np.log(0.8 * 0.2))
@@ -377,7 +379,7 @@ def test_ambiguous_patches_are_left_out_of_the_band():
     sharp_side = np.full((3, 2, 2), 0.5)
     sharp_side[:, 0, 1] = np.nan
     ambiguous = np.array([[False, False], [True, False]])
-    keep = _rescorable(SimpleNamespace(ambiguous=ambiguous), sharp_side)
+    keep = _rescorable(SimpleNamespace(ambiguous=ambiguous), _WindowEvidence(sharp_side))
     assert keep.tolist() == [[True, False], [False, True]]
 
 

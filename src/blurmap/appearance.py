@@ -228,7 +228,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
                            refinements=DEFAULT_REFINEMENTS,
                            band_no_blur=None, patch=None, reach=outlines.DEFAULT_REACH,
                            rounds=outlines.DEFAULT_ROUNDS, prune=True, defocus=None,
-                           cache=True, **regularize_options):
+                           place=True, cache=True, **regularize_options):
     """A regularised map with its outlines refined, then refined again under the look of
     the regions found.
 
@@ -236,8 +236,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     regions; each refinement fits :func:`appearance_prior` to the last map's regions
     (``labels=``, one round) and refines the outlines again under it, by default with the
     patches near the outlines under it too. It stops after ``refinements`` or when the
-    labels repeat. Last, :func:`prune_regions` removes the blurred regions whose removal
-    lowers the energy of the map under the look of its own regions.
+    labels repeat. Then :func:`blurmap.outlines.place_outlines` moves the outlines by up to
+    one grid step where the smaller windows read as split by a straight outline, and last
+    :func:`prune_regions` removes the blurred regions whose removal lowers the energy of the
+    map under the look of its own regions.
 
     Parameters
     ----------
@@ -270,6 +272,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     defocus : BlurMap or DefocusEvidence, optional
         As in :func:`prune_regions`: the static regions may be out of focus by one of its
         PSFs (needs ``prune``).
+    place : bool, optional
+        Whether to place the outlines before the pruning
+        (:func:`blurmap.outlines.place_outlines`, under its default prior; default True).
     **regularize_options
         Passed to every refinement: :func:`blurmap.regularize`'s ``smoothness``,
         ``pairwise``, ``solver``, ``connectivity``, ``iterations``.
@@ -282,12 +287,14 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         ``colour``, ``label_prior`` (the one the look weighs, as ``regularize`` records
         it), ``refinements`` (those run), ``settled`` (whether the last one gave the
         labels back) and ``pruned`` (the patches of each region removed; None without
-        ``prune``) and ``defocus`` (the value of the defocus PSF each removed region was
-        given, None for sharp; None without ``defocus``); ``timings["appearance_s"]``: the
+        ``prune``), ``defocus`` (the value of the defocus PSF each removed region was
+        given, None for sharp; None without ``defocus``) and ``placed`` (patches whose label
+        the placing changed; None without ``place``); ``timings["appearance_s"]``: the
         seconds after the first
-        refinement. Where a region was removed, ``regularization["energy"]`` is
-        :func:`prune_regions`' and each patch's posterior is that given its neighbours'
-        labels under its unary (:func:`blurmap.regularize`'s ``conditional_posterior``).
+        refinement. Where an outline moved or a region was removed,
+        ``regularization["energy"]`` is :func:`prune_regions`' and each patch's posterior is
+        that given its neighbours' labels under its unary (:func:`blurmap.regularize`'s
+        ``conditional_posterior``).
 
     Raises
     ------
@@ -350,7 +357,7 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     refinements = check_count(refinements, "refinements", minimum=1)
     if defocus is not None and not prune:
         raise ValueError("defocus is weighed by the pruning: it needs prune=True")
-    evidence = _defocus_of(bmap, defocus)
+    evidence_of_defocus = _defocus_of(bmap, defocus)
     base = _check_label_prior(label_prior, bmap.bank, bmap.grid.shape)
     cost_of_base = _cost_of(base if base is not None
                             else np.full(len(bmap.bank), 1.0 / len(bmap.bank)))
@@ -370,18 +377,30 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         found = refined(prior, band_no_blur)
         settled = bool(np.array_equal(found.label, current.label))
         current, done = found, done + 1
-    removed = defocused = None
+    removed = defocused = placed = None
+    problem = energy_problem(bmap, image=grey, **regularize_options) if prune or place else None
+    labels = current.label
+    if place:
+        prior_unary = _energy_of(problem, cost_of_base, features, weight, region_weight,
+                                 labels)[1]
+        evidence = outlines.SplitEvidence(problem.bmap, grey,
+                                          outlines._small_patch(bmap.grid.patch, patch),
+                                          list(bmap.bank.no_blur()))
+        labels = outlines.placed_labels(problem, evidence, labels, unary=prior_unary)[0]
+        placed = int(np.count_nonzero(labels != current.label))
     if prune:
-        problem = energy_problem(bmap, image=grey, **regularize_options)
-        pruned = _pruned(problem, cost_of_base, features, current.label, weight,
-                         region_weight, evidence)
+        pruned = _pruned(problem, cost_of_base, features, labels, weight, region_weight,
+                         evidence_of_defocus)
         removed, defocused = pruned.removed, pruned.defocus
-        if removed:
-            current = _pruned_map(problem, pruned, current)
+    elif placed:
+        pruned = PrunedRegions(labels, [], *_energy_of(problem, cost_of_base, features, weight,
+                                                       region_weight, labels))
+    if removed or placed:
+        current = _pruned_map(problem, pruned, current)
     current.regularization["appearance"] = {
         "weight": weight, "region_weight": region_weight, "colour": channel_axis is not None,
-        "label_prior": label_prior_record(base),
-        "refinements": done, "settled": settled, "pruned": removed, "defocus": defocused}
+        "label_prior": label_prior_record(base), "refinements": done, "settled": settled,
+        "pruned": removed, "defocus": defocused, "placed": placed}
     current.timings["appearance_s"] = time.perf_counter() - started
     return current
 
@@ -576,6 +595,12 @@ def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defo
         removed.append(size)
     return PrunedRegions(current, removed, float(least), unary,
                          None if defocus is None else static.values)
+
+
+def _unpruned(problem, cost_of_base, features, labels, weight, region_weight):
+    """:class:`PrunedRegions` of ``labels`` with no region removed."""
+    least, unary = _energy_of(problem, cost_of_base, features, weight, region_weight, labels)
+    return PrunedRegions(np.asarray(labels), [], float(least), unary)
 
 
 class _StaticBlur(NamedTuple):

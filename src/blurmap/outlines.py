@@ -19,12 +19,20 @@ from scipy import ndimage
 
 from .cache import DecompositionCache, resolve_cache
 from .checks import check_count
-from .engine import SceneSpectrum
-from .grid import as_pair
+from .eight_bit import dithered
+from .engine import LocalSmoothness, SceneSpectrum, decompose_layers, score_patches
+from .grid import PatchGrid, as_pair
 from .identify import identify
 from .maps import BlurMap
-from .posterior import check_probability
-from .regularize import _MAX_UNARY, _check_label_prior, energy, energy_problem
+from .posterior import check_probability, posterior
+from .regularize import (
+    _MAX_UNARY,
+    Solution,
+    _check_label_prior,
+    energy,
+    energy_problem,
+)
+from .scoring import AlphaSearch
 
 DEFAULT_REACH = 4
 """Grid steps on each side of an outline rescored in each round. Half a 25 x 25 patch at
@@ -42,6 +50,13 @@ GROWTH = 5
 shrinks by at most ``GROWTH * reach`` grid steps (the patches beyond are held to their
 labels). On ``benchmarks/prior.py`` (e), with a reach of 2, 3 lowered the upper object's
 IoUs by up to 0.05, no bound raised rocket's by 0.08 (scratch)."""
+NEAR_CYCLE = 0.01
+"""The rounds close a cycle when their labels come back within this share of the patches of
+an earlier round's (not the last one's), not only to the same labels: the bands then swing
+between a few states that differ by a handful of patches and never repeat one. On
+``benchmarks/prior.py`` (e), three noise draws of thirteen backgrounds (scratch,
+2026-12-24), brick's first draw swung so for 12 rounds (upper object's IoU 0.51; 0.86 with
+the cycle closed), the other draws moved by 0.06 at most."""
 BAND_NO_BLUR_PRIOR = 0.5
 """The prior of no blur on a patch near an outline. The share of sharp patches around the
 moving regions of the regularised map, measured on other scenes (backgrounds from camera,
@@ -54,6 +69,16 @@ an IoU of 0.54 on gravel and 0.37 on brick, against 0.80 and 0.82 (scratch, 2026
 a patch near an outline is sharp less often than the image is. ``band_no_blur=None`` uses
 the label prior given, for a prior per patch that tells the two sides apart
 (:mod:`blurmap.appearance`)."""
+
+
+SPLIT_ANGLES = 16
+"""Orientations of the straight outlines :class:`SplitEvidence` lays across a window."""
+SPLIT_SPREAD = 1
+"""How far, in steps of ``2 pi / SPLIT_ANGLES``, the normal of a split may turn from that
+of the map's outline at the patch."""
+SPLIT_SHARE = 0.5
+"""The prior that an outline crosses a window near one, uniform over the splits; the rest
+is shared by the whole sharp and the whole blurred window."""
 
 
 def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFAULT_ROUNDS,
@@ -157,6 +182,108 @@ def refine_outlines(bmap, image, *, patch=None, reach=DEFAULT_REACH, rounds=DEFA
                             **regularize_options)
 
 
+def place_outlines(bmap, image, *, patch=None, band_no_blur=BAND_NO_BLUR_PRIOR,
+                   **regularize_options):
+    """A regularised map with its outlines moved by up to one grid step, where the smaller
+    windows read as split by a straight outline.
+
+    The patches on either side of an outline between sharp and blurred labels choose between
+    no blur and the blurred label across, as in :func:`refine_outlines`, but each smaller
+    window is read as the window of a straight outline (:class:`SplitEvidence`), which
+    does not read a window half covered by a blur as sharp; every other patch keeps its
+    label. One solve, the pairwise terms of :func:`blurmap.regularize` with the
+    neighbours held.
+
+    Parameters
+    ----------
+    bmap : BlurMap
+        A regularised map of one scale (from :func:`blurmap.regularize`,
+        :func:`refine_outlines`, ...), with a bank that holds a no-blur PSF.
+    image : array_like, 2-D
+        The grey image its raw map was identified on.
+    patch : int or (int, int), optional
+        The smaller windows, as in :func:`refine_outlines`.
+    band_no_blur : float, optional
+        The prior of no blur against the label across, on each patch of the outlines.
+    **regularize_options
+        The pairwise options of :func:`blurmap.regularize` (``smoothness``, ``pairwise``,
+        ``solver``, ``connectivity``, ``iterations``); its ``image`` is this function's.
+
+    Returns
+    -------
+    BlurMap
+        With the map's ``regularization`` records and ``regularization["placed"]``:
+        ``patch``, ``band_no_blur``, ``changed`` (patches whose label changed);
+        ``regularization["energy"]`` is that of :func:`blurmap.regularize`'s unary, each
+        patch's posterior that given its neighbours' labels, under the split windows' two
+        labels on the outlines.
+
+    Raises
+    ------
+    ValueError
+        A map that is not regularised, or as :func:`refine_outlines`.
+    TypeError
+        A map that is not a BlurMap.
+
+    Notes
+    -----
+    On the Fig. 4 scenes of ``benchmarks/prior.py`` (e), three noise draws of thirteen
+    backgrounds, after the recipe's :func:`blurmap.appearance.refine_with_appearance`
+    (scratch, 2026-12-24): the objects' mean IoU rose from 0.874 to 0.901 (lower) and from
+    0.836 to 0.888 (upper), the backgrounds' "no motion" share stayed at 99.6 %; the first
+    ring of patches inside the objects, which the windows read as sharp, is where it gains.
+
+    Examples
+    --------
+    >>> from blurmap import PSFBank, identify, regularize, simulate
+    >>> rng = np.random.default_rng(0)
+    >>> bank = PSFBank.motion([1, 4])
+    >>> labels = np.zeros((60, 60), int)
+    >>> labels[:, 30:] = 1
+    >>> image, _ = simulate(rng.random((60, 60)), bank, labels=labels, noise=0.01, seed=0)
+    >>> bmap = identify(image, bank, patch=15, step=3, cache=False)
+    >>> placed = place_outlines(regularize(bmap, image=image, label_prior=0.5), image)
+    >>> placed.regularization["placed"]["patch"]
+    (7, 7)
+    """
+    if not isinstance(bmap, BlurMap):
+        raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
+    if bmap.regularization is None:
+        raise ValueError("place_outlines needs a regularised map: regularize it first")
+    started = time.perf_counter()
+    sharp = _sharp_labels(bmap)
+    image = _checked_image(image, bmap)
+    small = _small_patch(bmap.grid.patch, patch)
+    band_no_blur = check_probability(band_no_blur, "band_no_blur")
+    problem = energy_problem(bmap, image=image, **regularize_options)
+    evidence = SplitEvidence(problem.bmap, image, small, sharp)
+    labels, unary = placed_labels(problem, evidence, bmap.label, band_no_blur)
+    plain = energy(labels, problem.unary, problem.pairwise, problem.weights)
+    record = {"patch": small, "band_no_blur": band_no_blur,
+              "changed": int(np.count_nonzero(labels != bmap.label))}
+    kept = {key: bmap.regularization[key] for key in ("outlines", "appearance")
+            if key in bmap.regularization}
+    return problem.labelled_map(Solution(labels, None, plain, 0), unary=unary,
+                                started=started, **kept, placed=record)
+
+
+def placed_labels(problem, evidence, labels, band_no_blur=BAND_NO_BLUR_PRIOR, unary=None):
+    """The labels of :func:`place_outlines` on an energy problem, and the unary of its
+    solve: ``evidence`` (a :class:`SplitEvidence`) on the patches within one step of an
+    outline of ``labels``, ``unary`` (default the problem's) elsewhere, held there."""
+    raw = problem.bmap
+    unary = problem.unary if unary is None else unary
+    sharp = list(raw.bank.no_blur())
+    band, other = _band(labels, sharp, 1)
+    band &= _rescorable(raw, evidence)
+    if not band.any():
+        return np.asarray(labels), unary
+    normal = _outline_normals(labels, sharp, raw.grid.step)
+    unary = _band_unary(unary, band, other, _sharp_of(raw.bank, sharp), evidence,
+                        band_no_blur, normal)
+    return problem.solve(_frozen(unary, ~band, labels)).labels, unary
+
+
 def _refine_outlines(bmap, image, *, patch, reach, rounds, band_no_blur, cache, windows,
                      **regularize_options):
     """:func:`refine_outlines`, the smaller windows' posterior kept in ``windows`` (a dict,
@@ -193,7 +320,8 @@ def _refine_outlines(bmap, image, *, patch, reach, rounds, band_no_blur, cache, 
             break
         if sharp_side is None:  # the smaller windows, once there is an outline to place
             if small not in windows:
-                windows[small] = _band_posterior(raw, image, small, sharp, cache=cache)
+                windows[small] = _WindowEvidence(_band_posterior(raw, image, small, sharp,
+                                                                 cache=cache))
             sharp_side = windows[small]
             movable = _band(first, sharp, GROWTH * reach)[0]
         bands.append(band & movable & _rescorable(raw, sharp_side))
@@ -227,8 +355,12 @@ def _repeated(history, bands, labels):
     each of ``bands`` was drawn from), ``("cycle", band)`` where they are an earlier one's,
     with the union of the bands of the states since; ``(None, None)`` where they are new."""
     seen = next((i for i, old in enumerate(history) if np.array_equal(old, labels)), None)
-    if seen is None:
-        return None, None
+    if seen is None:  # or within NEAR_CYCLE of an earlier round's (not the last one's)
+        near = [i for i, old in enumerate(history[:-1])
+                if np.count_nonzero(old != labels) <= NEAR_CYCLE * labels.size]
+        if not near:
+            return None, None
+        seen = near[-1]
     if seen == len(history) - 1:
         return "converged", None
     return "cycle", np.logical_or.reduce(bands[seen:])
@@ -247,6 +379,21 @@ def _band(labels, sharp, reach):
     return band, np.where(blurred, labels, labels[rows, cols])
 
 
+def _outline_normals(labels, sharp, step):
+    """The angle (radians, of ``(d_row, d_col)`` as :func:`straight_splits` measures it)
+    of the way from each patch to the nearest patch across the outline between sharp and
+    blurred labels, turned toward the blurred side; 0 where there is no outline."""
+    blurred = ~np.isin(labels, sharp)
+    if blurred.all() or not blurred.any():
+        return np.zeros(labels.shape)
+    here = np.indices(labels.shape)
+    _, to_blurred = ndimage.distance_transform_edt(~blurred, return_indices=True)
+    _, to_sharp = ndimage.distance_transform_edt(blurred, return_indices=True)
+    toward = np.where(blurred[None], here - to_sharp, to_blurred - here).astype(float)
+    toward *= np.asarray(step, dtype=float).reshape(2, 1, 1)  # in pixels
+    return np.arctan2(toward[0], toward[1])
+
+
 def _band_prior(band_no_blur, label_prior, bmap, sharp):
     """The prior of no blur in the band: a number, or (K, rows, cols) where it is the label
     prior's (that of no blur against each label on each patch)."""
@@ -261,15 +408,19 @@ def _band_prior(band_no_blur, label_prior, bmap, sharp):
     return no_blur / (no_blur + prior)
 
 
-def _band_unary(unary, band, other, sharp_of, sharp_side, band_prior=BAND_NO_BLUR_PRIOR):
+def _band_unary(unary, band, other, sharp_of, sharp_side, band_prior=BAND_NO_BLUR_PRIOR,
+                normal=None):
     """``unary`` with the band's patches choosing between no blur (``sharp_of[k]``: the
     no-blur label for blurred label ``k``) and ``other``, under ``band_prior`` (the prior
-    of no blur: a number, or (K, rows, cols) against each label)."""
+    of no blur: a number, or (K, rows, cols) against each label); ``normal``: the angle of
+    the outline's normal at each patch, toward the blurred side, for evidence that reads
+    it."""
     changed = unary.copy()
     rows, cols = np.nonzero(band)
     blurred = other[rows, cols]
     sharp = sharp_of[blurred]
-    p_sharp = sharp_side[blurred, rows, cols]
+    p_sharp = sharp_side.p_sharp(blurred, rows, cols,
+                                 None if normal is None else normal[rows, cols])
     prior = (band_prior if np.ndim(band_prior) == 0
              else np.clip(band_prior[blurred, rows, cols], 1e-12, 1 - 1e-12))
     changed[:, rows, cols] = _MAX_UNARY
@@ -297,6 +448,155 @@ def _sharp_of(bank, sharp):
     return np.array([own.get(f, sharp[0]) for f in family])
 
 
+class _WindowEvidence:
+    """The smaller windows' posterior, each window read as one blur."""
+
+    def __init__(self, p_sharp):
+        self.values = p_sharp
+        self.scored = np.isfinite(p_sharp).all(axis=0)
+
+    def p_sharp(self, labels, rows, cols, normal=None):
+        return self.values[labels, rows, cols]
+
+
+class SplitEvidence:
+    """``P(centre sharp)`` of each smaller window as the window of a straight outline.
+
+    A window near an outline holds a sharp part and a blurred one. Read as one blur it
+    reads as sharp until the blurred part covers most of it (the module's notes), so the
+    regions it places come out smaller than they are. Here each window is scored, exactly
+    (:func:`blurmap.engine.decompose_layers`: eq. (3) with each pixel seen through its own
+    PSF, one scene), as all sharp, all blurred by label ``k``, or split by a straight line
+    at every pixel offset, the far side blurred by ``k``, the line's normal within
+    :data:`SPLIT_SPREAD` of that of the map's outline there (of :data:`SPLIT_ANGLES`
+    orientations; all of them where none is given). Each hypothesis's costs are tempered as
+    the bank's are (:func:`blurmap.posterior.posterior`), and ``P(centre sharp)`` sums the
+    hypotheses whose centre pixel lies on the sharp side, under a prior of
+    :data:`SPLIT_SHARE` for a split (uniform over the splits) and the rest shared by the
+    two whole windows. Scored under the map's scene prior (the base one of a local
+    smoothness), on its estimated patches; a label is scored when a band first needs it.
+
+    Parameters
+    ----------
+    raw : BlurMap
+        The map of one scale whose outlines are placed.
+    image : ndarray, 2-D
+        The grey image it was identified on.
+    small : (int, int)
+        The smaller windows, centred on the map's patches.
+    sharp : sequence of int
+        The bank's no-blur labels.
+    """
+
+    def __init__(self, raw, image, small, sharp):
+        grid = raw.grid
+        crop = image[_window_crop(grid, small)]
+        dither = (raw.settings or {}).get("dither")
+        if dither:
+            crop = dithered(crop, dither)
+        self.scored = raw.estimated.copy()
+        windows = PatchGrid.for_image(crop.shape, small, step=grid.step).windows(crop)
+        self._windows = windows[self.scored].reshape(int(self.scored.sum()), -1)
+        self._index = np.full(grid.shape, -1)
+        self._index[self.scored] = np.arange(len(self._windows))
+        self._small, self._bank, self._sharp = small, raw.bank, raw.bank[sharp[0]]
+        prior = raw.scene_blur
+        self._prior = prior.base if isinstance(prior, LocalSmoothness) else prior
+        self._log_alpha = AlphaSearch().log_grid
+        sides, centre_blurred, self._angles = straight_splits(small)
+        whole = np.stack([np.zeros(small, dtype=int), np.ones(small, dtype=int)])
+        self._layers = np.concatenate([whole, sides.astype(int)])
+        self._centre_sharp = np.r_[True, False, ~centre_blurred]
+        self._scores = {}  # label: (costs, log alpha) of every hypothesis on every window
+        self._sharp_labels = set(sharp)
+
+    def p_sharp(self, labels, rows, cols, normal=None):
+        """``P(centre sharp | no blur or labels[i])`` at ``(rows[i], cols[i])``, the
+        outline's normal there at angle ``normal[i]`` (radians; None: any)."""
+        labels, rows, cols = (np.asarray(a, dtype=int) for a in (labels, rows, cols))
+        out = np.full(len(labels), 0.5)  # no outline between two no-blur labels
+        near = (np.zeros(len(labels), dtype=int) if normal is None
+                else np.rint(np.asarray(normal) / (2 * np.pi / SPLIT_ANGLES)).astype(int)
+                % SPLIT_ANGLES)
+        windows = self._index[rows, cols]
+        for label in np.unique(labels):
+            if int(label) in self._sharp_labels:
+                continue
+            costs, log_alpha = self._scored(int(label))
+            for angle in np.unique(near):
+                here = np.flatnonzero((labels == label) & (near == angle))
+                kept = self._hypotheses(None if normal is None else angle)
+                at = windows[here]
+                weights = posterior(costs[np.ix_(kept, at)], self._small,
+                                    log_alpha=log_alpha[np.ix_(kept, at)])
+                weights = weights * self._prior_weights(kept)[:, None]
+                sharp = weights[self._centre_sharp[kept]].sum(axis=0)
+                out[here] = sharp / weights.sum(axis=0)
+        return np.clip(out, 1e-12, 1 - 1e-12)
+
+    def _hypotheses(self, angle):
+        """The two whole windows and the splits whose normal is within the spread of
+        ``angle`` (an index of :data:`SPLIT_ANGLES`; None: every split)."""
+        if angle is None:
+            return np.arange(len(self._layers))
+        apart = np.abs((self._angles - angle + SPLIT_ANGLES // 2) % SPLIT_ANGLES
+                       - SPLIT_ANGLES // 2)
+        return np.r_[0, 1, 2 + np.flatnonzero(apart <= SPLIT_SPREAD)]
+
+    def _prior_weights(self, kept):
+        splits = len(kept) - 2
+        return np.r_[np.full(2, (1.0 - SPLIT_SHARE) / 2), np.full(splits, SPLIT_SHARE / splits)]
+
+    def _scored(self, label):
+        if label not in self._scores:
+            found = decompose_layers([self._sharp, self._bank[label]], self._layers,
+                                     scene_blur=self._prior)
+            scores = [score_patches((self._windows @ d.basis) ** 2, d.g, self._log_alpha)
+                      for d in found]
+            self._scores[label] = (np.array([s.cost for s in scores]),
+                                   np.array([s.log_alpha for s in scores]))
+        return self._scores[label]
+
+
+def straight_splits(shape):
+    """The splits of a window by a straight line: for each of :data:`SPLIT_ANGLES`
+    orientations of the line's normal and each offset between pixel centres, the pixels on
+    its far side; none empty or whole, each once per orientation.
+
+    Returns
+    -------
+    sides : ndarray of bool, shape (S, n1, n2)
+    centre_on_far_side : ndarray of bool, shape (S,)
+        Whether the window's centre lies on the far side.
+    angle : ndarray of int, shape (S,)
+        The orientation of the normal: index ``j`` is the angle ``2 pi j / SPLIT_ANGLES``
+        of ``(d_row, d_col)``, toward the far side.
+
+    Examples
+    --------
+    A row of five pixels splits four ways with the far side on the right:
+
+    >>> sides, centre, angle = straight_splits((1, 5))
+    >>> int((angle == 0).sum()), sides[1].astype(int).tolist(), bool(centre[1])
+    (4, [[0, 0, 1, 1, 1]], True)
+    """
+    rows, cols = np.indices(shape)
+    rows = rows - (shape[0] - 1) / 2
+    cols = cols - (shape[1] - 1) / 2
+    sides, centre, angles = [], [], []
+    for index in range(SPLIT_ANGLES):
+        angle = 2 * np.pi * index / SPLIT_ANGLES
+        along = np.round(rows * np.sin(angle) + cols * np.cos(angle), 9)
+        for offset in np.arange(np.floor(along.min()) + 0.5, along.max(), 1.0):
+            side = along > offset
+            if side.all() or not side.any():
+                continue
+            sides.append(side)
+            centre.append(offset < 0)
+            angles.append(index)
+    return np.array(sides), np.array(centre), np.array(angles)
+
+
 def _band_posterior(raw, image, small, sharp, *, cache):
     """``P(no blur | no blur or k)`` (K, rows, cols) of the smaller windows at the patches'
     centres, no blur summed over the bank's no-blur PSFs; NaN where they were not scored."""
@@ -318,7 +618,7 @@ def _band_posterior(raw, image, small, sharp, *, cache):
 def _rescorable(raw, sharp_side):
     """The patches whose smaller window was scored and whose own patch is not ambiguous
     (one orientation: its evidence is that of a profile, the same for both windows)."""
-    return np.isfinite(sharp_side).all(axis=0) & ~raw.ambiguous
+    return sharp_side.scored & ~raw.ambiguous
 
 
 def _window_crop(grid, small):

@@ -25,6 +25,7 @@ from .decomposition import (
     SceneSpectrum,
     check_scene_blur,
     decompose,
+    decompose_layers,
     laplacian_eigenvalues,
     prior_axes,
     profile_prior,
@@ -44,6 +45,6 @@ __all__ = ["CHEBYSHEV_DEGREE", "METHODS", "SMOOTHNESS_EXPONENTS", "SMOOTHNESS_KN
            "SMOOTHNESS_PRICE", "BasisSpectra", "Decomposition", "GridPass", "LocalSmoothness",
            "PatchScores", "SceneSpectrum", "Scorer", "Suspects", "basis_spectra",
            "check_price", "check_prior", "check_scene_blur", "curvature_bounds", "decompose",
-           "laplacian_eigenvalues", "log_gl", "log_gl_grid", "log_weights",
+           "decompose_layers", "laplacian_eigenvalues", "log_gl", "log_gl_grid", "log_weights",
            "noise_sigma", "prior_axes", "profile_prior", "project_windows", "score_patches",
            "valid_convolution_matrix"]

@@ -328,6 +328,78 @@ def _complement_times(vectors):
     return padded - np.outer(u, beta * (u[1:] @ vectors))
 
 
+def decompose_layers(psfs, layers, *, scene_blur=0.0):
+    """Decompositions of patches whose pixels see different PSFs of one scene (exact).
+
+    Pixel ``i`` of the patch is the valid convolution of the scene by ``psfs[layers[i]]``:
+    a patch across the outline of a moving object over a static background, with the PSFs
+    aligned as :func:`blurmap.simulation.blur` centres them. Eq. (3) holds as it is, with
+    the rows of ``H`` taken from each pixel's PSF; the scene grid is that of the largest PSF
+    along each axis, so a patch of one layer scores as the same PSF with that margin of
+    unseen scene (close to, not equal to, :func:`decompose`'s own grid).
+
+    Parameters
+    ----------
+    psfs : sequence of ndarray
+        The PSFs of the layers.
+    layers : ndarray of int, shape (n1, n2) or (S, n1, n2)
+        The layer of each pixel of the patch, for one patch split or ``S`` of them.
+    scene_blur : float or SceneSpectrum, optional
+        As in :func:`decompose`.
+
+    Returns
+    -------
+    list of Decomposition
+        One per split (a list of one for a 2-D ``layers``).
+
+    Examples
+    --------
+    >>> impulse, motion = np.ones((1, 1)), np.ones((1, 3)) / 3
+    >>> halves = np.repeat([[0, 0, 0, 0, 1, 1, 1, 1]], 1, axis=0)
+    >>> d, = decompose_layers([impulse, motion], halves)
+    >>> d.basis.shape, bool(np.allclose(d.basis.sum(axis=0), 0))
+    ((8, 7), True)
+    """
+    psfs = [np.asarray(psf, dtype=np.float64) for psf in psfs]
+    layers = np.asarray(layers)
+    splits = layers[None] if layers.ndim == 2 else layers
+    patch_shape = splits.shape[1:]
+    if splits.min() < 0 or splits.max() >= len(psfs):
+        raise ValueError(f"layers must be in 0..{len(psfs) - 1}")
+    scene_blur = check_scene_blur(scene_blur)
+    frame = tuple(max(psf.shape[axis] for psf in psfs) for axis in (0, 1))
+    axes = prior_axes(patch_shape)
+    grid_shape = (patch_shape[0] + frame[0] - 1, patch_shape[1] + frame[1] - 1)
+    spectra = []
+    for psf in psfs:
+        adjoint = valid_convolution_matrix(_in_frame(psf, frame), patch_shape)
+        adjoint = adjoint.reshape(-1, *grid_shape)
+        spectra.append(fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes]
+                                ).reshape(len(adjoint), -1))
+    spectra = np.stack(spectra)
+    weights = _prior_spectrum(grid_shape, axes, False, scene_blur).ravel()
+    pixels = np.arange(patch_shape[0] * patch_shape[1])
+    out = []
+    for split in splits:
+        rows = spectra[split.ravel(), pixels]
+        covariance = (rows * weights) @ rows.T
+        g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
+                                 check_finite=False, driver="evd")
+        out.append(Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors)))
+    return out
+
+
+def _in_frame(psf, frame):
+    """``psf`` zero-padded to ``frame``, its anchor (the sample that
+    :func:`blurmap.simulation.blur` lays on the output pixel) on the frame's."""
+    def anchor(size):
+        return size - 1 - (size - 1) // 2
+    framed = np.zeros(frame)
+    top, left = (anchor(f) - anchor(p) for f, p in zip(frame, psf.shape, strict=True))
+    framed[top:top + psf.shape[0], left:left + psf.shape[1]] = psf
+    return framed
+
+
 def check_scene_blur(scene_blur):
     """``scene_blur`` as a float, finite and non-negative (px), or a ValueError; a
     :class:`SceneSpectrum` as it is."""
