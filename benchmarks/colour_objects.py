@@ -185,8 +185,10 @@ def main():
         f"{settings['patch'][0]} x {settings['patch'][1]}, step {settings['step']}, noise "
         f"{NOISE} per channel, mean of {settings['seeds']} seed(s); `identify(..., "
         "scene_blur=\"sharpest\", local_smoothness=True)`, then `refine_with_appearance` "
-        f"under the fitted label prior (P(no blur) = {FITTED_NO_BLUR}), the static regions "
-        "it prunes possibly out of focus (`defocus=`, `prior.DEFOCUS`). See the script's "
+        f"under the fitted label prior (P(no blur) = {FITTED_NO_BLUR}), its outlines placed "
+        "by windows read as split by a straight outline (`place_outlines`), the static "
+        "regions it prunes possibly out of focus (`defocus=`, `prior.DEFOCUS`). See the "
+        "script's "
         "docstring for the settings.", "",
         table, "",
         f"Total time {time.perf_counter() - started:.0f} s.",

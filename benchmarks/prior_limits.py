@@ -227,7 +227,8 @@ def main():
         f"Machine: {machine()}", "",
         "The Fig. 4 scene of `prior.py` (e), identified with `scene_blur=\"sharpest\", "
         "local_smoothness=True`; regularised by the recipe (`refine_with_appearance` under "
-        f"the fitted label prior, P(no blur) = {FITTED_NO_BLUR}, the static regions it "
+        f"the fitted label prior, P(no blur) = {FITTED_NO_BLUR}, its outlines placed by "
+        "windows read as split by a straight outline, the static regions it "
         "prunes possibly out of focus by a Gaussian of `prior.DEFOCUS`), by "
         "`refine_outlines` under "
         "the same prior (no look), and by `refine_outlines` under the appearance prior "
