@@ -551,8 +551,14 @@ def test_cli_appearance(tmp_path, faint_object):
     assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
                  "0.7", "--no-prune", "--no-cache", "--out", str(tmp_path / "kept")]) == 0
     assert regularization(tmp_path / "kept")["appearance"]["pruned"] is None
+    assert main(["regularize", str(out), "--appearance", "--outlines", "--no-blur-prior",
+                 "0.7", "--no-place", "--no-cache", "--out", str(tmp_path / "unplaced")]) == 0
+    assert regularization(tmp_path / "unplaced")["appearance"]["placed"] is None
+    assert again["appearance"]["placed"] == expected.regularization["appearance"]["placed"]
     bad = tmp_path / "bad"
     assert main(["regularize", str(out), "--appearance", "--no-prune", "--no-cache",
+                 "--out", str(bad)]) == 2
+    assert main(["regularize", str(out), "--appearance", "--no-place", "--no-cache",
                  "--out", str(bad)]) == 2
     assert main([*common, "--appearance", "--out", str(bad)]) == 2
     assert main(["regularize", str(out), "--appearance", "--no-contrast", "--out",
@@ -587,3 +593,20 @@ def test_cli_appearance_in_colour(tmp_path, tinted_object):
     expected = refine_with_appearance(bmap, rgb, channel_axis=-1, label_prior=0.7,
                                       cache=False).label
     assert np.array_equal(BlurMap.load(tmp_path / "refined" / "blurmap.npz").label, expected)
+
+
+def test_refine_with_appearance_places_its_outlines_before_the_pruning(faint_object):
+    image, bmap, moving = faint_object
+    unplaced = refine_with_appearance(bmap, image, label_prior=0.7, prune=False,
+                                      place=False, cache=False)
+    placed = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, cache=False)
+    moved = placed.label != unplaced.label
+    assert placed.regularization["appearance"]["placed"] == int(moved.sum()) > 0
+    near, _ = outlines._band(unplaced.label, (0,), 1)
+    assert not (moved & ~near).any()
+    assert placed.regularization["energy"] == pytest.approx(
+        model_energy(bmap, image, placed.label), rel=1e-12)
+    assert shares(placed.label, moving)[0] > shares(unplaced.label, moving)[0]
+    pruned = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
+    expected = prune_regions(bmap, image, placed.label, label_prior=0.7)
+    assert np.array_equal(pruned.label, expected.labels)

@@ -7,16 +7,20 @@ from scipy import ndimage
 
 from blurmap import PatchGrid, PSFBank, identify, regularize, simulate
 from blurmap.outlines import (
+    SplitEvidence,
     _band,
     _band_posterior,
     _band_unary,
+    _outline_normals,
     _repeated,
     _rescorable,
     _sharp_of,
     _small_patch,
     _window_crop,
     _WindowEvidence,
+    place_outlines,
     refine_outlines,
+    straight_splits,
 )
 from blurmap.regularize import _MAX_UNARY, energy_problem
 from blurmap.simulation import patch_truth
@@ -408,3 +412,86 @@ def test_a_cycle_is_settled_on_the_bands_of_all_its_states():
     assert settled == "cycle" and np.array_equal(band, bands[1] | bands[2])
     settled, band = _repeated(states, bands, states[0])
     assert np.array_equal(band, bands[0] | bands[1] | bands[2])
+
+
+@pytest.fixture(scope="module")
+def straight_edge():
+    """A static texture on the left, the same moving 5 px vertically on the right: the
+    outline is the column between them."""
+    scene = ndimage.gaussian_filter(np.random.default_rng(0).random((60, 80)), 0.7)
+    bank = PSFBank.motion([1, 5], angle=90)
+    labels = np.zeros(scene.shape, int)
+    labels[:, 40:] = 1
+    image, _ = simulate(scene, bank, labels=labels, noise=0.01, seed=0)
+    bmap = identify(image, bank, patch=15, step=3, cache=False)
+    side = bmap.grid.centres()[1] - 39.5  # px from the outline, > 0 on the moving side
+    return image, bmap, side
+
+
+def test_split_windows_read_the_moving_side_of_an_outline_as_moving(straight_edge):
+    image, bmap, side = straight_edge
+    windows = _band_posterior(bmap, image, (7, 7), (0,), cache=False)[1]
+    split = SplitEvidence(bmap, image, (7, 7), (0,))
+    rows, cols = np.nonzero(bmap.estimated)
+    p_sharp = split.p_sharp(np.ones(len(rows), int), rows, cols, np.zeros(len(rows)))
+    near = (side[cols] > 0) & (side[cols] < 3)  # a third of the window or less is static
+    assert np.median(windows[rows[near], cols[near]]) > 0.5  # read as one blur: sharp
+    assert np.median(p_sharp[near]) < 0.2
+    static = side[cols] < -4  # the windows lie on the static side
+    assert np.median(p_sharp[static]) > 0.7 and np.median(windows[rows, cols][static]) > 0.7
+
+
+def test_place_outlines_moves_the_outline_patches_toward_the_truth(straight_edge):
+    image, bmap, side = straight_edge
+    truth = np.broadcast_to(side > 0, bmap.grid.shape)
+    regularised = regularize(bmap, image=image, label_prior=0.5)
+    placed = place_outlines(regularised, image)
+    moved = placed.label != regularised.label
+    assert placed.regularization["placed"] == {"patch": (7, 7), "band_no_blur": 0.5,
+                                               "changed": int(moved.sum())}
+    near, _ = _band(regularised.label, (0,), 1)
+    assert moved.any() and not (moved & ~near).any()
+    assert np.mean(placed.label == truth) > np.mean(regularised.label == truth) + 0.02
+    assert np.allclose(placed.posterior.sum(axis=0), 1.0)
+
+
+def test_place_outlines_needs_a_regularised_map(straight_edge):
+    image, bmap, _ = straight_edge
+    with pytest.raises(ValueError, match="needs a regularised map"):
+        place_outlines(bmap, image)
+    with pytest.raises(TypeError, match="must be a BlurMap"):
+        place_outlines(bmap.label, image)
+
+
+def test_straight_splits_are_distinct_halves_at_each_orientation():
+    sides, centre, angle = straight_splits((5, 7))
+    assert sides.shape[1:] == (5, 7) and len(sides) == len(centre) == len(angle)
+    assert sides.any(axis=(1, 2)).all() and not sides.all(axis=(1, 2)).any()
+    assert np.array_equal(centre, sides[:, 2, 3])
+    for index in np.unique(angle):
+        flat = sides[angle == index].reshape(-1, 35)
+        assert len(np.unique(flat, axis=0)) == len(flat)
+    right = sides[angle == 0]  # the far side on the right: whole columns
+    assert len(right) == 6 and (right == right[:, :1]).all()
+
+
+def test_outline_normals_point_to_the_blurred_side():
+    labels = np.zeros((4, 6), int)
+    labels[:, 3:] = 2
+    assert np.allclose(_outline_normals(labels, (0,), (3, 3)), 0.0)
+    assert np.allclose(_outline_normals(labels.T, (0,), (3, 3)), np.pi / 2)
+    assert np.allclose(_outline_normals(labels[:, ::-1], (0,), (3, 3)), np.pi)
+
+
+def test_labels_that_come_back_near_an_earlier_round_close_a_cycle():
+    first, second = np.zeros((10, 20), int), np.ones((10, 20), int)
+    bands = [np.eye(10, 20, k=k, dtype=bool) for k in range(2)]
+    near_first = first.copy()
+    near_first[0, 0] = 1  # 1 patch of 200: within NEAR_CYCLE of the first round
+    settled, band = _repeated([first, second], bands, near_first)
+    assert settled == "cycle" and np.array_equal(band, bands[0] | bands[1])
+    near_first[0, :5] = 1
+    assert _repeated([first, second], bands, near_first) == (None, None)
+    near_second = second.copy()
+    near_second[0, 0] = 0  # near the last round's labels: a new state, not a cycle
+    assert _repeated([first, second], bands, near_second) == (None, None)

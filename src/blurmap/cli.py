@@ -154,6 +154,11 @@ def _refinement_options(p):
                    help="with --appearance --outlines: keep the regions of blur that only "
                         "their own look and position hold (by default removed: "
                         "blurmap.appearance.prune_regions)")
+    p.add_argument("--no-place", action="store_true",
+                   help="with --appearance --outlines: leave the outlines where the "
+                        "refinements put them (by default moved by up to one grid step where "
+                        "the smaller windows read as split by a straight outline: "
+                        "blurmap.outlines.place_outlines)")
     p.add_argument("--defocus", metavar="SPEC",
                    help="with --appearance --outlines: a region the pruning removes may be "
                         "static and out of focus by one PSF of this bank (e.g. "
@@ -390,6 +395,9 @@ def _label_prior(args, bank):
     if args.no_prune and not (args.appearance and args.outlines):
         raise CommandError("--no-prune keeps the regions that --appearance --outlines would "
                            "prune: give both")
+    if args.no_place and not (args.appearance and args.outlines):
+        raise CommandError("--no-place keeps the outlines that --appearance --outlines would "
+                           "place: give both")
     if args.defocus is not None:
         if not (args.appearance and args.outlines) or args.no_prune:
             raise CommandError("--defocus weighs the regions that --appearance --outlines "
@@ -451,7 +459,7 @@ def _regularized(bmap, image, smoothness, label_prior, args, *, cache=True, stor
                                              channel_axis=looked["channel_axis"],
                                              label_prior=label_prior, smoothness=smoothness,
                                              prune=not args.no_prune, defocus=defocus,
-                                             cache=cache)
+                                             place=not args.no_place, cache=cache)
         regularized.regularization["appearance"]["fitted to"] = "the refined map"
     elif args.appearance:
         looks = appearance_prior(bmap, looked["image"], channel_axis=looked["channel_axis"],
