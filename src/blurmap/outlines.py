@@ -522,7 +522,7 @@ class SplitEvidence:
         for label in np.unique(labels):
             if int(label) in self._sharp_labels:
                 continue
-            costs, log_alpha = self._scored(int(label))
+            costs, log_alpha = self._scored(int(label), windows[labels == label])
             for angle in np.unique(near):
                 here = np.flatnonzero((labels == label) & (near == angle))
                 kept = self._hypotheses(None if normal is None else angle)
@@ -547,15 +547,21 @@ class SplitEvidence:
         splits = len(kept) - 2
         return np.r_[np.full(2, (1.0 - SPLIT_SHARE) / 2), np.full(splits, SPLIT_SHARE / splits)]
 
-    def _scored(self, label):
-        if label not in self._scores:
+    def _scored(self, label, windows):
+        """The costs and log alpha of every hypothesis of ``label`` on every window, those
+        of ``windows`` (indices into the estimated patches) scored if not yet."""
+        shape = (len(self._layers), len(self._windows))
+        costs, log_alpha = self._scores.setdefault(label, (np.full(shape, np.nan),
+                                                           np.full(shape, np.nan)))
+        missing = np.unique(windows[np.isnan(costs[0, windows])])
+        if missing.size:  # the decompositions are not kept: tens of MB per label
             found = decompose_layers([self._sharp, self._bank[label]], self._layers,
                                      scene_blur=self._prior)
-            scores = [score_patches((self._windows @ d.basis) ** 2, d.g, self._log_alpha)
-                      for d in found]
-            self._scores[label] = (np.array([s.cost for s in scores]),
-                                   np.array([s.log_alpha for s in scores]))
-        return self._scores[label]
+            for row, decomposition in enumerate(found):
+                scores = score_patches((self._windows[missing] @ decomposition.basis) ** 2,
+                                       decomposition.g, self._log_alpha)
+                costs[row, missing], log_alpha[row, missing] = scores.cost, scores.log_alpha
+        return costs, log_alpha
 
 
 def straight_splits(shape):
