@@ -595,18 +595,21 @@ def test_cli_appearance_in_colour(tmp_path, tinted_object):
     assert np.array_equal(BlurMap.load(tmp_path / "refined" / "blurmap.npz").label, expected)
 
 
-def test_refine_with_appearance_places_its_outlines_before_the_pruning(faint_object):
-    image, bmap, moving = faint_object
-    unplaced = refine_with_appearance(bmap, image, label_prior=0.7, prune=False,
+def test_refine_with_appearance_places_its_outlines_after_the_pruning(false_block,
+                                                                     monkeypatch):
+    image, bmap, _, labels, block = false_block
+    refined = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, place=False,
+                                     cache=False)
+    monkeypatch.setattr(outlines, "_refine_outlines",
+                        lambda *args, **kwargs: with_labels(refined, labels))
+    unplaced = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1,
                                       place=False, cache=False)
-    placed = refine_with_appearance(bmap, image, label_prior=0.7, prune=False, cache=False)
+    placed = refine_with_appearance(bmap, image, label_prior=0.7, refinements=1, cache=False)
+    assert placed.regularization["appearance"]["pruned"] == [16]  # pruned as unplaced
     moved = placed.label != unplaced.label
     assert placed.regularization["appearance"]["placed"] == int(moved.sum()) > 0
     near, _ = outlines._band(unplaced.label, (0,), 1)
-    assert not (moved & ~near).any()
+    assert not (moved & ~near).any() and not (placed.label[block] != 0).any()
     assert placed.regularization["energy"] == pytest.approx(
         model_energy(bmap, image, placed.label), rel=1e-12)
-    assert shares(placed.label, moving)[0] > shares(unplaced.label, moving)[0]
-    pruned = refine_with_appearance(bmap, image, label_prior=0.7, cache=False)
-    expected = prune_regions(bmap, image, placed.label, label_prior=0.7)
-    assert np.array_equal(pruned.label, expected.labels)
+    assert np.allclose(placed.posterior.sum(axis=0), 1.0)

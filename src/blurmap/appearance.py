@@ -236,10 +236,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
     regions; each refinement fits :func:`appearance_prior` to the last map's regions
     (``labels=``, one round) and refines the outlines again under it, by default with the
     patches near the outlines under it too. It stops after ``refinements`` or when the
-    labels repeat. Then :func:`blurmap.outlines.place_outlines` moves the outlines by up to
-    one grid step where the smaller windows read as split by a straight outline, and last
-    :func:`prune_regions` removes the blurred regions whose removal lowers the energy of the
-    map under the look of its own regions.
+    labels repeat. Then :func:`prune_regions` removes the blurred regions whose removal
+    lowers the energy of the map under the look of its own regions, and last
+    :func:`blurmap.outlines.place_outlines` moves the outlines by up to one grid step where
+    the smaller windows read as split by a straight outline.
 
     Parameters
     ----------
@@ -273,8 +273,9 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         As in :func:`prune_regions`: the static regions may be out of focus by one of its
         PSFs (needs ``prune``).
     place : bool, optional
-        Whether to place the outlines before the pruning
-        (:func:`blurmap.outlines.place_outlines`, under its default prior; default True).
+        Whether to place the outlines last (:func:`blurmap.outlines.place_outlines`, under
+        its default prior; default True). After the pruning, so that it cannot change
+        which regions the pruning removes.
     **regularize_options
         Passed to every refinement: :func:`blurmap.regularize`'s ``smoothness``,
         ``pairwise``, ``solver``, ``connectivity``, ``iterations``.
@@ -291,9 +292,10 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         given, None for sharp; None without ``defocus``) and ``placed`` (patches whose label
         the placing changed; None without ``place``); ``timings["appearance_s"]``: the
         seconds after the first
-        refinement. Where an outline moved or a region was removed,
-        ``regularization["energy"]`` is :func:`prune_regions`' and each patch's posterior is
-        that given its neighbours' labels under its unary (:func:`blurmap.regularize`'s
+        refinement. Where a region was removed or an outline moved,
+        ``regularization["energy"]`` is :func:`prune_regions`' (of the labels placed, the
+        static regions' defocus included) and each patch's posterior is that given its
+        neighbours' labels under its unary (:func:`blurmap.regularize`'s
         ``conditional_posterior``).
 
     Raises
@@ -379,24 +381,23 @@ def refine_with_appearance(bmap, image, *, channel_axis=None, label_prior=None,
         current, done = found, done + 1
     removed = defocused = placed = None
     problem = energy_problem(bmap, image=grey, **regularize_options) if prune or place else None
-    labels = current.label
+    final, static = PrunedRegions(current.label, [], np.nan, None), None
+    if prune:
+        final, static = _pruned_and_static(problem, cost_of_base, features, current.label,
+                                           weight, region_weight, evidence_of_defocus)
+        removed, defocused = final.removed, final.defocus
     if place:
-        prior_unary = _energy_of(problem, cost_of_base, features, weight, region_weight,
-                                 labels)[1]
         evidence = outlines.SplitEvidence(problem.bmap, grey,
                                           outlines._small_patch(bmap.grid.patch, patch),
                                           list(bmap.bank.no_blur()))
-        labels = outlines.placed_labels(problem, evidence, labels, unary=prior_unary)[0]
-        placed = int(np.count_nonzero(labels != current.label))
-    if prune:
-        pruned = _pruned(problem, cost_of_base, features, labels, weight, region_weight,
-                         evidence_of_defocus)
-        removed, defocused = pruned.removed, pruned.defocus
-    elif placed:
-        pruned = PrunedRegions(labels, [], *_energy_of(problem, cost_of_base, features, weight,
-                                                       region_weight, labels))
+        labels = outlines.placed_labels(problem, evidence, final.labels)[0]
+        placed = int(np.count_nonzero(labels != final.labels))
+        if placed:
+            least, unary = _energy_of(problem, cost_of_base, features, weight, region_weight,
+                                      labels, static)
+            final = final._replace(labels=labels, energy=float(least), unary=unary)
     if removed or placed:
-        current = _pruned_map(problem, pruned, current)
+        current = _pruned_map(problem, final, current)
     current.regularization["appearance"] = {
         "weight": weight, "region_weight": region_weight, "colour": channel_axis is not None,
         "label_prior": label_prior_record(base), "refinements": done, "settled": settled,
@@ -563,6 +564,13 @@ def _energy_of(problem, cost_of_base, features, weight, region_weight, labels, s
 def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defocus=None):
     """:func:`prune_regions` on an energy problem without a label prior; ``defocus``: a
     :class:`blurmap.defocus.DefocusEvidence` or None."""
+    return _pruned_and_static(problem, cost_of_base, features, labels, weight, region_weight,
+                              defocus)[0]
+
+
+def _pruned_and_static(problem, cost_of_base, features, labels, weight, region_weight,
+                       defocus):
+    """:func:`_pruned` and the :class:`_StaticBlur` of the regions it removed."""
     bank = problem.bmap.bank
     sharp = list(bank.no_blur())
     no_blur_of = outlines._sharp_of(bank, sharp)
@@ -594,13 +602,7 @@ def _pruned(problem, cost_of_base, features, labels, weight, region_weight, defo
         least, unary, current, static = found, found_unary, candidate, given
         removed.append(size)
     return PrunedRegions(current, removed, float(least), unary,
-                         None if defocus is None else static.values)
-
-
-def _unpruned(problem, cost_of_base, features, labels, weight, region_weight):
-    """:class:`PrunedRegions` of ``labels`` with no region removed."""
-    least, unary = _energy_of(problem, cost_of_base, features, weight, region_weight, labels)
-    return PrunedRegions(np.asarray(labels), [], float(least), unary)
+                         None if defocus is None else static.values), static
 
 
 class _StaticBlur(NamedTuple):
