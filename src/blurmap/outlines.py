@@ -235,16 +235,20 @@ def place_outlines(bmap, image, *, patch=None, band_no_blur=BAND_NO_BLUR_PRIOR,
 
     Examples
     --------
+    The right half of a texture moves 5 px vertically; the regularised map's outline lies
+    a step inside it, and the placing moves it out:
+
     >>> from blurmap import PSFBank, identify, regularize, simulate
-    >>> rng = np.random.default_rng(0)
-    >>> bank = PSFBank.motion([1, 4])
-    >>> labels = np.zeros((60, 60), int)
-    >>> labels[:, 30:] = 1
-    >>> image, _ = simulate(rng.random((60, 60)), bank, labels=labels, noise=0.01, seed=0)
+    >>> scene = ndimage.gaussian_filter(np.random.default_rng(0).random((60, 80)), 0.7)
+    >>> bank = PSFBank.motion([1, 5], angle=90)
+    >>> moving = np.broadcast_to(np.arange(80) >= 40, scene.shape).astype(int)
+    >>> image, _ = simulate(scene, bank, labels=moving, noise=0.01, seed=0)
     >>> bmap = identify(image, bank, patch=15, step=3, cache=False)
-    >>> placed = place_outlines(regularize(bmap, image=image, label_prior=0.5), image)
-    >>> placed.regularization["placed"]["patch"]
-    (7, 7)
+    >>> regularised = regularize(bmap, image=image, label_prior=0.5)
+    >>> placed = place_outlines(regularised, image)
+    >>> truth = bmap.grid.centres()[1] > 39.5
+    >>> bool((placed.label == truth).mean() > (regularised.label == truth).mean())
+    True
     """
     if not isinstance(bmap, BlurMap):
         raise TypeError(f"bmap must be a BlurMap, got {type(bmap).__name__}")
