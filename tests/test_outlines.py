@@ -1,5 +1,8 @@
 """refine_outlines: the band it rescores, its smaller windows' centres, its outlines against
-regularize's on a scene where only the outline is in doubt, its refusals."""
+regularize's on a scene where only the outline is in doubt, its refusals; place_outlines:
+the split windows against the whole ones on a straight outline, what it moves."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -495,3 +498,13 @@ def test_labels_that_come_back_near_an_earlier_round_close_a_cycle():
     near_second = second.copy()
     near_second[0, 0] = 0  # near the last round's labels: a new state, not a cycle
     assert _repeated([first, second], bands, near_second) == (None, None)
+
+
+def test_split_evidence_is_nan_off_the_scored_patches_and_even_for_no_blur(straight_edge):
+    image, bmap, _ = straight_edge
+    label = bmap.label.copy()
+    label[0, 0] = -1  # as if the first patch had no texture
+    split = SplitEvidence(dataclasses.replace(bmap, label=label), image, (7, 7), (0,))
+    assert not split.scored[0, 0] and split.scored[0, 1]
+    found = split.p_sharp(np.array([1, 1, 0]), np.array([0, 0, 1]), np.array([0, 1, 1]))
+    assert np.isnan(found[0]) and 0 < found[1] < 1 and found[2] == 0.5

@@ -516,19 +516,23 @@ class SplitEvidence:
 
     def p_sharp(self, labels, rows, cols, normal=None):
         """``P(centre sharp | no blur or labels[i])`` at ``(rows[i], cols[i])``, the
-        outline's normal there at angle ``normal[i]`` (radians; None: any)."""
+        outline's normal there at angle ``normal[i]`` (radians; None: any); NaN where the
+        patch was not scored, 0.5 for a no-blur label."""
         labels, rows, cols = (np.asarray(a, dtype=int) for a in (labels, rows, cols))
-        out = np.full(len(labels), 0.5)  # no outline between two no-blur labels
+        windows = self._index[rows, cols]
+        out = np.where(windows >= 0, 0.5, np.nan)
         near = (np.zeros(len(labels), dtype=int) if normal is None
                 else np.rint(np.asarray(normal) / (2 * np.pi / SPLIT_ANGLES)).astype(int)
                 % SPLIT_ANGLES)
-        windows = self._index[rows, cols]
-        for label in np.unique(labels):
+        for label in np.unique(labels[windows >= 0]):
             if int(label) in self._sharp_labels:
                 continue
-            costs, log_alpha = self._scored(int(label), windows[labels == label])
+            costs, log_alpha = self._scored(int(label), windows[(labels == label)
+                                                                & (windows >= 0)])
             for angle in np.unique(near):
-                here = np.flatnonzero((labels == label) & (near == angle))
+                here = np.flatnonzero((labels == label) & (near == angle) & (windows >= 0))
+                if not here.size:
+                    continue
                 kept = self._hypotheses(None if normal is None else angle)
                 at = windows[here]
                 weights = posterior(costs[np.ix_(kept, at)], self._small,
@@ -536,7 +540,7 @@ class SplitEvidence:
                 weights = weights * self._prior_weights(kept)[:, None]
                 sharp = weights[self._centre_sharp[kept]].sum(axis=0)
                 out[here] = sharp / weights.sum(axis=0)
-        return np.clip(out, 1e-12, 1 - 1e-12)
+        return np.clip(out, 1e-12, 1 - 1e-12)  # NaN stays NaN
 
     def _hypotheses(self, angle):
         """The two whole windows and the splits whose normal is within the spread of
@@ -549,6 +553,8 @@ class SplitEvidence:
 
     def _prior_weights(self, kept):
         splits = len(kept) - 2
+        if not splits:  # no straight outline of that orientation crosses the window
+            return np.full(2, 0.5)
         return np.r_[np.full(2, (1.0 - SPLIT_SHARE) / 2), np.full(splits, SPLIT_SHARE / splits)]
 
     def _scored(self, label, windows):
