@@ -55,7 +55,7 @@ NEAR_CYCLE = 0.01
 an earlier round's (not the last one's), not only to the same labels: the bands then swing
 between a few states that differ by a handful of patches and never repeat one. On
 ``benchmarks/prior.py`` (e), three noise draws of thirteen backgrounds (scratch,
-2026-12-24), brick's first draw swung so for 12 rounds (upper object's IoU 0.51; 0.86 with
+2026-12-24), brick's first draw swung so for 12 rounds (upper object's IoU 0.51; 0.87 with
 the cycle closed), the other draws moved by 0.06 at most."""
 BAND_NO_BLUR_PRIOR = 0.5
 """The prior of no blur on a patch near an outline. The share of sharp patches around the
