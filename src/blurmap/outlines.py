@@ -478,7 +478,8 @@ class SplitEvidence:
     hypotheses whose centre pixel lies on the sharp side, under a prior of
     :data:`SPLIT_SHARE` for a split (uniform over the splits) and the rest shared by the
     two whole windows. Scored under the map's scene prior (the base one of a local
-    smoothness), on its estimated patches; a label is scored when a band first needs it.
+    smoothness), on its estimated patches; a hypothesis is scored on a window when an
+    outline first needs it.
 
     Parameters
     ----------
@@ -527,13 +528,14 @@ class SplitEvidence:
         for label in np.unique(labels[windows >= 0]):
             if int(label) in self._sharp_labels:
                 continue
-            costs, log_alpha = self._scored(int(label), windows[(labels == label)
-                                                                & (windows >= 0)])
+            groups = []  # (entries, hypotheses kept) per orientation of the outline
             for angle in np.unique(near):
                 here = np.flatnonzero((labels == label) & (near == angle) & (windows >= 0))
-                if not here.size:
-                    continue
-                kept = self._hypotheses(None if normal is None else angle)
+                if here.size:
+                    groups.append((here, self._hypotheses(None if normal is None else angle)))
+            costs, log_alpha = self._scored(int(label), [(kept, windows[here])
+                                                         for here, kept in groups])
+            for here, kept in groups:
                 at = windows[here]
                 weights = posterior(costs[np.ix_(kept, at)], self._small,
                                     log_alpha=log_alpha[np.ix_(kept, at)])
@@ -557,20 +559,28 @@ class SplitEvidence:
             return np.full(2, 0.5)
         return np.r_[np.full(2, (1.0 - SPLIT_SHARE) / 2), np.full(splits, SPLIT_SHARE / splits)]
 
-    def _scored(self, label, windows):
-        """The costs and log alpha of every hypothesis of ``label`` on every window, those
-        of ``windows`` (indices into the estimated patches) scored if not yet."""
+    def _scored(self, label, needs):
+        """The costs and log alpha of the hypotheses of ``label`` on the windows (indices
+        into the estimated patches), each of ``needs`` (hypotheses, windows) scored if not
+        yet: only the hypotheses asked for are decomposed."""
         shape = (len(self._layers), len(self._windows))
         costs, log_alpha = self._scores.setdefault(label, (np.full(shape, np.nan),
                                                            np.full(shape, np.nan)))
-        missing = np.unique(windows[np.isnan(costs[0, windows])])
-        if missing.size:  # the decompositions are not kept: tens of MB per label
-            found = decompose_layers([self._sharp, self._bank[label]], self._layers,
+        missing = {}  # hypothesis: the windows it must score
+        for kept, at in needs:
+            unscored = np.isnan(costs[np.ix_(kept, at)])
+            for row, where in zip(kept, unscored, strict=True):
+                if where.any():
+                    missing.setdefault(int(row), []).append(at[where])
+        if missing:  # the decompositions are not kept: tens of MB per label
+            rows = sorted(missing)
+            found = decompose_layers([self._sharp, self._bank[label]], self._layers[rows],
                                      scene_blur=self._prior)
-            for row, decomposition in enumerate(found):
-                scores = score_patches((self._windows[missing] @ decomposition.basis) ** 2,
+            for row, decomposition in zip(rows, found, strict=True):
+                at = np.unique(np.concatenate(missing[row]))
+                scores = score_patches((self._windows[at] @ decomposition.basis) ** 2,
                                        decomposition.g, self._log_alpha)
-                costs[row, missing], log_alpha[row, missing] = scores.cost, scores.log_alpha
+                costs[row, at], log_alpha[row, at] = scores.cost, scores.log_alpha
         return costs, log_alpha
 
 
