@@ -242,9 +242,16 @@ def test_one_layer_is_the_psf_in_its_own_frame():
     np.testing.assert_allclose(one.g, own.g, atol=1e-10)
 
 
-def test_layers_out_of_range_are_refused():
+def test_bad_layers_are_refused():
+    psfs = [np.ones((1, 1)), np.ones((1, 2)) / 2]
     with pytest.raises(ValueError, match="layers must be in 0..1"):
-        decompose_layers([np.ones((1, 1)), np.ones((1, 2)) / 2], np.full((3, 3), 2))
+        decompose_layers(psfs, np.full((3, 3), 2))
+    with pytest.raises(ValueError, match="2-D or 3-D array of integers"):
+        decompose_layers(psfs, np.zeros(9, int))
+    with pytest.raises(ValueError, match="2-D or 3-D array of integers"):
+        decompose_layers(psfs, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="one or more 2-D"):
+        decompose_layers([np.ones(3) / 3], np.zeros((3, 3), int))
 
 
 def test_refined_minimum_is_the_fine_scan_minimum_and_below_the_grid():

@@ -354,14 +354,20 @@ def decompose_layers(psfs, layers, *, scene_blur=0.0):
 
     Examples
     --------
+    A row of eight pixels, sharp on the left, blurred by a 3 px motion on the right:
+
     >>> impulse, motion = np.ones((1, 1)), np.ones((1, 3)) / 3
-    >>> halves = np.repeat([[0, 0, 0, 0, 1, 1, 1, 1]], 1, axis=0)
-    >>> d, = decompose_layers([impulse, motion], halves)
+    >>> d, = decompose_layers([impulse, motion], np.array([[0, 0, 0, 0, 1, 1, 1, 1]]))
     >>> d.basis.shape, bool(np.allclose(d.basis.sum(axis=0), 0))
     ((8, 7), True)
     """
     psfs = [np.asarray(psf, dtype=np.float64) for psf in psfs]
+    if not psfs or any(psf.ndim != 2 for psf in psfs):
+        raise ValueError("psfs must be one or more 2-D arrays")
     layers = np.asarray(layers)
+    if layers.ndim not in (2, 3) or not np.issubdtype(layers.dtype, np.integer):
+        raise ValueError(f"layers must be a 2-D or 3-D array of integers, got "
+                         f"{layers.ndim}-D {layers.dtype}")
     splits = layers[None] if layers.ndim == 2 else layers
     patch_shape = splits.shape[1:]
     if splits.min() < 0 or splits.max() >= len(psfs):
