@@ -272,13 +272,27 @@ def _pseudo_inverse(eigenvalues, axes):
 def _exact_prior_covariance(psf, patch_shape, scene_blur):
     """``H C H^T`` (N x N) under the valid model, ``C`` the prior covariance (``R^+`` for
     the paper's prior): C costs one DCT per unit vector."""
+    spectra, weights = _rows_in_prior_basis(psf, patch_shape, scene_blur)
+    return (spectra * weights) @ spectra.T
+
+
+def _rows_in_prior_basis(psf, patch_shape, scene_blur):
+    """The rows of ``H`` (N x M) in the scene grid's DCT basis, and the prior's variance of
+    each basis mode: ``H C H^T = (rows * variances) @ rows.T``."""
     axes = prior_axes(patch_shape)
     grid_shape = (patch_shape[0] + psf.shape[0] - 1, patch_shape[1] + psf.shape[1] - 1)
     adjoint = valid_convolution_matrix(psf, patch_shape).reshape(-1, *grid_shape)
     spectra = fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes])
-    spectra = spectra.reshape(len(adjoint), -1)
-    weights = _prior_spectrum(grid_shape, axes, False, scene_blur).ravel()
-    return (spectra * weights) @ spectra.T
+    return (spectra.reshape(len(adjoint), -1),
+            _prior_spectrum(grid_shape, axes, False, scene_blur).ravel())
+
+
+def _decomposition_of(covariance):
+    """``g`` and ``U`` of ``H C H^T`` (N x N): its eigen-decomposition on the complement of
+    the constant."""
+    g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
+                             check_finite=False, driver="evd")
+    return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))
 
 
 def _wrap_onto(psf, shape):
@@ -374,24 +388,14 @@ def decompose_layers(psfs, layers, *, scene_blur=0.0):
         raise ValueError(f"layers must be in 0..{len(psfs) - 1}")
     scene_blur = check_scene_blur(scene_blur)
     frame = tuple(max(psf.shape[axis] for psf in psfs) for axis in (0, 1))
-    axes = prior_axes(patch_shape)
-    grid_shape = (patch_shape[0] + frame[0] - 1, patch_shape[1] + frame[1] - 1)
-    spectra = []
-    for psf in psfs:
-        adjoint = valid_convolution_matrix(_in_frame(psf, frame), patch_shape)
-        adjoint = adjoint.reshape(-1, *grid_shape)
-        spectra.append(fft.dctn(adjoint, type=2, norm="ortho", axes=[a + 1 for a in axes]
-                                ).reshape(len(adjoint), -1))
-    spectra = np.stack(spectra)
-    weights = _prior_spectrum(grid_shape, axes, False, scene_blur).ravel()
+    found = [_rows_in_prior_basis(_in_frame(psf, frame), patch_shape, scene_blur)
+             for psf in psfs]
+    spectra, weights = np.stack([rows for rows, _ in found]), found[0][1]
     pixels = np.arange(patch_shape[0] * patch_shape[1])
     out = []
     for split in splits:
         rows = spectra[split.ravel(), pixels]
-        covariance = (rows * weights) @ rows.T
-        g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
-                                 check_finite=False, driver="evd")
-        out.append(Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors)))
+        out.append(_decomposition_of((rows * weights) @ rows.T))
     return out
 
 
@@ -458,6 +462,4 @@ def decompose(psf, patch_shape, *, method="exact", scene_blur=0.0):
         covariance = _exact_prior_covariance(psf, patch_shape, scene_blur)
     else:
         covariance = _periodic_prior_covariance(psf, patch_shape, scene_blur)
-    g, vectors = linalg.eigh(_deflate_constant(covariance), overwrite_a=True,
-                             check_finite=False, driver="evd")
-    return Decomposition(g=np.clip(g, 0.0, None), basis=_complement_times(vectors))
+    return _decomposition_of(covariance)
