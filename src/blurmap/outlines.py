@@ -9,7 +9,11 @@ map, then rescores the patches within a few grid steps of its outlines with wind
 half as wide at the same centres, where the same share of a window is half as many pixels,
 and lets each choose between the two labels that meet there: no blur, or the label of the
 blurred region next to it. The regions then grow or shrink, round after round, until the
-outlines stop moving.
+outlines stop moving. The smaller windows share the bias, less of it: on an outline they
+still read as sharp while a third of them is. :func:`place_outlines` reads each of them as
+the window of a straight outline instead (:class:`SplitEvidence`: sharp, blurred, or split
+at every offset, each scored exactly by :func:`blurmap.engine.decompose_layers`) and moves
+the outlines of a regularised map by up to one grid step.
 """
 
 import time
